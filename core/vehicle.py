@@ -1,0 +1,148 @@
+"""Tracked-vehicle model of the paper, eq. (1)-(11): the one place for the p <-> track-speed relations.
+
+Sign convention (reference/control.md 1.4): plane frame x = Easting, y = Northing, heading theta
+counter-clockwise from +x. Curvature kappa and radius R are positive for LEFT turns, i.e. when the
+right track is faster (v_r > v_l, p > 100). The paper's eq. (4) counts the angle clockwise
+(geodetic azimuth); here d_theta = +(v_r - v_l) * dt / B, the same magnitude with the CCW sign.
+
+Units: metres, seconds, radians; p is in percent (p = 100 * v_r / v_l).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .interfaces import ConfigError
+
+
+def mean_speed(v_left_mps, v_right_mps):
+    """Mean speed of the vehicle [m/s]."""
+    return (np.asarray(v_left_mps) + np.asarray(v_right_mps)) / 2.0  # eq. (1)
+
+
+def distance_travelled(v_mps, dt_s):
+    return np.asarray(v_mps) * dt_s  # eq. (2)
+
+
+def curvature_from_speeds(v_left_mps, v_right_mps, gauge_m):
+    """Curvature [1/m], positive left: kappa = (v_r - v_l) / (B * v). Zero at standstill."""
+    vl = np.asarray(v_left_mps, dtype=float)
+    vr = np.asarray(v_right_mps, dtype=float)
+    v = (vl + vr) / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(v != 0.0, (vr - vl) / (gauge_m * np.where(v != 0.0, v, 1.0)), 0.0)
+    return k if k.ndim else float(k)
+
+
+def radius_from_speeds(v_left_mps, v_right_mps, gauge_m):
+    """Turn radius [m] of eq. (3), positive left; inf when driving straight."""
+    vl = float(v_left_mps)
+    vr = float(v_right_mps)
+    if vr == vl:
+        return math.inf
+    return gauge_m * (vl + vr) / (2.0 * (vr - vl))  # eq. (3)
+
+
+def heading_change(v_left_mps, v_right_mps, dt_s, gauge_m):
+    """Exact heading increment [rad], CCW positive: (v_r - v_l) * dt / B.
+
+    Eq. (4) writes arctan((v_l - v_r) dt / B) for a clockwise angle; the arctan differs from the
+    exact increment by (omega dt)^3 / 3, under 1e-6 rad at 10 Hz on the oval.
+    """
+    return (np.asarray(v_right_mps) - np.asarray(v_left_mps)) * dt_s / gauge_m
+
+
+def track_speed_from_roller(omega_radps, roller_radius_m, slip=0.0):
+    """Track speed from the driving roller's angular speed, eq. (5), with slip i, eq. (7)."""
+    return roller_radius_m * np.asarray(omega_radps) * (1.0 - np.asarray(slip))  # eq. (5), (7)
+
+
+def slip_ratio(v_track_mps, v_actual_mps):
+    """Slip i = (v - v') / v of eq. (6): v commanded track speed, v' actual. 0 when v = 0."""
+    v = np.asarray(v_track_mps, dtype=float)
+    va = np.asarray(v_actual_mps, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        i = np.where(v != 0.0, (v - va) / np.where(v != 0.0, v, 1.0), 0.0)  # eq. (6)
+    return i if i.ndim else float(i)
+
+
+def p_from_speeds(v_left_mps, v_right_mps):
+    """Steering parameter p = 100 * v_r / v_l [%], eq. (8)."""
+    if v_left_mps == 0:
+        raise ValueError("p is undefined when the left track stands still")
+    return 100.0 * v_right_mps / v_left_mps  # eq. (8)
+
+
+def radius_from_p(p, gauge_m):
+    """Turn radius [m] from p, eq. (9); positive left, inf at p = 100."""
+    q = p / 100.0
+    if q == 1.0:
+        return math.inf
+    return gauge_m * (1.0 + q) / (2.0 * (q - 1.0))  # eq. (9)
+
+
+def curvature_from_p(p, gauge_m):
+    """Curvature [1/m] from p by the ideal eq. (9): kappa = 2 (p - 100) / (B (100 + p))."""
+    p = np.asarray(p, dtype=float)
+    k = 2.0 * (p - 100.0) / (gauge_m * (100.0 + p))
+    return k if k.ndim else float(k)
+
+
+def p_from_curvature(kappa, gauge_m):
+    """Inverse of eq. (9): p = 100 (2 + kappa B) / (2 - kappa B). Needs |kappa B| < 2."""
+    kb = np.asarray(kappa, dtype=float) * gauge_m
+    if np.any(np.abs(kb) >= 2.0):
+        raise ValueError(f"curvature {kappa} 1/m is beyond a pivot turn for gauge {gauge_m} m")
+    p = 100.0 * (2.0 + kb) / (2.0 - kb)
+    return p if p.ndim else float(p)
+
+
+def track_speeds_from_p(v_mps, p, max_track_speed_mps=math.inf):
+    """Track speeds (v_l, v_r) [m/s] that keep the mean speed v at ratio p, eq. (10)-(11).
+
+    If either exceeds the maximum track speed, both are scaled down so that p is kept (the mean
+    speed drops instead). Returns (v_left, v_right, clipped).
+    """
+    if p <= -100.0:
+        raise ValueError(f"p = {p} leaves no positive left-track speed")
+    v_left = 2.0 * v_mps / (1.0 + p / 100.0)  # eq. (11), from eq. (10)
+    v_right = v_left * p / 100.0  # eq. (11)
+    peak = max(abs(v_left), abs(v_right))
+    if peak > max_track_speed_mps:
+        scale = max_track_speed_mps / peak
+        return v_left * scale, v_right * scale, True
+    return v_left, v_right, False
+
+
+def prism_position(cg_e_m, cg_n_m, heading_rad, prism_offset_m):
+    """Prism position: `prism_offset_m` ahead of the CG along the heading."""
+    return (cg_e_m + prism_offset_m * np.cos(heading_rad),
+            cg_n_m + prism_offset_m * np.sin(heading_rad))
+
+
+def cg_from_prism(prism_e_m, prism_n_m, heading_rad, prism_offset_m):
+    return (prism_e_m - prism_offset_m * np.cos(heading_rad),
+            prism_n_m - prism_offset_m * np.sin(heading_rad))
+
+
+def arc_step(x, y, theta, v_x, omega, dt, v_y=0.0):
+    """Exact pose update for constant body velocities over dt (reference/control.md 2.4).
+
+    v_x forward, v_y to the left (lateral skid) in the body frame, omega CCW. Works on numpy
+    arrays element-wise. Never Euler: the chord of the arc is used, sinc avoids 0/0 at omega = 0.
+    """
+    h = omega * dt
+    c = np.sinc(h / (2.0 * np.pi))  # sin(h/2)/(h/2)
+    mid = theta + h / 2.0
+    cm, sm = np.cos(mid), np.sin(mid)
+    x_new = x + dt * c * (v_x * cm - v_y * sm)
+    y_new = y + dt * c * (v_x * sm + v_y * cm)
+    return x_new, y_new, theta + h
+
+
+def check_gauge(gauge_m: float) -> float:
+    if not (0.01 <= gauge_m <= 2.0):
+        raise ConfigError(f"track gauge {gauge_m} m is outside 0.01-2 m")
+    return gauge_m
