@@ -1,0 +1,177 @@
+"""Per-segment RMS of the lateral deviation (the paper's Tables 2 and 3), as pure numpy functions.
+
+A *cell* is one (lap, segment type) pair. Each lap row also has a "total" over every sample of that
+lap (whatever its segment label), and "all" aggregates the non-excluded laps. Laps below 1 (the
+lead-in before the first lap starts) and samples whose deviation is NaN are ignored. Cells without
+samples are None, so "no data" is never mistaken for "0 mm".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+SEGMENT_TYPES = ("straight", "clothoid", "circle")
+CELL_KEYS = (*SEGMENT_TYPES, "total")
+
+_TABLE_LABEL_WIDTH = 10
+_TABLE_CELL_WIDTH = 10
+
+
+def _lap_numbers(lap) -> np.ndarray:
+    """Lap column as int, with missing (NaN) laps as 0 so they count as lead-in."""
+    lap = np.asarray(lap)
+    if lap.dtype.kind == "f":
+        return np.where(np.isfinite(lap), lap, 0).astype(int)
+    return lap.astype(int)
+
+
+def _cell_stats(values: np.ndarray, mask: np.ndarray) -> tuple[float | None, float | None, int]:
+    v = values[mask]
+    if v.size == 0:
+        return None, None, 0
+    return float(np.sqrt(np.mean(v * v))), float(np.max(np.abs(v))), int(v.size)
+
+
+def _tables(lap, segment, dev, excluded_laps) -> tuple[dict, dict, dict]:
+    """RMS, max |dev| and sample-count tables in the common cell layout."""
+    lap = _lap_numbers(lap)
+    segment = np.asarray(segment).astype(str)
+    dev = np.asarray(dev, dtype=float)
+    if not lap.shape == segment.shape == dev.shape:
+        raise ValueError(f"lap, segment and deviation lengths differ: "
+                         f"{lap.shape}, {segment.shape}, {dev.shape}")
+    excluded = {int(x) for x in excluded_laps}
+    valid = np.isfinite(dev) & (lap >= 1)
+    included = valid & ~np.isin(lap, sorted(excluded))
+
+    def row(mask: np.ndarray) -> tuple[dict, dict, dict]:
+        rms, mx, n = {}, {}, {}
+        for key in CELL_KEYS:
+            m = mask if key == "total" else mask & (segment == key)
+            rms[key], mx[key], n[key] = _cell_stats(dev, m)
+        return rms, mx, n
+
+    out_rms: dict = {"all": None, "laps": {}}
+    out_max: dict = {"all": None, "laps": {}}
+    out_n: dict = {"all": None, "laps": {}}
+    out_rms["all"], out_max["all"], out_n["all"] = row(included)
+    for number in np.unique(lap[included]):
+        key = str(int(number))
+        out_rms["laps"][key], out_max["laps"][key], out_n["laps"][key] = row(
+            included & (lap == number))
+    return out_rms, out_max, out_n
+
+
+def rms_table(lap, segment, lat_dev_mm, excluded_laps: Iterable[int] = (1,)) -> dict:
+    """RMS of `lat_dev_mm` per lap and segment type, in the unit of the input (mm).
+
+    Returns {"all": {"straight", "clothoid", "circle", "total"}, "laps": {"2": {...}, ...}};
+    lap keys are strings (JSON object keys), excluded laps are omitted, empty cells are None.
+    """
+    return _tables(lap, segment, lat_dev_mm, excluded_laps)[0]
+
+
+def max_abs_table(lap, segment, lat_dev_mm, excluded_laps: Iterable[int] = (1,)) -> dict:
+    """Largest |lat_dev_mm| per cell, same layout as `rms_table`."""
+    return _tables(lap, segment, lat_dev_mm, excluded_laps)[1]
+
+
+def summary_from_columns(columns: Mapping[str, np.ndarray],
+                         excluded_laps: Iterable[int] = (1,)) -> dict:
+    """The results summary of a run from its sample columns (as in samples.csv).
+
+    Needs `lap`, `segment`, `lat_dev_mm`; uses `true_lat_dev_mm` (simulator truth) when present and
+    not all empty. Returns {"rms_mm", "max_abs_mm", "counts", "true_rms_mm", "true_max_abs_mm",
+    "excluded_laps", "samples", "laps"}; the true_* entries are None without truth.
+    """
+    excluded = sorted({int(x) for x in excluded_laps})
+    required = ("lap", "segment", "lat_dev_mm")
+    if not all(k in columns for k in required):
+        # A session that ended before its first sample: an all-empty summary, not an error.
+        columns = {"lap": np.zeros(0, int), "segment": np.zeros(0, str), "lat_dev_mm": np.zeros(0)}
+    n = len(columns["lap"])
+    lap, segment = columns["lap"], columns["segment"]
+    rms, mx, counts = _tables(lap, segment, columns["lat_dev_mm"], excluded)
+    true_rms = true_max = None
+    true = columns.get("true_lat_dev_mm")
+    if true is not None and len(true) == n and np.isfinite(np.asarray(true, dtype=float)).any():
+        true_rms, true_max, _ = _tables(lap, segment, true, excluded)
+    laps = sorted(int(x) for x in np.unique(_lap_numbers(lap)) if x >= 1)
+    return {
+        "rms_mm": rms,
+        "max_abs_mm": mx,
+        "counts": counts,
+        "true_rms_mm": true_rms,
+        "true_max_abs_mm": true_max,
+        "excluded_laps": excluded,
+        "samples": int(n),
+        "laps": laps,
+    }
+
+
+def _cell(value) -> str:
+    if value is None or not np.isfinite(value):
+        return f"{'-':>{_TABLE_CELL_WIDTH}}"
+    return f"{value:>{_TABLE_CELL_WIDTH}.2f}"
+
+
+def _header(label_width: int) -> str:
+    return " " * label_width + "".join(f"{k:>{_TABLE_CELL_WIDTH}}" for k in CELL_KEYS)
+
+
+def _row(label: str, cells: Mapping | None, label_width: int) -> str:
+    cells = cells or {}
+    return f"{label:<{label_width}}" + "".join(_cell(cells.get(k)) for k in CELL_KEYS)
+
+
+_DEFAULT_TITLES = {
+    "rms_mm": "RMS of the lateral deviation",
+    "true_rms_mm": "True RMS of the lateral deviation (simulator)",
+    "max_abs_mm": "Largest absolute lateral deviation",
+    "true_max_abs_mm": "True largest absolute lateral deviation (simulator)",
+}
+
+
+def format_rms_table(summary: Mapping, title: str = "", which: str = "rms_mm") -> str:
+    """The paper's Table 2 layout in mm with 2 decimals: title, header, "Lap n" rows, "All Laps".
+
+    `which` picks the table of the summary ("rms_mm", "true_rms_mm", "max_abs_mm", ...).
+    """
+    head = f"{title or _DEFAULT_TITLES.get(which, which)} [mm]"
+    table = summary.get(which)
+    if not table:
+        return f"{head}\n  (not recorded)"
+    width = max(_TABLE_LABEL_WIDTH, *(len(f"Lap {k}") + 2 for k in table.get("laps", {})))
+    lines = [head, _header(width)]
+    for key in sorted(table.get("laps", {}), key=int):
+        lines.append(_row(f"Lap {key}", table["laps"][key], width))
+    lines.append(_row("All Laps", table.get("all"), width))
+    return "\n".join(lines)
+
+
+def format_comparison(summaries: Mapping[str, Mapping], which: str = "rms_mm",
+                      title: str = "") -> str:
+    """The paper's Table 3 layout: one row per labelled session, its "All Laps" values, in mm."""
+    head = f"{title or 'Comparison: ' + _DEFAULT_TITLES.get(which, which)} [mm]"
+    width = max([_TABLE_LABEL_WIDTH] + [len(label) + 2 for label in summaries])
+    lines = [head, _header(width)]
+    for label, summary in summaries.items():
+        table = summary.get(which) or {}
+        lines.append(_row(label, table.get("all"), width))
+    return "\n".join(lines)
+
+
+def histogram(values_mm, bins: int | np.ndarray = 30,
+              range_mm: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(counts, edges) of the finite values; without `range_mm`, symmetric about 0 so left and
+    right deviations read alike. With no finite values, zero counts over (-1, 1)."""
+    v = np.asarray(values_mm, dtype=float)
+    v = v[np.isfinite(v)]
+    if range_mm is None:
+        half = float(np.max(np.abs(v))) if v.size else 1.0
+        half = half if half > 0 else 1.0
+        range_mm = (-half, half)
+    counts, edges = np.histogram(v, bins=bins, range=range_mm)
+    return counts, edges

@@ -1,0 +1,100 @@
+"""Lateral controller: PID on the lateral deviation plus curvature pre-control (paper, section 3.2).
+
+p = p_ff + p_fb, with p_ff the steering parameter that drives the trajectory's curvature at the
+anticipated station (through the steering calibration, or the ideal eq. (9) inverse with an
+effective gauge), and p_fb = -(Kp e + Ki int(e) + Kd de/dt): a deviation to the left (e > 0)
+lowers p, which turns right. Anti-windup: the integral is clamped and frozen while the output
+saturates. The derivative is taken on the deviation through a first-order filter.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from .config import ControllerConfig, PidGains
+from .vehicle import p_from_curvature, track_speeds_from_p
+
+POfKappa = Callable[[float, float], float]  # (curvature [1/m], speed [m/s]) -> p
+
+
+def ideal_p_of_kappa(effective_gauge_m: float) -> POfKappa:
+    """Pre-control map from the ideal eq. (9) with an effective gauge (no calibration loaded)."""
+    def p_of_kappa(kappa: float, speed_mps: float) -> float:
+        return p_from_curvature(kappa, effective_gauge_m)
+    return p_of_kappa
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    p: float
+    p_ff: float
+    p_fb: float
+    v_left_mps: float
+    v_right_mps: float
+    clipped: bool  # a track speed hit the maximum (both scaled) or p hit its limits
+
+
+class LateralController:
+    def __init__(self, cfg: ControllerConfig, gains: PidGains, p_of_kappa: POfKappa,
+                 max_track_speed_mps: float) -> None:
+        self.cfg = cfg
+        self.gains = gains
+        self.p_of_kappa = p_of_kappa
+        self.vmax = max_track_speed_mps
+        self.reset()
+
+    def reset(self) -> None:
+        self._integral = 0.0
+        self._deriv = 0.0
+        self._last_e: float | None = None
+        self._last_t: float | None = None
+
+    def feedforward(self, kappa_ahead: float, speed_mps: float) -> float:
+        if not self.cfg.precontrol:
+            return 100.0
+        return float(self.p_of_kappa(kappa_ahead, speed_mps))
+
+    def step(self, t_s: float, lat_dev_m: float, kappa_ahead: float, speed_mps: float) -> ControlOutput:
+        g = self.gains
+        c = self.cfg
+        e = lat_dev_m
+        dt = 0.0 if self._last_t is None else max(0.0, t_s - self._last_t)
+        if self._last_e is not None and dt > 0:
+            raw = (e - self._last_e) / dt
+            a = dt / (c.derivative_filter_s + dt) if c.derivative_filter_s > 0 else 1.0
+            self._deriv += a * (raw - self._deriv)
+        p_ff = self.feedforward(kappa_ahead, speed_mps)
+        integral = self._integral + e * dt
+        lim = c.integral_limit_m_s
+        integral = min(max(integral, -lim), lim)
+        p_fb = -(g.kp * e + g.ki * integral + g.kd * self._deriv)
+        p_raw = p_ff + p_fb
+        p = min(max(p_raw, c.p_min), c.p_max)
+        saturated = p != p_raw
+        if not saturated:
+            self._integral = integral  # frozen while saturated: no windup
+        self._last_e, self._last_t = e, t_s
+        v_l, v_r, clipped = track_speeds_from_p(speed_mps, p, self.vmax)
+        return ControlOutput(p, p_ff, p - p_ff, v_l, v_r, clipped or saturated)
+
+    def straight_ahead(self, speed_mps: float, kappa: float = 0.0) -> ControlOutput:
+        """The command before the first measurement: pre-control only."""
+        p = self.feedforward(kappa, speed_mps)
+        p = min(max(p, self.cfg.p_min), self.cfg.p_max)
+        v_l, v_r, clipped = track_speeds_from_p(speed_mps, p, self.vmax)
+        return ControlOutput(p, p, 0.0, v_l, v_r, clipped)
+
+
+def kappa_of_p_ideal(effective_gauge_m: float):
+    """Filter process model from the ideal eq. (9): curvature for a p (speed ignored)."""
+    from .vehicle import curvature_from_p
+
+    def kappa_of_p(p: float, speed_mps: float) -> float:
+        return curvature_from_p(p, effective_gauge_m)
+    return kappa_of_p
+
+
+def wrap_angle(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -1,0 +1,180 @@
+"""Extended Kalman filter on the tracked-vehicle model (reference/control.md 6).
+
+State: CG position and heading (x = E, y = N, theta CCW) at the filter epoch. Process input: the
+commanded track speeds, passed through a first-order lag (the actuator, which the filter must
+model or it does worse than no filter), turned into curvature through the steering calibration
+(or the ideal eq. (9) with an effective gauge) and into speed with the mean slip. Measurement:
+the prism, `prism_offset_m` ahead of the CG, at its measurement epoch.
+
+Latency: each measurement is fused at its own epoch (predict there with the command history,
+update), and the control law reads a copy predicted to "now" (6.3). Gate: Mahalanobis distance
+against chi-square; after `max_consecutive_rejects` rejections in a row the next measurement is
+accepted with inflated covariance, so the filter cannot lock itself out (6.4).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+from .config import FilterConfig
+from .interfaces import Measurement
+
+KappaOfP = Callable[[float, float], float]  # (p, speed_mps) -> curvature [1/m]
+
+MAX_SUBSTEP_S = 0.025
+
+
+class _Ekf(ExtendedKalmanFilter):
+    """filterpy's EKF with the motion done by DozerFilter (the model is not x' = F x + B u)."""
+
+    def predict_x(self, u=0):
+        pass
+
+
+class DozerFilter:
+    def __init__(self, cfg: FilterConfig, prism_offset_m: float, kappa_of_p: KappaOfP) -> None:
+        self.cfg = cfg
+        self.d = prism_offset_m
+        self.kappa_of_p = kappa_of_p
+        self.ekf = _Ekf(dim_x=3, dim_z=2)
+        self.ekf.R = np.eye(2) * cfg.sigma_meas_m ** 2
+        self.t_s: float | None = None  # filter epoch
+        self._v_model = np.zeros(2)  # lagged track speeds at the filter epoch
+        self._commands: deque[tuple[float, float, float]] = deque()
+        self.rejects_in_row = 0
+        self.rejected = 0
+        self.accepted = 0
+        self.forced = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_s is not None
+
+    def initialise(self, m: Measurement, heading_rad: float) -> None:
+        """Start at the first measurement, with the heading taken from the path at the start."""
+        c = self.cfg
+        x = m.e_m - self.d * math.cos(heading_rad)
+        y = m.n_m - self.d * math.sin(heading_rad)
+        self.ekf.x = np.array([x, y, heading_rad])
+        self.ekf.P = np.diag([c.init_sigma_pos_m ** 2, c.init_sigma_pos_m ** 2,
+                              c.init_sigma_heading_rad ** 2])
+        self.t_s = m.t_meas_s
+        self._v_model = np.array(self._command_at(m.t_meas_s))
+
+    def command(self, t_s: float, v_left_mps: float, v_right_mps: float) -> None:
+        """Record a command sent to the tracks (the model's input from t_s on)."""
+        self._commands.append((t_s, v_left_mps, v_right_mps))
+        horizon = (self.t_s if self.t_s is not None else t_s) - 5.0
+        while len(self._commands) > 2 and self._commands[1][0] <= horizon:
+            self._commands.popleft()
+
+    def _command_at(self, t_s: float) -> tuple[float, float]:
+        vl = vr = 0.0
+        for t, l, r in self._commands:
+            if t <= t_s + 1e-12:
+                vl, vr = l, r
+            else:
+                break
+        return vl, vr
+
+    def _breakpoints(self, t_a: float, t_b: float) -> list[float]:
+        pts = [t for t, _, _ in self._commands if t_a < t < t_b]
+        return [t_a, *pts, t_b]
+
+    def _motion(self, x, v_model, t_a, t_b, with_cov: bool):
+        """Propagate (state, lagged speeds) from t_a to t_b; the covariance too if with_cov."""
+        c = self.cfg
+        tau = c.model_lag_s
+        P = self.ekf.P
+        edges = self._breakpoints(t_a, t_b)
+        for t0, t1 in zip(edges[:-1], edges[1:]):
+            cmd = np.array(self._command_at(t0))
+            n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP_S - 1e-9))
+            dt = (t1 - t0) / n
+            decay = math.exp(-dt / tau) if tau > 0 else 0.0
+            for _ in range(n):
+                v_next = cmd + (v_model - cmd) * decay
+                vl, vr = (v_model + v_next) / 2.0
+                v_model = v_next
+                v_mean = (vl + vr) / 2.0
+                if vl > 1e-6:
+                    kappa = self.kappa_of_p(100.0 * vr / vl, v_mean)
+                else:
+                    kappa = 0.0
+                v = v_mean * (1.0 - c.slip_mean)
+                omega = kappa * v
+                h = omega * dt
+                sc = math.sin(h / 2) / (h / 2) if abs(h) > 1e-12 else 1.0
+                mid = x[2] + h / 2
+                dx = dt * sc * v * math.cos(mid)
+                dy = dt * sc * v * math.sin(mid)
+                if with_cov:
+                    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
+                    sv = c.sigma_speed_rel * abs(v) + 1e-4
+                    sw = c.sigma_omega_base_radps + c.sigma_omega_rel * abs(omega)
+                    cm, sm = math.cos(mid), math.sin(mid)
+                    G = np.array([[cm, 0.0], [sm, 0.0], [0.0, 1.0]])
+                    Q = G @ np.diag([sv * sv * dt, sw * sw * dt]) @ G.T
+                    P = F @ P @ F.T + Q
+                x = np.array([x[0] + dx, x[1] + dy, x[2] + h])
+        if with_cov:
+            self.ekf.P = P
+        return x, v_model
+
+    def _hx(self, x):
+        return np.array([x[0] + self.d * math.cos(x[2]), x[1] + self.d * math.sin(x[2])])
+
+    def _H(self, x):
+        return np.array([[1.0, 0.0, -self.d * math.sin(x[2])],
+                         [0.0, 1.0, self.d * math.cos(x[2])]])
+
+    def update(self, m: Measurement) -> bool:
+        """Fuse a measurement at its epoch. Returns False if the gate rejected it."""
+        if self.t_s is None:
+            raise RuntimeError("filter not initialised")
+        if m.t_meas_s > self.t_s:
+            x, self._v_model = self._motion(self.ekf.x.copy(), self._v_model, self.t_s, m.t_meas_s,
+                                            with_cov=True)
+            self.ekf.x = x
+            self.t_s = m.t_meas_s
+        z = np.array([m.e_m, m.n_m])
+        H = self._H(self.ekf.x)
+        S = H @ self.ekf.P @ H.T + self.ekf.R
+        nu = z - self._hx(self.ekf.x)
+        d2 = float(nu @ np.linalg.solve(S, nu))
+        if d2 > self.cfg.gate_chi2:
+            if self.rejects_in_row < self.cfg.max_consecutive_rejects:
+                self.rejects_in_row += 1
+                self.rejected += 1
+                return False
+            # lock-out guard: the model has drifted away from the data; trust the data again
+            self.ekf.P = self.ekf.P * 10.0 + np.diag([d2 * self.cfg.sigma_meas_m ** 2] * 2 + [0.0])
+            self.forced += 1
+        self.rejects_in_row = 0
+        self.ekf.update(z, self._H, self._hx)
+        self.accepted += 1
+        return True
+
+    def predict_to(self, t_s: float) -> tuple[float, float, float]:
+        """CG pose predicted to t_s from the filter epoch (a copy: the filter is not changed)."""
+        if self.t_s is None:
+            raise RuntimeError("filter not initialised")
+        if t_s <= self.t_s:
+            x = self.ekf.x
+        else:
+            x, _ = self._motion(self.ekf.x.copy(), self._v_model.copy(), self.t_s, t_s,
+                                with_cov=False)
+        return float(x[0]), float(x[1]), float(x[2])
+
+    def prism_of(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        x, y, th = pose
+        return x + self.d * math.cos(th), y + self.d * math.sin(th)
+
+    def position_sigma_m(self) -> float:
+        P = self.ekf.P
+        return math.sqrt(max(P[0, 0], P[1, 1]))

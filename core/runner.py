@@ -1,0 +1,403 @@
+"""The experiment runner: drives N laps on a trajectory, one control cycle per new measurement.
+
+The loop is clock-agnostic (virtual time in batch runs, real time with hardware or a speed factor
+in the TUI) and cannot tell a simulated instrument from a real one. Every way out (laps done,
+stop request, e-stop, stale measurements, lock lost, exceptions) goes through `_safe_stop`, which
+commands the tracks to stop first and then closes the session with its status and reason.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import Config
+from .controller import LateralController, ideal_p_of_kappa, kappa_of_p_ideal
+from .interfaces import Clock, LockState, Measurement, PositionSource, TrackCommandSink, TruthProvider
+from .kalman import DozerFilter
+from .trajectory import Projector, Trajectory
+
+SEGMENTS = ("straight", "clothoid", "circle")
+
+
+@dataclass(frozen=True)
+class RunnerSnapshot:
+    """What the UI shows; an immutable copy taken under the runner's lock."""
+
+    t_s: float
+    phase: str  # idle / running / stopping / completed / aborted
+    lap: int
+    laps_total: int
+    segment: str
+    station_m: float
+    lat_dev_mm: float
+    p: float
+    v_left_mps: float
+    v_right_mps: float
+    meas_rate_hz: float
+    meas_age_s: float
+    lock_state: str
+    filter_enabled: bool
+    precontrol: bool
+    clipped: bool
+    lap_rms_mm: dict
+    warnings: tuple[str, ...]
+    reason: str
+    path_e: tuple[float, ...] = ()
+    path_n: tuple[float, ...] = ()
+    dev_t: tuple[float, ...] = ()
+    dev_mm: tuple[float, ...] = ()
+    dozer_pose: tuple[float, float, float] | None = None
+
+
+@dataclass
+class RunResult:
+    status: str  # completed / aborted
+    reason: str
+    laps_completed: int
+    cycles: int
+    sim_time_s: float
+    cycle_compute_s: list[float] = field(default_factory=list)
+    lateness_s: list[float] = field(default_factory=list)
+
+
+class StopRequested(Exception):
+    pass
+
+
+class Runner:
+    """Owns the control loop. `run()` blocks (call it from the control thread)."""
+
+    PATH_BUFFER = 4000
+
+    def __init__(self, cfg: Config, trajectory: Trajectory, source: PositionSource,
+                 sink: TrackCommandSink, clock: Clock, writer=None,
+                 truth: TruthProvider | None = None,
+                 p_of_kappa: Callable[[float, float], float] | None = None,
+                 kappa_of_p: Callable[[float, float], float] | None = None,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.traj = trajectory
+        self.source = source
+        self.sink = sink
+        self.clock = clock
+        self.writer = writer
+        self.truth = truth
+        self.progress = progress or (lambda msg: None)
+        gauge = cfg.controller.effective_gauge_m
+        self.controller = LateralController(cfg.controller, cfg.gains(),
+                                            p_of_kappa or ideal_p_of_kappa(gauge),
+                                            cfg.vehicle.max_track_speed_mps)
+        self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m,
+                                   kappa_of_p or kappa_of_p_ideal(gauge))
+                       if cfg.filter.enabled else None)
+        self.meas_projector = Projector(trajectory)
+        self.ctrl_projector = Projector(trajectory)
+        self._lock = threading.Lock()
+        self._sink_lock = threading.Lock()
+        self._stop_request: tuple[str, str] | None = None
+        self._phase = "idle"
+        self._reason = ""
+        self._snapshot = self._initial_snapshot()
+        self._path = deque(maxlen=self.PATH_BUFFER)
+        self._dev = deque(maxlen=self.PATH_BUFFER)
+        self._arrivals = deque(maxlen=50)
+        self._lap_sq = {s: [0.0, 0] for s in SEGMENTS}
+        self._finished = threading.Event()
+        self.result: RunResult | None = None
+
+    # ---- commands from other threads -------------------------------------------------------
+
+    def request_stop(self, reason: str = "stopped by the operator", status: str = "aborted") -> None:
+        """Ask the loop to stop at its next iteration (thread-safe, non-blocking)."""
+        with self._lock:
+            if self._stop_request is None:
+                self._stop_request = (status, reason)
+
+    def estop(self, reason: str = "emergency stop") -> None:
+        """Stop the tracks now, from any thread, then end the run."""
+        self.request_stop(reason)
+        with self._sink_lock:
+            try:
+                self.sink.stop_tracks(self.clock.now())
+            except Exception:  # the loop's safe stop tries again
+                pass
+
+    def snapshot(self) -> RunnerSnapshot:
+        with self._lock:
+            snap = self._snapshot
+            path = tuple(self._path)
+            dev = tuple(self._dev)
+        if path:
+            pe, pn = zip(*path)
+        else:
+            pe = pn = ()
+        if dev:
+            dt, dm = zip(*dev)
+        else:
+            dt = dm = ()
+        return RunnerSnapshot(**{**snap.__dict__, "path_e": pe, "path_n": pn, "dev_t": dt, "dev_mm": dm})
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._finished.wait(timeout)
+
+    def start_thread(self) -> threading.Thread:
+        th = threading.Thread(target=self._run_quietly, name="control-loop", daemon=True)
+        th.start()
+        return th
+
+    def _run_quietly(self) -> None:
+        try:
+            self.run()
+        except Exception:
+            pass  # recorded in the session and in self.result
+
+    # ---- the loop --------------------------------------------------------------------------
+
+    def _initial_snapshot(self) -> RunnerSnapshot:
+        c = self.cfg
+        return RunnerSnapshot(0.0, "idle", 0, c.run.laps, "", 0.0, math.nan, 100.0, 0.0, 0.0, 0.0,
+                              math.inf, LockState.UNKNOWN, c.filter.enabled, c.controller.precontrol,
+                              False, {}, (), "")
+
+    def run(self) -> RunResult:
+        cfg = self.cfg
+        speed = cfg.run.speed_mps
+        laps_total = cfg.run.laps
+        t_start = self.clock.now()
+        nominal_s = laps_total * self.traj.length_m / speed
+        deadline_s = t_start + cfg.run.max_duration_factor * nominal_s + 10.0
+        cycles = 0
+        compute: list[float] = []
+        lateness: list[float] = []
+        last_arrival = t_start
+        lap = 1
+        laps_done = 0
+        first = True
+        self._phase = "running"
+        self._event("run_start", t_start, laps=laps_total, speed_mps=speed)
+        try:
+            self.source.start(t_start)
+            out = self.controller.straight_ahead(speed, self.traj.curvature_at(0.0))
+            self._send(t_start, out.v_left_mps, out.v_right_mps)
+            grace_s = cfg.run.max_measurement_age_s + 2.0  # first fix takes lock + latency
+            wake = t_start
+            while True:
+                now = self.clock.now()
+                lateness.append(max(0.0, now - wake))
+                with self._lock:
+                    req = self._stop_request
+                if req is not None:
+                    return self._finish(req[0], req[1], laps_done, cycles, now, compute, lateness)
+                meas = self.source.poll(now)
+                if meas:
+                    last_arrival = meas[-1].t_arrival_s
+                    self._arrivals.append(now)
+                    t0 = time.perf_counter()
+                    cycle = self._cycle(now, meas, speed, first, laps_done)
+                    compute.append(time.perf_counter() - t0 - cycle.pop("_io_s", 0.0))
+                    first = False
+                    cycles += 1
+                    if cycle["laps_done"] > laps_done:
+                        for done in range(laps_done + 1, cycle["laps_done"] + 1):
+                            self._lap_end(done, now)
+                        laps_done = cycle["laps_done"]
+                        lap = laps_done + 1
+                        if laps_done >= laps_total:
+                            return self._finish("completed", f"{laps_total} laps driven",
+                                                laps_done, cycles, now, compute, lateness)
+                        self.progress(f"lap {laps_done} of {laps_total} done at t = {now:.1f} s")
+                age = now - last_arrival
+                limit = cfg.run.max_measurement_age_s + (grace_s if first else 0.0)
+                if age > limit:
+                    lock = self.source.lock_state()
+                    what = ("the total station lost the prism" if lock == LockState.LOST
+                            else "no position arrived")
+                    return self._finish("aborted",
+                                        f"stale measurements: {what} for {age:.2f} s (limit "
+                                        f"{cfg.run.max_measurement_age_s:.2f} s); tracks stopped. "
+                                        "Check the prism's line of sight and the instrument link, "
+                                        "then start again", laps_done, cycles, now, compute, lateness)
+                if now > deadline_s:
+                    return self._finish("aborted", f"the laps took longer than "
+                                        f"{cfg.run.max_duration_factor:.1f} x their nominal time",
+                                        laps_done, cycles, now, compute, lateness)
+                self._update_age(now, age, lap)
+                hint = self.source.next_arrival_hint(now)
+                wake = now + cfg.run.poll_period_s
+                if hint is not None:
+                    wake = max(now, min(hint, now + limit - age + 1e-6))
+                self.clock.sleep_until(wake)
+        except Exception as exc:
+            now = self.clock.now()
+            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            self._finish("aborted", f"error in the control loop: {detail}", laps_done, cycles, now,
+                         compute, lateness)
+            raise
+
+    def _cycle(self, now: float, meas: list[Measurement], speed: float, first: bool,
+               laps_done: int) -> dict:
+        cfg = self.cfg
+        io_s = 0.0
+        flt = self.filter
+        for m in meas:
+            used = None
+            if flt is not None:
+                if not flt.initialised:
+                    flt.initialise(m, self.traj.pose_at(self.meas_projector.station_m)[2])
+                    used = True
+                else:
+                    used = flt.update(m)
+            if self.writer is not None:
+                t0 = time.perf_counter()
+                self.writer.measurement({
+                    "t_meas_s": m.t_meas_s, "t_arrival_s": m.t_arrival_s, "e_m": m.e_m,
+                    "n_m": m.n_m, "h_m": m.h_m, "instrument_time_ms": m.instrument_time_ms,
+                    "rc": m.rc, "source": m.source})
+                io_s += time.perf_counter() - t0
+        m = meas[-1]
+        mp = self.meas_projector.update(m.e_m, m.n_m)
+        laps_now = self.meas_projector.laps_completed
+        guided_prism = self.traj.guided_point == "prism"
+        filt_pose = None
+        if flt is not None:
+            filt_pose = flt.predict_to(now)
+            pe, pn = flt.prism_of(filt_pose)
+            ce, cn = (pe, pn) if guided_prism else filt_pose[:2]
+            cp = self.ctrl_projector.update(ce, cn)
+        elif guided_prism:
+            cp = mp
+        else:
+            heading = mp.heading_rad  # no filter: the path heading stands in for the vehicle's
+            d = cfg.vehicle.prism_offset_m
+            cp = self.ctrl_projector.update(m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading))
+        kappa_ahead = self.traj.curvature_at(cp.station_m + speed * cfg.controller.lookahead_s)
+        out = self.controller.step(now, cp.lat_dev_m, kappa_ahead, speed)
+        t0 = time.perf_counter()
+        cmd = self._send(now, out.v_left_mps, out.v_right_mps)
+        io_s += time.perf_counter() - t0
+        lap = laps_now + 1
+        lat_dev_mm = mp.lat_dev_m * 1000.0
+        row = {
+            "t_s": now, "lap": lap, "segment": mp.segment, "station_m": mp.station_m,
+            "meas_e_m": m.e_m, "meas_n_m": m.n_m, "lat_dev_mm": lat_dev_mm, "p": out.p,
+            "p_ff": out.p_ff, "p_fb": out.p_fb, "v_left_mps": cmd.v_left_mps,
+            "v_right_mps": cmd.v_right_mps, "u_left_v": cmd.u_left_v, "u_right_v": cmd.u_right_v,
+            "ctrl_lat_dev_mm": cp.lat_dev_m * 1000.0, "meas_age_s": now - m.t_meas_s,
+            "clipped": int(out.clipped),
+        }
+        if filt_pose is not None:
+            row.update(filt_e_m=filt_pose[0], filt_n_m=filt_pose[1], filt_heading_rad=filt_pose[2],
+                       filt_used=int(bool(used)))
+        if self.truth is not None:
+            tr = self.truth.truth(m.t_meas_s)
+            tp = self.traj.project(tr.prism_e_m, tr.prism_n_m, near_station_m=mp.station_m)
+            row.update(true_e_m=tr.prism_e_m, true_n_m=tr.prism_n_m,
+                       true_lat_dev_mm=tp.lat_dev_m * 1000.0)
+        if self.writer is not None and laps_now < cfg.run.laps:
+            t0 = time.perf_counter()
+            self.writer.sample(row)
+            io_s += time.perf_counter() - t0
+        self._record(now, m, mp, out, row, lap, filt_pose)
+        return {"laps_done": laps_now, "_io_s": io_s}
+
+    def _send(self, now: float, v_left: float, v_right: float):
+        with self._sink_lock:
+            cmd = self.sink.send(now, v_left, v_right)
+        if self.filter is not None:
+            self.filter.command(now, cmd.v_left_mps, cmd.v_right_mps)
+        return cmd
+
+    def _record(self, now, m, mp, out, row, lap, filt_pose) -> None:
+        seg = mp.segment
+        if lap != self._snapshot.lap:
+            self._lap_sq = {s: [0.0, 0] for s in SEGMENTS}
+        acc = self._lap_sq.setdefault(seg, [0.0, 0])
+        acc[0] += row["lat_dev_mm"] ** 2
+        acc[1] += 1
+        lap_rms = {s: math.sqrt(v[0] / v[1]) if v[1] else None for s, v in self._lap_sq.items()}
+        tot_n = sum(v[1] for v in self._lap_sq.values())
+        lap_rms["total"] = (math.sqrt(sum(v[0] for v in self._lap_sq.values()) / tot_n)
+                            if tot_n else None)
+        rate = 0.0
+        if len(self._arrivals) > 1:
+            span = self._arrivals[-1] - self._arrivals[0]
+            rate = (len(self._arrivals) - 1) / span if span > 0 else 0.0
+        warnings = []
+        lock = self.source.lock_state()
+        if lock not in (LockState.LOCKED, LockState.UNKNOWN):
+            warnings.append(f"LOCK {lock.upper()}")
+        if out.clipped:
+            warnings.append("CLIPPING at the maximum track speed or the p limits")
+        with self._lock:
+            self._path.append((m.e_m, m.n_m))
+            self._dev.append((now, row["lat_dev_mm"]))
+            self._snapshot = RunnerSnapshot(
+                now, self._phase, lap, self.cfg.run.laps, seg, mp.station_m, row["lat_dev_mm"],
+                out.p, row["v_left_mps"], row["v_right_mps"], rate, now - m.t_meas_s, lock,
+                self.filter is not None, self.cfg.controller.precontrol, out.clipped, lap_rms,
+                tuple(warnings), self._reason, dozer_pose=filt_pose)
+
+    def _update_age(self, now: float, age: float, lap: int) -> None:
+        stale = age > self.cfg.run.max_measurement_age_s / 2
+        with self._lock:
+            snap = self._snapshot
+            warnings = tuple(w for w in snap.warnings if not w.startswith("STALE"))
+            if stale:
+                warnings += (f"STALE position: {age:.1f} s old",)
+            self._snapshot = RunnerSnapshot(**{**snap.__dict__, "t_s": now, "meas_age_s": age,
+                                               "warnings": warnings, "phase": self._phase})
+
+    def _lap_end(self, lap: int, now: float) -> None:
+        self._event("lap_end", now, lap=lap)
+        if self.writer is not None:
+            self.writer.lap_end(lap, now)
+
+    def _event(self, kind: str, t_s: float, **fields) -> None:
+        if self.writer is not None:
+            self.writer.event(kind, t_s, **fields)
+
+    def _finish(self, status: str, reason: str, laps_done: int, cycles: int, now: float,
+                compute: list[float], lateness: list[float]) -> RunResult:
+        """The one safe stop: tracks first, then the instrument, then the record."""
+        self._phase = "stopping"
+        errors = []
+        with self._sink_lock:
+            try:
+                self.sink.stop_tracks(now)
+            except Exception as exc:
+                errors.append(f"stopping the tracks failed: {exc}")
+        try:
+            self.source.stop()
+        except Exception as exc:
+            errors.append(f"stopping the total station failed: {exc}")
+        if errors:
+            reason = reason + "; " + "; ".join(errors)
+        self._event("run_end", now, status=status, reason=reason, laps_completed=laps_done)
+        if self.writer is not None:
+            try:
+                self.writer.update_manifest(laps_completed=laps_done, cycles=cycles)
+                self.writer.close(status, reason)
+            except Exception as exc:  # the tracks are already stopped; say what was lost
+                reason = reason + f"; closing the session failed: {exc}"
+        self._phase = status
+        self._reason = reason
+        with self._lock:
+            self._snapshot = RunnerSnapshot(**{**self._snapshot.__dict__, "phase": status,
+                                               "reason": reason, "t_s": now})
+        self.result = RunResult(status, reason, laps_done, cycles, now, compute, lateness)
+        self._finished.set()
+        return self.result
+
+
+def percentile_ms(values_s: list[float], q: float) -> float:
+    if not values_s:
+        return math.nan
+    return float(np.percentile(np.asarray(values_s) * 1000.0, q))

@@ -1,0 +1,126 @@
+"""`dozer-tui sessions list | show | recover | export`: the session store from the command line."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from core.analysis import format_rms_table
+from core.interfaces import ConfigError
+from core.session import (SessionError, export_session, list_sessions, load_session,
+                          recompute_summary, recover_crashed, resolve_sessions_dir)
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("sessions", help="list, show, recover or export saved sessions",
+                                   description="The saved sessions (one folder per run).")
+    sub = parser.add_subparsers(dest="sessions_command", metavar="ACTION", required=True)
+
+    def add(name: str, help_text: str, handler) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        # SUPPRESS: a --sessions-dir given before the subcommand is not overwritten by a default.
+        p.add_argument("--sessions-dir", default=argparse.SUPPRESS, metavar="DIR",
+                       help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+        p.set_defaults(func=handler)
+        return p
+
+    add("list", "table of the sessions, newest first", _list)
+    p = add("show", "RMS tables (measured and true) of one session", _show)
+    p.add_argument("path", metavar="PATH", help="session folder or its name")
+    p.add_argument("--recompute", action="store_true",
+                   help="recompute the summary from samples.csv instead of reading summary.json")
+    p.add_argument("--exclude-laps", default=None, metavar="N,N",
+                   help="laps left out of 'All Laps' (with --recompute; default: as recorded)")
+    add("recover", "close sessions left 'running' by a process that died, as crashed", _recover)
+    p = add("export", "zip a session folder", _export)
+    p.add_argument("path", metavar="PATH", help="session folder or its name")
+    p.add_argument("out", metavar="OUT.zip", help="zip file to write")
+
+
+def _sessions_dir(args) -> Path:
+    return resolve_sessions_dir(getattr(args, "sessions_dir", None))
+
+
+def _session_path(args) -> Path:
+    p = Path(args.path)
+    if p.is_dir():
+        return p
+    directory = _sessions_dir(args)
+    candidate = directory / args.path
+    if candidate.is_dir():
+        return candidate
+    raise SessionError(f"no session folder {args.path} (neither a folder here nor in {directory})")
+
+
+def _fmt(value, spec: str = ".2f") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, float):
+        return format(value, spec)
+    return str(value)
+
+
+def _list(args) -> int:
+    rows = list_sessions(_sessions_dir(args))
+    if not rows:
+        print(f"no sessions in {_sessions_dir(args)}")
+        return 0
+    head = ("session", "status", "trajectory", "laps", "pre-ctl", "filter", "profile",
+            "RMS mm", "true mm")
+    table = [head] + [(r["name"], _fmt(r["status"]), _fmt(r["trajectory"]), _fmt(r["laps"]),
+                       _fmt(r["precontrol"]), _fmt(r["filter"]), _fmt(r["sim_profile"]),
+                       _fmt(r["total_rms_mm"]), _fmt(r["true_total_rms_mm"])) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(head))]
+    for row in table:
+        print("  ".join(cell.ljust(w) if i < 7 else cell.rjust(w)
+                        for i, (cell, w) in enumerate(zip(row, widths))).rstrip())
+    return 0
+
+
+def _show(args) -> int:
+    path = _session_path(args)
+    session = load_session(path)
+    m = session.manifest
+    if args.recompute or session.summary is None:
+        excluded = None
+        if args.exclude_laps is not None:
+            try:
+                excluded = [int(x) for x in args.exclude_laps.replace(" ", "").split(",") if x]
+            except ValueError:
+                raise ConfigError(f"--exclude-laps: expected lap numbers such as 1 or 1,2, "
+                                  f"got {args.exclude_laps!r}") from None
+        summary = recompute_summary(path, excluded)
+        origin = "recomputed from samples.csv"
+    else:
+        summary = session.summary
+        origin = "summary.json"
+    print(f"session   {path}")
+    reason = f" ({m['exit_reason']})" if m.get("exit_reason") else ""
+    print(f"status    {m.get('status')}{reason}")
+    print(f"created   {m.get('created_utc', '-')}   laps completed {_fmt(m.get('laps_completed'))}")
+    excluded = summary.get("excluded_laps", [])
+    print(f"samples   {summary.get('samples', 0)}   laps {summary.get('laps', [])}   "
+          f"excluded {excluded}   ({origin})")
+    print()
+    print(format_rms_table(summary, "Measured RMS of the lateral deviation", "rms_mm"))
+    print()
+    print(format_rms_table(summary, "True RMS of the lateral deviation (simulator)", "true_rms_mm"))
+    return 0
+
+
+def _recover(args) -> int:
+    directory = _sessions_dir(args)
+    recovered = recover_crashed(directory)
+    if not recovered:
+        print(f"no crashed sessions in {directory}")
+    for path in recovered:
+        print(f"closed as crashed: {path}")
+    return 0
+
+
+def _export(args) -> int:
+    out = export_session(_session_path(args), args.out)
+    print(out)
+    return 0

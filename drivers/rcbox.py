@@ -1,0 +1,542 @@
+"""Remote-control interface box: frame codec (pure functions) and the PC-side driver `RcBox`.
+
+The protocol is specified in docs/rc-box-protocol.md: ASCII lines `$BODY*CS\\r\\n`, CS = XOR of the
+BODY bytes as two hex digits; `$SET,seq,u_l,u_r` answered by `$ACK,seq,u_l,u_r,flags`.
+Voltages in volts, speeds in m/s, times in seconds on the caller's clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from core.config import VoltageConfig, VoltageMap
+from core.interfaces import DozerError, Identity, InstrumentError, TrackCommand
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BAUD = 115200
+MAX_LINE_BYTES = 80
+SEQ_MODULUS = 65536
+
+FLAG_CLAMP_L = 0x01
+FLAG_CLAMP_R = 0x02
+FLAG_WATCHDOG = 0x04
+FLAG_STANDSTILL = 0x08
+
+NAK_CHECKSUM = 1
+NAK_SYNTAX = 2
+NAK_UNKNOWN = 3
+NAK_RANGE = 4
+NAK_OVERFLOW = 5
+
+
+# ----------------------------------------------------------------------------------------------
+# Codec
+
+
+class FrameError(ValueError):
+    """A line that is not a valid frame. `code` is the NAK code the box answers it with; `seq` the
+    sequence number if it could still be read (else None)."""
+
+    def __init__(self, message: str, code: int, seq: int | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.seq = seq
+
+
+@dataclass(frozen=True)
+class Frame:
+    name: str
+    fields: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Ack:
+    seq: int
+    u_left_v: float
+    u_right_v: float
+    flags: int
+
+
+@dataclass(frozen=True)
+class Nak:
+    seq: int | None
+    code: int
+    text: str
+
+
+@dataclass(frozen=True)
+class IdReply:
+    seq: int
+    name: str
+    firmware: str
+    serial: str
+    u_min_v: float
+    u_max_v: float
+    watchdog_ms: int
+    standstill_left_v: float
+    standstill_right_v: float
+
+
+@dataclass(frozen=True)
+class WdgReply:
+    seq: int
+    watchdog_ms: int
+
+
+@dataclass(frozen=True)
+class NeuReply:
+    seq: int
+    standstill_left_v: float
+    standstill_right_v: float
+
+
+Reply = Ack | Nak | IdReply | WdgReply | NeuReply
+
+
+def checksum(body: str | bytes) -> str:
+    """XOR of the bytes of `body` (the text between `$` and `*`), as two upper-case hex digits."""
+    data = body.encode("ascii") if isinstance(body, str) else body
+    cs = 0
+    for b in data:
+        cs ^= b
+    return f"{cs:02X}"
+
+
+def build_frame(name: str, *fields: object) -> bytes:
+    """`$NAME,f1,f2*CS\\r\\n` as bytes. Fields are str()-ed; they must not contain `$ * ,`."""
+    parts = [name, *(str(f) for f in fields)]
+    for p in parts[1:]:
+        if any(c in p for c in "$*,\r\n"):
+            raise ValueError(f"field {p!r} contains a reserved character")
+    body = ",".join(parts)
+    return f"${body}*{checksum(body)}\r\n".encode("ascii")
+
+
+def parse_frame(line: bytes | str) -> Frame:
+    """One received line (with or without CR LF) -> Frame. Raises FrameError with the NAK code."""
+    if isinstance(line, bytes):
+        text = line.decode("ascii", errors="replace")
+    else:
+        text = line
+    text = text.rstrip("\r\n")
+    start = text.find("$")
+    if start < 0:
+        raise FrameError("no '$' in line", NAK_SYNTAX)
+    text = text[start:]
+    if len(text) > MAX_LINE_BYTES:
+        raise FrameError("line too long", NAK_OVERFLOW)
+    star = text.rfind("*")
+    body = text[1:star] if star > 0 else text[1:]
+    fields = body.split(",")
+    seq = _try_seq(fields)
+    if star < 0 or len(text) != star + 3:
+        raise FrameError("checksum missing", NAK_CHECKSUM, seq)
+    if text[star + 1:].upper() != checksum(body.encode("ascii", errors="replace")):
+        raise FrameError("checksum", NAK_CHECKSUM, seq)
+    name = fields[0]
+    if not (2 <= len(name) <= 4 and name.isalpha() and name.isupper()):
+        raise FrameError(f"bad frame name {name!r}", NAK_SYNTAX, seq)
+    return Frame(name, tuple(fields[1:]))
+
+
+def _try_seq(fields: list[str]) -> int | None:
+    if len(fields) > 1 and fields[1].isdigit():
+        seq = int(fields[1])
+        if seq < SEQ_MODULUS:
+            return seq
+    return None
+
+
+def parse_seq(text: str) -> int:
+    if not text.isdigit() or int(text) >= SEQ_MODULUS:
+        raise FrameError(f"bad sequence number {text!r}", NAK_SYNTAX)
+    return int(text)
+
+
+def parse_volts(text: str, seq: int | None = None) -> float:
+    try:
+        u = float(text)
+    except ValueError:
+        raise FrameError(f"bad voltage {text!r}", NAK_SYNTAX, seq) from None
+    if not math.isfinite(u):
+        raise FrameError(f"voltage {text!r} not finite", NAK_RANGE, seq)
+    return u
+
+
+def format_volts(u_v: float) -> str:
+    """Volts with exactly 3 decimals (1 mV, the box's DAC step)."""
+    return f"{u_v:.3f}"
+
+
+def _expect(frame: Frame, n: int) -> int:
+    seq = _try_seq([frame.name, *frame.fields])
+    if len(frame.fields) != n:
+        raise FrameError(f"{frame.name} needs {n} fields, got {len(frame.fields)}", NAK_SYNTAX, seq)
+    return parse_seq(frame.fields[0])
+
+
+def parse_reply(frame: Frame) -> Reply:
+    """A box -> PC frame as a typed reply. Raises FrameError for anything else."""
+    f = frame.fields
+    try:
+        if frame.name == "ACK":
+            seq = _expect(frame, 4)
+            return Ack(seq, parse_volts(f[1]), parse_volts(f[2]), int(f[3], 16))
+        if frame.name == "NAK":
+            if len(f) < 3:
+                raise FrameError("NAK needs 3 fields", NAK_SYNTAX)
+            seq = parse_seq(f[0]) if f[0] else None
+            return Nak(seq, int(f[1]), ",".join(f[2:]))
+        if frame.name == "IDR":
+            seq = _expect(frame, 9)
+            return IdReply(seq, f[1], f[2], f[3], parse_volts(f[4]), parse_volts(f[5]), int(f[6]),
+                           parse_volts(f[7]), parse_volts(f[8]))
+        if frame.name == "WDR":
+            seq = _expect(frame, 2)
+            return WdgReply(seq, int(f[1]))
+        if frame.name == "NER":
+            seq = _expect(frame, 3)
+            return NeuReply(seq, parse_volts(f[1]), parse_volts(f[2]))
+    except ValueError as exc:
+        if isinstance(exc, FrameError):
+            raise
+        raise FrameError(f"bad field in {frame.name}: {exc}", NAK_SYNTAX) from None
+    raise FrameError(f"unknown reply {frame.name}", NAK_UNKNOWN)
+
+
+def id_frame(seq: int) -> bytes:
+    return build_frame("ID", seq)
+
+
+def set_frame(seq: int, u_left_v: float, u_right_v: float) -> bytes:
+    return build_frame("SET", seq, format_volts(u_left_v), format_volts(u_right_v))
+
+
+def stop_frame(seq: int) -> bytes:
+    return build_frame("STOP", seq)
+
+
+def wdg_frame(seq: int, watchdog_ms: int) -> bytes:
+    return build_frame("WDG", seq, int(watchdog_ms))
+
+
+def neu_frame(seq: int, u_left_v: float, u_right_v: float) -> bytes:
+    return build_frame("NEU", seq, format_volts(u_left_v), format_volts(u_right_v))
+
+
+def quantise_volts(u_v: float) -> float:
+    """Round to the 1 mV step the box applies (the same rounding as `format_volts`)."""
+    return float(format_volts(u_v))
+
+
+def speed_for_volts(vmap: VoltageMap, u_v: float, standstill_v: float) -> float:
+    """Track speed [m/s] a voltage stands for; exactly 0 at the standstill voltage (which is the
+    map's 0 m/s voltage rounded to 1 mV, so the inverse map alone would give a few 1e-5 m/s)."""
+    if abs(u_v - standstill_v) < 0.0005:
+        return 0.0
+    return vmap.speed(u_v)
+
+
+def standstill_volts(voltage_cfg: VoltageConfig) -> tuple[float, float]:
+    """Standstill voltage per track: the map's 0 m/s voltage, rounded to 1 mV."""
+    return quantise_volts(voltage_cfg.left.volts(0.0)), quantise_volts(voltage_cfg.right.volts(0.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# Driver
+
+
+class PortLostError(InstrumentError):
+    """The serial port failed on read or write: unplugged, or the emulator went away."""
+
+
+class RawLineLog:
+    """Every TX/RX line with host timestamps: `t_clock_s <TAB> utc_iso <TAB> TX|RX|EV <TAB> text`."""
+
+    def __init__(self, path: str | Path, clock: Callable[[], float]) -> None:
+        self._path = Path(path)
+        self._clock = clock
+        new = not self._path.exists() or self._path.stat().st_size == 0
+        self._fh = self._path.open("a", encoding="ascii", errors="backslashreplace", buffering=1)
+        if new:
+            self._fh.write("# t_clock_s\tutc\tdir\tline\n")
+        self._lock = threading.Lock()
+
+    def write(self, direction: str, data: bytes | str) -> None:
+        text = data.decode("ascii", errors="backslashreplace") if isinstance(data, bytes) else data
+        text = text.rstrip("\r\n").replace("\r", "\\r").replace("\n", "\\n")
+        utc = datetime.now(timezone.utc).isoformat(timespec="microseconds")
+        with self._lock:
+            if not self._fh.closed:
+                self._fh.write(f"{self._clock():.6f}\t{utc}\t{direction}\t{text}\n")
+
+    def close(self) -> None:
+        with self._lock:
+            self._fh.close()
+
+
+class RcBox:
+    """The interface box as a `core.interfaces.TrackCommandSink`.
+
+    url: any pyserial URL (`/dev/ttyUSB0`, a pty path, `socket://host:port`, `spy://...`).
+    voltage_cfg: per-track speed -> voltage maps. ack_timeout_s: wait for each ACK (default 50 ms).
+    open_timeout_s: wait for the identify reply. watchdog_ms: sent to the box at open (None: keep
+    the box's). clock: seconds, for deadlines and the raw log. raw_log_path: TX/RX line log.
+    transport: an already open pyserial-like object instead of opening `url` (tests).
+
+    Construct, then `open()` (or use as a context manager); no I/O happens in the constructor.
+    DTR/RTS are never touched.
+    """
+
+    kind = "rc_box"
+
+    def __init__(self, url: str, voltage_cfg: VoltageConfig = VoltageConfig(), *,
+                 baud: int = DEFAULT_BAUD, ack_timeout_s: float = 0.05,
+                 open_timeout_s: float = 0.5, watchdog_ms: int | None = 300,
+                 clock: Callable[[], float] = time.monotonic,
+                 raw_log_path: str | Path | None = None, transport=None,
+                 read_poll_s: float = 0.005) -> None:
+        self.url = url
+        self.voltage_cfg = voltage_cfg
+        self.baud = baud
+        self.ack_timeout_s = ack_timeout_s
+        self.open_timeout_s = open_timeout_s
+        self.watchdog_ms = watchdog_ms
+        self._clock = clock
+        self._raw_log_path = raw_log_path
+        self._given_transport = transport
+        self._read_poll_s = read_poll_s
+        self._port = None
+        self._raw: RawLineLog | None = None
+        self._rx = bytearray()
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._closed = False
+        self._id: IdReply | None = None
+        self._standstill = standstill_volts(voltage_cfg)
+        self.last_ack: Ack | None = None
+        self.watchdog_trips = 0
+        self.stopped = True  # last thing commanded was a stop (or nothing yet)
+
+    # -- life cycle ------------------------------------------------------------------------------
+
+    def open(self) -> "RcBox":
+        """Open the port, identify the box, set its standstill voltages and watchdog time."""
+        if self._raw_log_path is not None and self._raw is None:
+            self._raw = RawLineLog(self._raw_log_path, self._clock)
+        with self._lock:
+            self._open_port()
+            self._handshake()
+        self._closed = False
+        return self
+
+    def _open_port(self) -> None:
+        if self._given_transport is not None:
+            self._port = self._given_transport
+        else:
+            import serial  # pyserial; imported here so the codec needs nothing
+
+            try:
+                self._port = serial.serial_for_url(self.url, baudrate=self.baud, bytesize=8,
+                                                   parity="N", stopbits=1,
+                                                   timeout=self._read_poll_s, write_timeout=1.0)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                raise InstrumentError(f"RC box: cannot open port {self.url}: {exc}") from None
+        self._rx.clear()
+        try:
+            self._port.reset_input_buffer()
+        except Exception:  # not every URL handler supports it; stale bytes are skipped by SEQ anyway
+            pass
+
+    def _handshake(self) -> None:
+        last_exc: InstrumentError | None = None
+        for _ in range(3):
+            try:
+                reply = self._transact(id_frame(self._next_seq()), IdReply, self.open_timeout_s, "ID")
+                break
+            except InstrumentError as exc:
+                last_exc = exc
+        else:
+            raise last_exc  # type: ignore[misc]
+        self._id = reply
+        u_l, u_r = self._standstill
+        self._transact(neu_frame(self._next_seq(), u_l, u_r), NeuReply, self.open_timeout_s, "NEU")
+        if self.watchdog_ms is not None:
+            self._transact(wdg_frame(self._next_seq(), self.watchdog_ms), WdgReply,
+                           self.open_timeout_s, "WDG")
+        self._event(f"opened: {reply.name} fw {reply.firmware} s/n {reply.serial}")
+
+    def close(self) -> None:
+        """Stop the tracks (best effort) unless the last command was a stop, then close the port."""
+        if self._closed:
+            return
+        if self._port is not None and not self.stopped:
+            self.stop_tracks(self._clock())
+        self._closed = True
+        with self._lock:
+            self._close_port()
+        if self._raw is not None:
+            self._raw.close()
+            self._raw = None
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        if port is not None and port is not self._given_transport:
+            try:
+                port.close()
+            except Exception:
+                pass
+
+    def __enter__(self) -> "RcBox":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- TrackCommandSink ------------------------------------------------------------------------
+
+    def identity(self) -> dict:
+        ident = Identity(kind=self.kind, port=self.url, extra={"baud": self.baud})
+        if self._id is not None:
+            r = self._id
+            ident.name, ident.serial, ident.firmware = r.name, r.serial, r.firmware
+            ident.extra.update(u_min_v=r.u_min_v, u_max_v=r.u_max_v,
+                               watchdog_ms=self.watchdog_ms or r.watchdog_ms,
+                               standstill_left_v=self._standstill[0],
+                               standstill_right_v=self._standstill[1])
+        return ident.as_dict()
+
+    def send(self, now_s: float, v_left_mps: float, v_right_mps: float) -> TrackCommand:
+        """Command both tracks; returns the acked voltages and the speeds they stand for.
+        Raises InstrumentError (naming the port) if the box does not acknowledge."""
+        if not (math.isfinite(v_left_mps) and math.isfinite(v_right_mps)):
+            self.stop_tracks(now_s)
+            raise DozerError(f"refusing non-finite track speeds {v_left_mps}, {v_right_mps} m/s; "
+                             "tracks stopped")
+        cfg = self.voltage_cfg
+        u_l = quantise_volts(cfg.left.volts(v_left_mps))
+        u_r = quantise_volts(cfg.right.volts(v_right_mps))
+        with self._lock:
+            if self._port is None:
+                raise InstrumentError(f"RC box on {self.url} is not open")
+            ack = self._transact(set_frame(self._next_seq(), u_l, u_r), Ack, self.ack_timeout_s, "SET")
+            self.stopped = False
+            self._note_ack(ack)
+        return TrackCommand(t_s=now_s,
+                            v_left_mps=speed_for_volts(cfg.left, ack.u_left_v, self._standstill[0]),
+                            v_right_mps=speed_for_volts(cfg.right, ack.u_right_v, self._standstill[1]),
+                            u_left_v=ack.u_left_v, u_right_v=ack.u_right_v)
+
+    def stop_tracks(self, now_s: float) -> None:
+        """STOP, retried once (re-opening the port if it failed). Never raises."""
+        if self._closed:
+            return
+        got_lock = self._lock.acquire(timeout=max(0.5, 4 * self.ack_timeout_s))
+        try:
+            for attempt in (1, 2):
+                try:
+                    if self._port is None:
+                        self._open_port()
+                    ack = self._transact(stop_frame(self._next_seq()), Ack,
+                                         max(self.ack_timeout_s, 0.05), "STOP")
+                    self._note_ack(ack)
+                    self.stopped = True
+                    return
+                except Exception as exc:  # best effort: the caller is already on a stop path
+                    log.warning("RC box on %s: stop attempt %d failed: %s", self.url, attempt, exc)
+                    self._event(f"stop attempt {attempt} failed: {exc}")
+                    if isinstance(exc, PortLostError):
+                        self._close_port()
+            log.error("RC box on %s: tracks could not be stopped; only the box watchdog (%s ms) "
+                      "will stop them", self.url, self.watchdog_ms)
+        finally:
+            if got_lock:
+                self._lock.release()
+
+    # -- exchange --------------------------------------------------------------------------------
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) % SEQ_MODULUS
+        return self._seq
+
+    def _note_ack(self, ack: Ack) -> None:
+        self.last_ack = ack
+        if ack.flags & FLAG_WATCHDOG:
+            self.watchdog_trips += 1
+            log.warning("RC box on %s: its watchdog stopped the tracks since the previous command",
+                        self.url)
+            self._event("box reports a watchdog trip since the previous command")
+
+    def _transact(self, frame: bytes, expect: type, timeout_s: float, what: str):
+        """Write one frame; return the reply of type `expect` with the frame's SEQ."""
+        seq = int(frame[1:frame.index(b"*")].split(b",")[1])
+        self._write(frame)
+        deadline = self._clock() + timeout_s
+        skipped: list[str] = []
+        while True:
+            line = self._read_line(deadline)
+            if line is None:
+                detail = f" (ignored: {'; '.join(skipped[-3:])})" if skipped else ""
+                raise InstrumentError(f"RC box on {self.url}: no acknowledgement of {what} seq {seq} "
+                                      f"within {timeout_s * 1000:.0f} ms{detail}")
+            if not line.strip():
+                continue
+            try:
+                rx_frame = parse_frame(line)
+                reply = parse_reply(rx_frame)
+            except FrameError as exc:
+                skipped.append(f"garbled {line.decode('ascii', 'backslashreplace').strip()!r}: {exc}")
+                self._event(f"skipped garbled line: {exc}")
+                continue
+            if isinstance(reply, Nak) and reply.seq in (seq, None):
+                raise InstrumentError(f"RC box on {self.url} refused {what} seq {seq}: "
+                                      f"NAK {reply.code} {reply.text}")
+            if reply.seq != seq or not isinstance(reply, expect):
+                skipped.append(f"{rx_frame.name} seq {reply.seq}")
+                self._event(f"skipped reply with seq {reply.seq} (waiting for {seq})")
+                continue
+            return reply
+
+    def _write(self, frame: bytes) -> None:
+        if self._raw is not None:
+            self._raw.write("TX", frame)
+        try:
+            self._port.write(frame)
+            self._port.flush()
+        except Exception as exc:
+            raise PortLostError(f"RC box port {self.url} failed on write (vanished?): {exc}") from None
+
+    def _read_line(self, deadline: float) -> bytes | None:
+        """The next line (terminator stripped) or None at the deadline."""
+        while True:
+            nl = self._rx.find(b"\n")
+            if nl >= 0:
+                line = bytes(self._rx[:nl]).rstrip(b"\r")
+                del self._rx[:nl + 1]
+                if self._raw is not None:
+                    self._raw.write("RX", line)
+                return line
+            if len(self._rx) > 4 * MAX_LINE_BYTES:
+                self._event(f"dropped {len(self._rx)} bytes without a line end")
+                self._rx.clear()
+            if self._clock() >= deadline:
+                return None
+            try:
+                data = self._port.read(self._port.in_waiting or 1)
+            except Exception as exc:
+                raise PortLostError(f"RC box port {self.url} failed on read (vanished?): "
+                                      f"{exc}") from None
+            if data:
+                self._rx += data
+
+    def _event(self, text: str) -> None:
+        if self._raw is not None:
+            self._raw.write("EV", text)

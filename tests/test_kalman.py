@@ -1,0 +1,105 @@
+"""The dozer EKF: tracks a driven path better than the raw noise, gates outliers, cannot lock
+itself out, and predicts to the command time (latency compensation)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from core.config import FilterConfig
+from core.controller import kappa_of_p_ideal
+from core.interfaces import Measurement
+from core.kalman import DozerFilter
+from core.vehicle import arc_step, prism_position, track_speeds_from_p
+
+D = 0.07
+GAUGE = 0.16
+
+
+def _truth(t, vl, vr):
+    """Exact pose on a constant-command drive from the origin, heading east."""
+    v = (vl + vr) / 2
+    omega = (vr - vl) / GAUGE
+    return arc_step(0.0, 0.0, 0.0, v, omega, t)
+
+
+def _measurements(vl, vr, n=100, rate=10.0, sigma=0.0015, latency=0.1, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(1, n + 1):
+        t = k / rate
+        x, y, th = _truth(t, vl, vr)
+        pe, pn = prism_position(x, y, th, D)
+        out.append(Measurement(t, t + latency, pe + rng.normal(0, sigma), pn + rng.normal(0, sigma)))
+    return out
+
+
+def _filter(**kw):
+    cfg = dataclasses.replace(FilterConfig(), model_lag_s=1e-6, slip_mean=0.0, **kw)
+    return DozerFilter(cfg, D, kappa_of_p_ideal(GAUGE))
+
+
+@pytest.mark.parametrize("p", [100.0, 130.0, 75.0])
+def test_filter_beats_raw_noise_on_straight_and_circles(p):
+    vl, vr, _ = track_speeds_from_p(0.1, p)
+    f = _filter()
+    f.command(0.0, vl, vr)
+    meas = _measurements(vl, vr)
+    f.initialise(meas[0], 0.0)
+    raw_err, filt_err = [], []
+    for m in meas[1:]:
+        f.update(m)
+        x, y, th = _truth(m.t_meas_s, vl, vr)
+        pe, pn = prism_position(x, y, th, D)
+        est = f.prism_of(f.predict_to(m.t_meas_s))
+        raw_err.append(math.hypot(m.e_m - pe, m.n_m - pn))
+        filt_err.append(math.hypot(est[0] - pe, est[1] - pn))
+    raw = np.sqrt(np.mean(np.square(raw_err[20:])))
+    filt = np.sqrt(np.mean(np.square(filt_err[20:])))
+    assert filt < 0.8 * raw
+
+
+def test_predict_to_now_compensates_latency():
+    vl, vr, _ = track_speeds_from_p(0.1, 100.0)
+    f = _filter()
+    f.command(0.0, vl, vr)
+    meas = _measurements(vl, vr, sigma=0.0)
+    f.initialise(meas[0], 0.0)
+    for m in meas[1:50]:
+        f.update(m)
+    last = meas[48]
+    now = last.t_arrival_s
+    ahead = f.prism_of(f.predict_to(now))
+    assert ahead[0] - last.e_m == pytest.approx(0.1 * (now - last.t_meas_s), abs=2e-4)
+
+
+def test_gate_rejects_an_outlier():
+    vl, vr, _ = track_speeds_from_p(0.1, 100.0)
+    f = _filter()
+    f.command(0.0, vl, vr)
+    meas = _measurements(vl, vr)
+    f.initialise(meas[0], 0.0)
+    for m in meas[1:40]:
+        f.update(m)
+    m = meas[40]
+    bad = dataclasses.replace(m, e_m=m.e_m + 0.03)
+    assert f.update(bad) is False
+    assert f.update(meas[41]) is True
+
+
+def test_lock_out_guard_recovers_from_model_mismatch():
+    # the model believes it drives straight while the vehicle turns: after a few rejections the
+    # filter must accept the data again instead of diverging for ever
+    vl, vr, _ = track_speeds_from_p(0.1, 140.0)
+    f = _filter(max_consecutive_rejects=3)
+    f.command(0.0, 0.1, 0.1)  # wrong command history
+    meas = _measurements(vl, vr, n=200, sigma=0.0005)
+    f.initialise(meas[0], 0.0)
+    for m in meas[1:]:
+        f.update(m)
+    x, y, th = _truth(meas[-1].t_meas_s, vl, vr)
+    est = f.prism_of(f.predict_to(meas[-1].t_meas_s))
+    pe, pn = prism_position(x, y, th, D)
+    assert f.forced > 0
+    assert math.hypot(est[0] - pe, est[1] - pn) < 0.01

@@ -1,0 +1,460 @@
+"""RC interface box: codec vectors, byte-exact driver exchanges, driver vs emulator over a pty."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+import serial
+
+from core.config import VoltageConfig, VoltageMap
+from core.interfaces import InstrumentError, TrackCommand, TrackCommandSink
+from drivers import rcbox
+from drivers.rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG, Ack,
+                           FrameError, IdReply, Nak, RcBox, build_frame, checksum, parse_frame,
+                           parse_reply, set_frame, speed_for_volts)
+from drivers.rcbox_emulator import RcBoxEmulator, serve_on_pty
+
+LAB = VoltageConfig()
+
+
+def wait_until(predicate, timeout_s: float = 2.0, step_s: float = 0.005) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()
+
+
+# -- codec ------------------------------------------------------------------------------------------
+
+
+def test_checksum_is_xor_of_body():
+    assert checksum("ID,1") == "10"
+    body = "SET,12,0.860,1.075"
+    x = 0
+    for b in body.encode():
+        x ^= b
+    assert checksum(body) == f"{x:02X}" == "60"
+
+
+def test_build_frame_vectors():
+    assert rcbox.id_frame(1) == b"$ID,1*10\r\n"
+    assert set_frame(12, 0.86, 1.075) == b"$SET,12,0.860,1.075*60\r\n"
+    assert rcbox.stop_frame(14) == b"$STOP,14*31\r\n"
+    assert rcbox.wdg_frame(15, 100) == b"$WDG,15,100*61\r\n"
+    with pytest.raises(ValueError):
+        build_frame("NAK", 1, 2, "a,b")
+
+
+def test_parse_ack_and_lowercase_checksum():
+    ack = parse_reply(parse_frame(b"$ACK,13,2.500,0.000,03*4f\r\n"))
+    assert ack == Ack(13, 2.5, 0.0, FLAG_CLAMP_L | FLAG_CLAMP_R)
+
+
+def test_leading_noise_is_ignored():
+    assert parse_frame(b"\x00\xff$ACK,12,0.860,1.075,00*47").name == "ACK"
+
+
+@pytest.mark.parametrize("line, code", [
+    (b"$ACK,12,0.860,1.075,00*48", rcbox.NAK_CHECKSUM),
+    (b"$ACK,12,0.860,1.075,00", rcbox.NAK_CHECKSUM),
+    (b"ACK,12", rcbox.NAK_SYNTAX),
+    (b"$" + b"A" * 90 + b"*00", rcbox.NAK_OVERFLOW),
+])
+def test_bad_frames_rejected(line, code):
+    with pytest.raises(FrameError) as info:
+        parse_frame(line)
+    assert info.value.code == code
+
+
+def test_bad_checksum_keeps_seq_for_nak():
+    with pytest.raises(FrameError) as info:
+        parse_frame(b"$SET,16,0.860,1.075*00")
+    assert info.value.seq == 16
+
+
+def test_parse_nak_and_idr():
+    assert parse_reply(parse_frame(build_frame("NAK", 17, 3, "unknown frame FOO"))) == Nak(
+        17, 3, "unknown frame FOO")
+    assert parse_reply(parse_frame(build_frame("NAK", "", 1, "checksum"))).seq is None
+    idr = parse_reply(parse_frame(b"$IDR,1,DOZER-RCBOX,1.0.0,RCB-0001,0.000,2.500,300,0.538,0.538*17"))
+    assert isinstance(idr, IdReply) and idr.watchdog_ms == 300 and idr.u_max_v == 2.5
+
+
+def test_ack_with_wrong_field_count_rejected():
+    with pytest.raises(FrameError):
+        parse_reply(parse_frame(build_frame("ACK", 1, "0.5")))
+
+
+def test_speed_for_volts_is_zero_at_standstill():
+    m = VoltageMap()
+    assert speed_for_volts(m, 0.538, 0.538) == 0.0
+    assert speed_for_volts(m, 1.075, 0.538) == pytest.approx(0.10)
+
+
+# -- emulator as a pure function (the doc's test vectors) --------------------------------------------
+
+
+def test_emulator_vectors():
+    emu = RcBoxEmulator(LAB)
+    vectors = [
+        (b"$ID,1*10\r\n", b"$IDR,1,DOZER-RCBOX,1.0.0,RCB-0001,0.000,2.500,300,0.538,0.538*17\r\n"),
+        (b"$SET,12,0.860,1.075*60\r\n", b"$ACK,12,0.860,1.075,00*47\r\n"),
+        (b"$SET,13,3.100,-0.200*41\r\n", b"$ACK,13,2.500,0.000,03*4F\r\n"),
+        (b"$STOP,14*31\r\n", b"$ACK,14,0.538,0.538,08*44\r\n"),
+        (b"$WDG,15,100*61\r\n", b"$WDR,15,100*74\r\n"),
+        (b"$SET,16,0.860,1.075*00\r\n", b"$NAK,16,1,checksum*53\r\n"),
+        (b"$FOO,17*6C\r\n", b"$NAK,17,3,unknown frame FOO*0E\r\n"),
+    ]
+    for tx, rx in vectors:
+        assert emu.receive(tx) == rx, tx
+
+
+def test_emulator_split_input_and_range_errors():
+    emu = RcBoxEmulator(LAB)
+    frame = set_frame(3, 0.9, 0.9)
+    assert emu.receive(frame[:7]) == b""
+    assert emu.receive(frame[7:]).startswith(b"$ACK,3,0.900,0.900,00*")
+    assert b"$NAK,4,4," in emu.receive(rcbox.wdg_frame(4, 10))
+    assert b"$NAK,5,4," in emu.receive(build_frame("SET", 5, "nan", "0.5"))
+    assert emu.outputs() == (0.9, 0.9)  # refused frames change nothing
+
+
+def test_emulator_watchdog_with_virtual_clock():
+    t = [0.0]
+    applied = []
+    emu = RcBoxEmulator(LAB, apply=lambda *a: applied.append(a), watchdog_ms=300, clock=lambda: t[0])
+    emu.receive(set_frame(1, 1.075, 0.860))
+    assert applied[-1] == pytest.approx((0.0, 0.10, 0.06))
+    t[0] = 0.29
+    emu.tick()
+    assert not emu.at_standstill
+    t[0] = 0.31
+    emu.tick()
+    assert emu.at_standstill and applied[-1] == (0.31, 0.0, 0.0) and emu.watchdog_trips == 1
+    ack = parse_reply(parse_frame(emu.receive(set_frame(2, 0.9, 0.9))))
+    assert ack.flags & FLAG_WATCHDOG
+    ack = parse_reply(parse_frame(emu.receive(set_frame(3, 0.9, 0.9))))
+    assert not ack.flags & FLAG_WATCHDOG  # reported once
+
+
+# -- byte-exact exchanges with a fake transport ----------------------------------------------------
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class ScriptedTransport:
+    """pyserial-like: `script` is [(expected_tx, rx), ...]. Each expected TX, once fully written,
+    releases its RX bytes. A wrong byte is recorded (the driver may swallow exceptions on its stop
+    path) and re-raised by `assert_done()`, which also fails on unsent or unread script left-overs.
+    An empty read advances the fake clock by `timeout`, as a real read timeout would."""
+
+    def __init__(self, script, clock: FakeClock, timeout: float = 0.005) -> None:
+        self.script = list(script)
+        self.clock = clock
+        self.timeout = timeout
+        self.tx = bytearray()
+        self.rx = bytearray()
+        self.errors: list[str] = []
+
+    def write(self, data: bytes) -> int:
+        self.tx += data
+        while self.script and self.tx:
+            expected, reply = self.script[0]
+            n = min(len(self.tx), len(expected))
+            if bytes(self.tx[:n]) != expected[:n]:
+                self.errors.append(f"unexpected TX {bytes(self.tx)!r}, expected {expected!r}")
+                raise AssertionError(self.errors[-1])
+            if n < len(expected):
+                break
+            del self.tx[:n]
+            self.script.pop(0)
+            self.rx += reply
+        if self.tx:
+            self.errors.append(f"TX beyond the script: {bytes(self.tx)!r}")
+            raise AssertionError(self.errors[-1])
+        return len(data)
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.rx)
+
+    def read(self, size: int = 1) -> bytes:
+        if not self.rx:
+            self.clock.t += self.timeout
+            return b""
+        data = bytes(self.rx[:size])
+        del self.rx[:size]
+        return data
+
+    def flush(self) -> None:
+        pass
+
+    def reset_input_buffer(self) -> None:
+        self.rx.clear()
+
+    def close(self) -> None:
+        pass
+
+    def assert_done(self) -> None:
+        assert not self.errors, self.errors
+        assert not self.script, f"script left over: {self.script}"
+        assert not self.rx, f"unread RX: {bytes(self.rx)!r}"
+
+
+OPEN_SCRIPT = [
+    (b"$ID,1*10\r\n", b"$IDR,1,DOZER-RCBOX,1.0.0,RCB-0001,0.000,2.500,300,0.538,0.538*17\r\n"),
+    (b"$NEU,2,0.538,0.538*40\r\n", b"$NER,2,0.538,0.538*47\r\n"),
+    (b"$WDG,3,300*54\r\n", b"$WDR,3,300*41\r\n"),
+]
+
+
+def fake_box(script, **kwargs):
+    clock = FakeClock()
+    port = ScriptedTransport(OPEN_SCRIPT + list(script), clock)
+    box = RcBox("fake://rcbox", LAB, clock=clock, transport=port, **kwargs).open()
+    return box, port, clock
+
+
+def test_open_sequence_and_identity():
+    box, port, _ = fake_box([])
+    port.assert_done()
+    ident = box.identity()
+    assert ident["name"] == "DOZER-RCBOX" and ident["serial"] == "RCB-0001"
+    assert ident["port"] == "fake://rcbox" and ident["u_max_v"] == 2.5
+    assert ident["standstill_left_v"] == 0.538
+    assert isinstance(box, TrackCommandSink)
+
+
+def test_send_exact_bytes_and_return_value():
+    box, port, _ = fake_box([
+        (b"$SET,4,1.075,0.860*57\r\n", b"$ACK,4,1.075,0.860,00*70\r\n"),
+    ])
+    cmd = box.send(5.0, 0.10, 0.06)
+    port.assert_done()
+    assert cmd == TrackCommand(5.0, pytest.approx(0.10), pytest.approx(0.06), 1.075, 0.860)
+
+
+def test_send_reports_clamped_values():
+    box, port, _ = fake_box([
+        (b"$SET,4,3.762,0.538*54\r\n", b"$ACK,4,2.500,0.538,01*75\r\n"),
+    ])
+    cmd = box.send(1.0, 0.6, 0.0)
+    port.assert_done()
+    assert cmd.u_left_v == 2.5 and cmd.v_left_mps == pytest.approx(VoltageMap().speed(2.5))
+    assert cmd.v_right_mps == 0.0
+    assert box.last_ack.flags == FLAG_CLAMP_L
+
+
+def test_stale_and_garbled_lines_are_skipped():
+    box, port, _ = fake_box([
+        (b"$SET,4,0.860,0.860*5A\r\n",
+         b"$ACK,3,0.1,0.1,00*00\r\n"  # garbled
+         b"$ACK,2,0.860,0.860,00*7B\r\n"  # stale seq
+         b"$ACK,4,0.860,0.860,00*7D\r\n"),
+    ])
+    assert box.send(0.0, 0.06, 0.06).u_left_v == 0.86
+    port.assert_done()
+
+
+def test_no_ack_raises_naming_the_port():
+    box, port, clock = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"")])
+    t0 = clock.t
+    with pytest.raises(InstrumentError, match="fake://rcbox.*SET seq 4"):
+        box.send(0.0, 0.06, 0.06)
+    assert clock.t - t0 == pytest.approx(0.05, abs=0.006)
+    port.assert_done()
+
+
+def test_wrong_seq_only_raises():
+    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,3,0.860,0.860,00*7A\r\n")])
+    with pytest.raises(InstrumentError, match="ACK seq 3"):
+        box.send(0.0, 0.06, 0.06)
+    port.assert_done()
+
+
+def test_nak_raises():
+    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", build_frame("NAK", 4, 4, "range"))])
+    with pytest.raises(InstrumentError, match="fake://rcbox refused SET seq 4: NAK 4"):
+        box.send(0.0, 0.06, 0.06)
+    port.assert_done()
+
+
+def test_stop_retries_once_and_never_raises():
+    box, port, _ = fake_box([
+        (b"$STOP,4*00\r\n", b""),
+        (b"$STOP,5*01\r\n", b"$ACK,5,0.538,0.538,08*74\r\n"),
+    ])
+    box.stop_tracks(1.0)
+    port.assert_done()
+    assert box.stopped and box.last_ack.flags == FLAG_STANDSTILL
+
+
+def test_stop_gives_up_quietly():
+    box, port, _ = fake_box([(b"$STOP,4*00\r\n", b""), (b"$STOP,5*01\r\n", b"")])
+    box.stop_tracks(1.0)  # must not raise
+    port.assert_done()
+
+
+def test_watchdog_flag_is_counted():
+    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,4,0.860,0.860,04*79\r\n")])
+    box.send(0.0, 0.06, 0.06)
+    port.assert_done()
+    assert box.watchdog_trips == 1
+
+
+def test_raw_log_records_tx_and_rx(tmp_path):
+    log = tmp_path / "rcbox.log"
+    box, port, _ = fake_box([
+        (b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,4,0.860,0.860,00*7D\r\n"),
+        (b"$STOP,5*01\r\n", b"$ACK,5,0.538,0.538,08*74\r\n"),
+    ], raw_log_path=log)
+    box.send(0.0, 0.06, 0.06)
+    box.close()
+    port.assert_done()
+    rows = [line.split("\t") for line in log.read_text().splitlines()[1:]]
+    rows = [r for r in rows if r[2] != "EV"]
+    assert [r[2] for r in rows] == ["TX", "RX"] * 5
+    assert rows[6][3] == "$SET,4,0.860,0.860*5A" and float(rows[6][0]) >= 100.0
+    assert rows[7][3] == "$ACK,4,0.860,0.860,00*7D"
+
+
+def test_close_stops_moving_tracks():
+    box, port, _ = fake_box([
+        (b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,4,0.860,0.860,00*7D\r\n"),
+        (b"$STOP,5*01\r\n", b"$ACK,5,0.538,0.538,08*74\r\n"),
+    ])
+    box.send(0.0, 0.06, 0.06)
+    box.close()
+    port.assert_done()
+
+
+# -- driver against the emulator over a pty, through a real serial.Serial -------------------------
+
+
+@pytest.fixture
+def emulated():
+    applied = []
+    lock = threading.Lock()
+
+    def apply(t, vl, vr):
+        with lock:
+            applied.append((t, vl, vr))
+
+    emu, path = serve_on_pty(LAB, apply=apply, watchdog_ms=300)
+    yield emu, path, applied
+    emu.close()
+
+
+def test_pty_identify_set_clamp_stop(emulated):
+    emu, path, applied = emulated
+    with RcBox(path, LAB) as box:
+        assert box.identity()["name"] == "DOZER-RCBOX"
+        cmd = box.send(0.0, 0.10, 0.06)
+        assert (cmd.u_left_v, cmd.u_right_v) == (1.075, 0.86)
+        assert emu.outputs() == (1.075, 0.86)
+        assert applied[-1][1:] == pytest.approx((0.10, 0.06))
+        cmd = box.send(0.1, 1.0, -0.2)  # beyond both ends of 0..2.5 V
+        assert (cmd.u_left_v, cmd.u_right_v) == (2.5, 0.0)
+        assert box.last_ack.flags == FLAG_CLAMP_L | FLAG_CLAMP_R
+        box.stop_tracks(0.2)
+        assert emu.at_standstill and applied[-1][1:] == (0.0, 0.0)
+
+
+def test_pty_box_watchdog_stops_tracks(emulated):
+    emu, path, applied = emulated
+    with RcBox(path, LAB, watchdog_ms=100) as box:
+        assert emu.watchdog_ms == 100
+        box.send(0.0, 0.10, 0.10)
+        t_last = time.monotonic()
+        assert not emu.at_standstill
+        assert wait_until(lambda: emu.at_standstill, timeout_s=1.0)
+        silent_s = time.monotonic() - t_last
+        assert 0.09 <= silent_s < 0.5
+        assert applied[-1][1:] == (0.0, 0.0) and emu.watchdog_trips == 1
+        box.send(0.3, 0.10, 0.10)
+        assert box.watchdog_trips == 1  # the next ACK reports it
+
+
+def test_pty_steady_commands_keep_the_watchdog_quiet(emulated):
+    emu, path, _ = emulated
+    with RcBox(path, LAB, watchdog_ms=100) as box:
+        for i in range(10):
+            box.send(i * 0.03, 0.08, 0.08)
+            time.sleep(0.03)
+        assert emu.watchdog_trips == 0 and not emu.at_standstill
+
+
+@pytest.mark.parametrize("fault", ["silent", "garble", "wrong_seq"])
+def test_pty_box_not_acknowledging(emulated, fault):
+    emu, path, _ = emulated
+    with RcBox(path, LAB, ack_timeout_s=0.05) as box:
+        emu.fault = fault
+        with pytest.raises(InstrumentError) as info:
+            box.send(0.0, 0.06, 0.06)
+        assert path in str(info.value) and "no acknowledgement" in str(info.value)
+        emu.fault = None
+        box.send(0.1, 0.06, 0.06)  # recovers: the stale reply (if any) is skipped by SEQ
+
+
+def test_pty_nak_fault(emulated):
+    emu, path, _ = emulated
+    with RcBox(path, LAB) as box:
+        emu.fault = "nak"
+        with pytest.raises(InstrumentError, match="refused"):
+            box.send(0.0, 0.06, 0.06)
+
+
+def test_pty_port_vanishing(emulated):
+    emu, path, _ = emulated
+    box = RcBox(path, LAB).open()
+    box.send(0.0, 0.06, 0.06)
+    emu.vanish()
+    with pytest.raises(InstrumentError, match=f"port {path}.*vanished"):
+        box.send(0.1, 0.06, 0.06)
+    t0 = time.monotonic()
+    box.stop_tracks(0.2)  # never raises, does not hang
+    assert time.monotonic() - t0 < 1.0
+    box.close()
+
+
+def test_open_missing_port_is_clear(tmp_path):
+    missing = str(tmp_path / "no-such-tty")
+    with pytest.raises(InstrumentError, match=f"cannot open port {missing}"):
+        RcBox(missing, LAB).open()
+
+
+def test_open_silent_box_fails_naming_the_port(emulated):
+    emu, path, _ = emulated
+    emu.fault = "silent"
+    with pytest.raises(InstrumentError, match=f"{path}: no acknowledgement of ID"):
+        RcBox(path, LAB, open_timeout_s=0.05).open()
+
+
+def test_dtr_rts_are_left_alone(emulated, monkeypatch):
+    _, path, _ = emulated
+    touched = []
+    monkeypatch.setattr(serial.Serial, "dtr", property(lambda s: True, lambda s, v: touched.append(v)),
+                        raising=False)
+    with RcBox(path, LAB) as box:
+        box.send(0.0, 0.06, 0.06)
+    assert touched == []
+
+
+def test_slave_is_a_tty(emulated):
+    _, path, _ = emulated
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        assert os.isatty(fd)
+    finally:
+        os.close(fd)
