@@ -134,12 +134,16 @@ _DEFAULT_TITLES = {
 }
 
 
+def _title(text: str) -> str:
+    return text if "[mm]" in text else f"{text} [mm]"
+
+
 def format_rms_table(summary: Mapping, title: str = "", which: str = "rms_mm") -> str:
     """The paper's Table 2 layout in mm with 2 decimals: title, header, "Lap n" rows, "All Laps".
 
     `which` picks the table of the summary ("rms_mm", "true_rms_mm", "max_abs_mm", ...).
     """
-    head = f"{title or _DEFAULT_TITLES.get(which, which)} [mm]"
+    head = _title(title or _DEFAULT_TITLES.get(which, which))
     table = summary.get(which)
     if not table:
         return f"{head}\n  (not recorded)"
@@ -154,7 +158,7 @@ def format_rms_table(summary: Mapping, title: str = "", which: str = "rms_mm") -
 def format_comparison(summaries: Mapping[str, Mapping], which: str = "rms_mm",
                       title: str = "") -> str:
     """The paper's Table 3 layout: one row per labelled session, its "All Laps" values, in mm."""
-    head = f"{title or 'Comparison: ' + _DEFAULT_TITLES.get(which, which)} [mm]"
+    head = _title(title or "Comparison: " + _DEFAULT_TITLES.get(which, which))
     width = max([_TABLE_LABEL_WIDTH] + [len(label) + 2 for label in summaries])
     lines = [head, _header(width)]
     for label, summary in summaries.items():

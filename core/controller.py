@@ -21,8 +21,13 @@ POfKappa = Callable[[float, float], float]  # (curvature [1/m], speed [m/s]) -> 
 
 def ideal_p_of_kappa(effective_gauge_m: float) -> POfKappa:
     """Pre-control map from the ideal eq. (9) with an effective gauge (no calibration loaded)."""
+    g = effective_gauge_m
+
     def p_of_kappa(kappa: float, speed_mps: float) -> float:
-        return p_from_curvature(kappa, effective_gauge_m)
+        kb = kappa * g
+        if abs(kb) >= 2.0:
+            return p_from_curvature(kappa, g)  # raises with the value in the message
+        return 100.0 * (2.0 + kb) / (2.0 - kb)  # eq. (9) inverse, scalar fast path
     return p_of_kappa
 
 
@@ -89,10 +94,10 @@ class LateralController:
 
 def kappa_of_p_ideal(effective_gauge_m: float):
     """Filter process model from the ideal eq. (9): curvature for a p (speed ignored)."""
-    from .vehicle import curvature_from_p
+    g = effective_gauge_m
 
     def kappa_of_p(p: float, speed_mps: float) -> float:
-        return curvature_from_p(p, effective_gauge_m)
+        return 2.0 * (p - 100.0) / (g * (100.0 + p))  # eq. (9), scalar fast path
     return kappa_of_p
 
 

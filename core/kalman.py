@@ -14,8 +14,8 @@ accepted with inflated covariance, so the filter cannot lock itself out (6.4).
 
 from __future__ import annotations
 
+import bisect
 import math
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -26,7 +26,7 @@ from .interfaces import Measurement
 
 KappaOfP = Callable[[float, float], float]  # (p, speed_mps) -> curvature [1/m]
 
-MAX_SUBSTEP_S = 0.025
+MAX_SUBSTEP_S = 0.05
 
 
 class _Ekf(ExtendedKalmanFilter):
@@ -44,8 +44,9 @@ class DozerFilter:
         self.ekf = _Ekf(dim_x=3, dim_z=2)
         self.ekf.R = np.eye(2) * cfg.sigma_meas_m ** 2
         self.t_s: float | None = None  # filter epoch
-        self._v_model = np.zeros(2)  # lagged track speeds at the filter epoch
-        self._commands: deque[tuple[float, float, float]] = deque()
+        self._v_model = (0.0, 0.0)  # lagged track speeds at the filter epoch
+        self._cmd_t: list[float] = []
+        self._cmd_v: list[tuple[float, float]] = []
         self.rejects_in_row = 0
         self.rejected = 0
         self.accepted = 0
@@ -64,67 +65,74 @@ class DozerFilter:
         self.ekf.P = np.diag([c.init_sigma_pos_m ** 2, c.init_sigma_pos_m ** 2,
                               c.init_sigma_heading_rad ** 2])
         self.t_s = m.t_meas_s
-        self._v_model = np.array(self._command_at(m.t_meas_s))
+        self._v_model = self._command_at(m.t_meas_s)
 
     def command(self, t_s: float, v_left_mps: float, v_right_mps: float) -> None:
         """Record a command sent to the tracks (the model's input from t_s on)."""
-        self._commands.append((t_s, v_left_mps, v_right_mps))
-        horizon = (self.t_s if self.t_s is not None else t_s) - 5.0
-        while len(self._commands) > 2 and self._commands[1][0] <= horizon:
-            self._commands.popleft()
+        self._cmd_t.append(t_s)
+        self._cmd_v.append((v_left_mps, v_right_mps))
+        if len(self._cmd_t) > 64 and self.t_s is not None:
+            # keep the last command before the filter epoch and everything after it
+            keep = max(0, bisect.bisect_right(self._cmd_t, self.t_s) - 1)
+            del self._cmd_t[:keep]
+            del self._cmd_v[:keep]
 
     def _command_at(self, t_s: float) -> tuple[float, float]:
-        vl = vr = 0.0
-        for t, l, r in self._commands:
-            if t <= t_s + 1e-12:
-                vl, vr = l, r
-            else:
-                break
-        return vl, vr
-
-    def _breakpoints(self, t_a: float, t_b: float) -> list[float]:
-        pts = [t for t, _, _ in self._commands if t_a < t < t_b]
-        return [t_a, *pts, t_b]
+        i = bisect.bisect_right(self._cmd_t, t_s + 1e-12) - 1
+        return self._cmd_v[i] if i >= 0 else (0.0, 0.0)
 
     def _motion(self, x, v_model, t_a, t_b, with_cov: bool):
-        """Propagate (state, lagged speeds) from t_a to t_b; the covariance too if with_cov."""
+        """Propagate (state, lagged speeds) from t_a to t_b; the covariance too if with_cov.
+
+        The mean goes through exact arc sub-steps (split at every command change); the
+        covariance takes one step for the whole interval: the motion Jacobians of the
+        sub-steps compose additively ([[1,0,-dy],[0,1,dx],[0,0,1]]), and the process noise of
+        the interval is added at its mean heading. Intervals are one measurement period long.
+        """
         c = self.cfg
         tau = c.model_lag_s
-        P = self.ekf.P
-        edges = self._breakpoints(t_a, t_b)
+        i0 = bisect.bisect_right(self._cmd_t, t_a)
+        i1 = bisect.bisect_left(self._cmd_t, t_b)
+        edges = [t_a, *self._cmd_t[i0:i1], t_b]
+        px, py, th = float(x[0]), float(x[1]), float(x[2])
+        vml, vmr = v_model
+        sum_dx = sum_dy = sum_qv = sum_qw = 0.0
         for t0, t1 in zip(edges[:-1], edges[1:]):
-            cmd = np.array(self._command_at(t0))
+            if t1 <= t0:
+                continue
+            cl, cr = self._command_at(t0)
             n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP_S - 1e-9))
             dt = (t1 - t0) / n
             decay = math.exp(-dt / tau) if tau > 0 else 0.0
             for _ in range(n):
-                v_next = cmd + (v_model - cmd) * decay
-                vl, vr = (v_model + v_next) / 2.0
-                v_model = v_next
+                nl = cl + (vml - cl) * decay
+                nr = cr + (vmr - cr) * decay
+                vl, vr = (vml + nl) / 2.0, (vmr + nr) / 2.0
+                vml, vmr = nl, nr
                 v_mean = (vl + vr) / 2.0
-                if vl > 1e-6:
-                    kappa = self.kappa_of_p(100.0 * vr / vl, v_mean)
-                else:
-                    kappa = 0.0
+                kappa = self.kappa_of_p(100.0 * vr / vl, v_mean) if vl > 1e-6 else 0.0
                 v = v_mean * (1.0 - c.slip_mean)
                 omega = kappa * v
                 h = omega * dt
-                sc = math.sin(h / 2) / (h / 2) if abs(h) > 1e-12 else 1.0
-                mid = x[2] + h / 2
+                sc = 1.0 - h * h / 24.0  # sin(h/2)/(h/2); |h| < 0.05 rad per sub-step
+                mid = th + h / 2
                 dx = dt * sc * v * math.cos(mid)
                 dy = dt * sc * v * math.sin(mid)
+                px, py, th = px + dx, py + dy, th + h
                 if with_cov:
-                    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-                    sv = c.sigma_speed_rel * abs(v) + 1e-4
-                    sw = c.sigma_omega_base_radps + c.sigma_omega_rel * abs(omega)
-                    cm, sm = math.cos(mid), math.sin(mid)
-                    G = np.array([[cm, 0.0], [sm, 0.0], [0.0, 1.0]])
-                    Q = G @ np.diag([sv * sv * dt, sw * sw * dt]) @ G.T
-                    P = F @ P @ F.T + Q
-                x = np.array([x[0] + dx, x[1] + dy, x[2] + h])
+                    sum_dx += dx
+                    sum_dy += dy
+                    sum_qv += (c.sigma_speed_rel * abs(v) + 1e-4) ** 2 * dt
+                    sum_qw += (c.sigma_omega_base_radps + c.sigma_omega_rel * abs(omega)) ** 2 * dt
         if with_cov:
-            self.ekf.P = P
-        return x, v_model
+            mid = (float(x[2]) + th) / 2
+            cm, sm = math.cos(mid), math.sin(mid)
+            F = np.array([[1.0, 0.0, -sum_dy], [0.0, 1.0, sum_dx], [0.0, 0.0, 1.0]])
+            Q = np.array([[sum_qv * cm * cm, sum_qv * cm * sm, 0.0],
+                          [sum_qv * cm * sm, sum_qv * sm * sm, 0.0],
+                          [0.0, 0.0, sum_qw]])
+            self.ekf.P = F @ self.ekf.P @ F.T + Q
+        return np.array([px, py, th]), (vml, vmr)
 
     def _hx(self, x):
         return np.array([x[0] + self.d * math.cos(x[2]), x[1] + self.d * math.sin(x[2])])
@@ -146,7 +154,9 @@ class DozerFilter:
         H = self._H(self.ekf.x)
         S = H @ self.ekf.P @ H.T + self.ekf.R
         nu = z - self._hx(self.ekf.x)
-        d2 = float(nu @ np.linalg.solve(S, nu))
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        d2 = float((S[1, 1] * nu[0] ** 2 - (S[0, 1] + S[1, 0]) * nu[0] * nu[1]
+                    + S[0, 0] * nu[1] ** 2) / det)
         if d2 > self.cfg.gate_chi2:
             if self.rejects_in_row < self.cfg.max_consecutive_rejects:
                 self.rejects_in_row += 1
@@ -167,7 +177,7 @@ class DozerFilter:
         if t_s <= self.t_s:
             x = self.ekf.x
         else:
-            x, _ = self._motion(self.ekf.x.copy(), self._v_model.copy(), self.t_s, t_s,
+            x, _ = self._motion(self.ekf.x, self._v_model, self.t_s, t_s,
                                 with_cov=False)
         return float(x[0]), float(x[1]), float(x[2])
 

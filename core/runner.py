@@ -98,6 +98,7 @@ class Runner:
         self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m,
                                    kappa_of_p or kappa_of_p_ideal(gauge))
                        if cfg.filter.enabled else None)
+        self._kappa_lookup = CurvatureLookup(trajectory)
         self.meas_projector = Projector(trajectory)
         self.ctrl_projector = Projector(trajectory)
         self._lock = threading.Lock()
@@ -278,7 +279,7 @@ class Runner:
             heading = mp.heading_rad  # no filter: the path heading stands in for the vehicle's
             d = cfg.vehicle.prism_offset_m
             cp = self.ctrl_projector.update(m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading))
-        kappa_ahead = self.traj.curvature_at(cp.station_m + speed * cfg.controller.lookahead_s)
+        kappa_ahead = self._kappa_lookup(cp.station_m + speed * cfg.controller.lookahead_s)
         out = self.controller.step(now, cp.lat_dev_m, kappa_ahead, speed)
         t0 = time.perf_counter()
         cmd = self._send(now, out.v_left_mps, out.v_right_mps)
@@ -395,6 +396,34 @@ class Runner:
         self.result = RunResult(status, reason, laps_done, cycles, now, compute, lateness)
         self._finished.set()
         return self.result
+
+
+class CurvatureLookup:
+    """Curvature at a station from a 1 cm table: the control loop's fast path (scalar, O(1))."""
+
+    STEP_M = 0.01
+
+    def __init__(self, traj: Trajectory) -> None:
+        pts = traj.points(self.STEP_M)
+        self.s = pts["s_m"].tolist()
+        self.k = pts["curvature_1pm"].tolist()
+        self.length = traj.length_m
+        self.closed = traj.closed
+        self.step = self.s[1] - self.s[0] if len(self.s) > 1 else 1.0
+
+    def __call__(self, s_m: float) -> float:
+        if self.closed:
+            s_m %= self.length
+        i = int(s_m / self.step)
+        if i < 0:
+            return self.k[0]
+        if i >= len(self.k) - 1:
+            if not self.closed or i >= len(self.k):
+                return self.k[-1]
+            f = (s_m - self.s[-1]) / (self.length - self.s[-1])
+            return self.k[-1] + f * (self.k[0] - self.k[-1])
+        f = (s_m - self.s[i]) / (self.s[i + 1] - self.s[i])
+        return self.k[i] + f * (self.k[i + 1] - self.k[i])
 
 
 def percentile_ms(values_s: list[float], q: float) -> float:

@@ -52,6 +52,7 @@ SUMMARY = "summary.json"
 _RESERVED_FILES = (MANIFEST, SAMPLES, MEASUREMENTS, EVENTS, SUMMARY)
 
 FSYNC_PERIOD_S = 1.0
+WRITER_PERIOD_S = 0.05  # the writer thread looks for new rows this often
 
 # name, unit, description. Units "1" = dimensionless, "-" = text / flag.
 SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
@@ -61,7 +62,7 @@ SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
     ("station_m", "m", "arc length of the projection onto the reference trajectory"),
     ("meas_e_m", "m", "last measured prism Easting"),
     ("meas_n_m", "m", "last measured prism Northing"),
-    ("lat_dev_mm", "mm", "lateral deviation used by the controller, + = left of travel"),
+    ("lat_dev_mm", "mm", "lateral deviation of the measured prism, + = left of travel"),
     ("p", "1", "steering parameter p = 100 v_right / v_left"),
     ("v_left_mps", "m/s", "commanded left track speed"),
     ("v_right_mps", "m/s", "commanded right track speed"),
@@ -73,6 +74,7 @@ SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
     ("filt_used", "-", "1 if the filtered state drove the controller, 0 if the raw position"),
     ("p_ff", "1", "pre-control (feed-forward) part of p"),
     ("p_fb", "1", "PID (feedback) part of p"),
+    ("ctrl_lat_dev_mm", "mm", "lateral deviation of the guided point the controller acts on"),
     ("meas_age_s", "s", "age of the newest measurement at the tick"),
     ("clipped", "-", "1 if a track speed was clipped to the maximum"),
     ("true_e_m", "m", "simulator truth: prism Easting"),
@@ -429,6 +431,7 @@ class SessionWriter:
             raise SessionError(f"cannot write session folder {self.path}: "
                                f"{exc.strerror or exc}") from None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake = threading.Event()  # set by close() so the writer does not wait out its period
         self._close_lock = threading.Lock()
         self._closed = False
         self._error: str | None = None
@@ -512,6 +515,7 @@ class SessionWriter:
                 return
             self._closed = True
             self._queue.put(("close",))
+            self._wake.set()
             self._thread.join()
             if summary is None:
                 try:
@@ -552,13 +556,17 @@ class SessionWriter:
     def _run(self) -> None:
         try:
             while True:
-                timeout = None
-                if self._dirty:
-                    timeout = max(0.0, self._last_sync + FSYNC_PERIOD_S - time.monotonic())
+                # Drain in batches on a short sleep rather than blocking in get(): a blocked
+                # getter is woken by every put(), and that hand-over of the GIL costs the
+                # control thread about 0.3 ms per row. Rows still reach the file within
+                # WRITER_PERIOD_S.
                 try:
-                    item = self._queue.get(timeout=timeout)
+                    item = self._queue.get_nowait()
                 except queue.Empty:
-                    self._sync()
+                    if self._dirty and time.monotonic() - self._last_sync >= FSYNC_PERIOD_S:
+                        self._sync()
+                    self._wake.wait(WRITER_PERIOD_S)
+                    self._wake.clear()
                     continue
                 if item[0] == "close":
                     break
@@ -919,7 +927,8 @@ def session_info(path: str | os.PathLike) -> dict:
         except SessionError:
             pass
     precontrol = m.get("precontrol", _dig(m, "config", "controller", "precontrol"))
-    filt = m.get("filter_enabled", _dig(m, "config", "filter", "enabled"))
+    filt = m.get("filter") if isinstance(m.get("filter"), bool) else _dig(m, "config", "filter",
+                                                                          "enabled")
     return {
         "path": path,
         "name": path.name,

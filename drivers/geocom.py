@@ -416,6 +416,7 @@ class InstrumentClockMap:
         self._a = 0.0
         self._b = 0.0
         self._t_origin_s: float | None = None
+        self._n_added = 0
 
     def unwrap(self, raw_ms: int) -> int:
         """Continuous instrument time in ms (relative to the first value seen, plus that value)."""
@@ -436,8 +437,13 @@ class InstrumentClockMap:
         t_i = u / 1000.0
         if self._t_origin_s is None:
             self._t_origin_s = t_i
-        self._samples.append((t_i - self._t_origin_s, t_host_s - t_i))
-        self._fit()
+        t_rel, d = t_i - self._t_origin_s, t_host_s - t_i
+        self._samples.append((t_rel, d))
+        self._n_added += 1
+        if len(self._samples) < 8 or self._n_added % 10 == 0:
+            self._fit()
+        elif d < self._a + self._b * t_rel:  # a new minimum lowers the envelope at once
+            self._a = d - self._b * t_rel
 
     def _fit(self) -> None:
         s = self._samples
@@ -1055,8 +1061,6 @@ class GeoComTotalStation:
             lost_reason = None
             if r.synthetic:
                 self._check_silent()
-                if self._lock_state == LockState.LOCKED:
-                    self._set_lock_state(LockState.UNKNOWN)
             else:
                 self.stats.coord_replies += 1
                 self._handle_coordinate(r)
@@ -1089,8 +1093,10 @@ class GeoComTotalStation:
             self.stats.garbage_lines += 1
             self._log_raw("--", r.line, "discarded: bad TMC_GetCoordinate values")
             return
-        self._clock_map.add(cont_time, r.t_rx_corr_s)
-        if classify(r.rc_com, r.rc) != Result.VALID:
+        res = classify(r.rc_com, r.rc)
+        if cont_time != 0 and res in (Result.VALID, Result.ANGLES_ONLY):
+            self._clock_map.add(cont_time, r.t_rx_corr_s)
+        if res != Result.VALID:
             return
         self.stats.coord_valid += 1
         if coord_time == self._last_coord_time:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import select
 import threading
+import time
 import tty
 from typing import Callable
 
@@ -39,6 +40,7 @@ class PtyPair:
     def open(self) -> "PtyPair":
         master, slave = os.openpty()
         tty.setraw(slave)
+        os.set_blocking(master, False)
         self._master_fd, self._slave_fd = master, slave
         self.slave_path = os.ttyname(slave)
         self._stop.clear()
@@ -50,22 +52,28 @@ class PtyPair:
     def is_open(self) -> bool:
         return self._master_fd is not None
 
-    def write(self, data: bytes) -> None:
-        """Bytes to the driver. Silently dropped after vanish()/close() (the cable is gone)."""
+    def write(self, data: bytes, timeout_s: float = 0.2) -> int:
+        """Bytes to the driver; returns how many went out. What does not fit into the pty buffer
+        within `timeout_s` (nobody reading) is dropped, as on a serial line without a listener.
+        Everything is dropped after vanish()/close() (the cable is gone)."""
         with self._write_lock:
             fd = self._master_fd
             if fd is None:
-                return
+                return 0
             view = memoryview(data)
-            while view:
+            sent = 0
+            deadline = time.monotonic() + timeout_s
+            while sent < len(view):
                 try:
-                    n = os.write(fd, view)
+                    sent += os.write(fd, view[sent:])
                 except BlockingIOError:
-                    select.select([], [fd], [], 0.05)
-                    continue
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    select.select([], [fd], [], min(left, 0.02))
                 except OSError:
-                    return
-                view = view[n:]
+                    break
+            return sent
 
     def vanish(self) -> None:
         """Close the master, as if the USB adapter were pulled: the driver's next read/write fails."""
@@ -96,6 +104,8 @@ class PtyPair:
             if ready:
                 try:
                     data = os.read(fd, 4096)
+                except BlockingIOError:
+                    data = b""
                 except OSError:  # EIO while no slave is open: wait for the next driver
                     data = b""
                     self._stop.wait(self._tick_s)

@@ -33,6 +33,9 @@ class SimulatedTotalStation:
         self._next_lock_loss = math.inf
         self._running = False
         self._last_arrival = -math.inf
+        self._normals: list = []
+        self._uniforms: list = []
+        self._draw_pos = 0
 
     def identity(self) -> dict:
         c = self.cfg
@@ -86,16 +89,27 @@ class SimulatedTotalStation:
         dist = math.hypot(de, dn) or 1.0
         ur = (de / dist, dn / dist)  # line of sight
         ut = (-ur[1], ur[0])
-        r_err, t_err = self._rng.normal(0.0, c.sigma_radial_m), self._rng.normal(0.0, c.sigma_tangential_m)
+        z_r, z_t, u_out, u_ang = self._draws()
+        r_err, t_err = z_r * c.sigma_radial_m, z_t * c.sigma_tangential_m
         e_m = e + r_err * ur[0] + t_err * ut[0]
         n_m = n + r_err * ur[1] + t_err * ut[1]
-        if self._rng.random() < c.outlier_prob:
-            ang = self._rng.uniform(0, 2 * math.pi)
+        if u_out < c.outlier_prob:
+            ang = 2 * math.pi * u_ang
             e_m += c.outlier_size_m * math.cos(ang)
             n_m += c.outlier_size_m * math.sin(ang)
         return Measurement(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=float(e_m), n_m=float(n_m),
                            h_m=c.station_h_m, instrument_time_ms=round(t_meas * 1000.0, 3),
                            rc=1284, source="sim")
+
+    def _draws(self) -> tuple[float, float, float, float]:
+        """Two normals and two uniforms per measurement, drawn in blocks (numpy calls are slow)."""
+        if self._draw_pos >= len(self._normals):
+            self._normals = self._rng.standard_normal((1024, 2)).tolist()
+            self._uniforms = self._rng.random((1024, 2)).tolist()
+            self._draw_pos = 0
+        i = self._draw_pos
+        self._draw_pos += 1
+        return (*self._normals[i], *self._uniforms[i])
 
     def lock_state(self) -> str:
         if not self._running:

@@ -104,6 +104,7 @@ def test_format_rms_table_layout():
         "All Laps        2.24      1.23      2.00      1.97",
     ]
     assert "(not recorded)" in format_rms_table(s, which="true_rms_mm")
+    assert format_rms_table(s, "Measured [mm], lap 2-3").splitlines()[0] == "Measured [mm], lap 2-3"
 
 
 def test_format_comparison_layout():

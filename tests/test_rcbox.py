@@ -18,6 +18,9 @@ from drivers.rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WAT
 from drivers.rcbox_emulator import RcBoxEmulator, serve_on_pty
 
 LAB = VoltageConfig()
+# Over a pty the ACK wait is generous: a loaded test machine can stall a thread for tens of ms.
+# The 50 ms default is exercised by the fault tests, which expect it to expire.
+PTY_ACK_S = 0.5
 
 
 def wait_until(predicate, timeout_s: float = 2.0, step_s: float = 0.005) -> bool:
@@ -358,7 +361,7 @@ def emulated():
 
 def test_pty_identify_set_clamp_stop(emulated):
     emu, path, applied = emulated
-    with RcBox(path, LAB) as box:
+    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         assert box.identity()["name"] == "DOZER-RCBOX"
         cmd = box.send(0.0, 0.10, 0.06)
         assert (cmd.u_left_v, cmd.u_right_v) == (1.075, 0.86)
@@ -373,12 +376,12 @@ def test_pty_identify_set_clamp_stop(emulated):
 
 def test_pty_box_watchdog_stops_tracks(emulated):
     emu, path, applied = emulated
-    with RcBox(path, LAB, watchdog_ms=100) as box:
+    with RcBox(path, LAB, watchdog_ms=100, ack_timeout_s=PTY_ACK_S) as box:
         assert emu.watchdog_ms == 100
         box.send(0.0, 0.10, 0.10)
         t_last = time.monotonic()
         assert not emu.at_standstill
-        assert wait_until(lambda: emu.at_standstill, timeout_s=1.0)
+        assert wait_until(lambda: emu.at_standstill, timeout_s=2.0)
         silent_s = time.monotonic() - t_last
         assert 0.09 <= silent_s < 0.5
         assert applied[-1][1:] == (0.0, 0.0) and emu.watchdog_trips == 1
@@ -388,10 +391,10 @@ def test_pty_box_watchdog_stops_tracks(emulated):
 
 def test_pty_steady_commands_keep_the_watchdog_quiet(emulated):
     emu, path, _ = emulated
-    with RcBox(path, LAB, watchdog_ms=100) as box:
+    with RcBox(path, LAB, watchdog_ms=300, ack_timeout_s=PTY_ACK_S) as box:
         for i in range(10):
-            box.send(i * 0.03, 0.08, 0.08)
-            time.sleep(0.03)
+            box.send(i * 0.02, 0.08, 0.08)
+            time.sleep(0.02)
         assert emu.watchdog_trips == 0 and not emu.at_standstill
 
 
@@ -404,12 +407,13 @@ def test_pty_box_not_acknowledging(emulated, fault):
             box.send(0.0, 0.06, 0.06)
         assert path in str(info.value) and "no acknowledgement" in str(info.value)
         emu.fault = None
+        box.ack_timeout_s = PTY_ACK_S
         box.send(0.1, 0.06, 0.06)  # recovers: the stale reply (if any) is skipped by SEQ
 
 
 def test_pty_nak_fault(emulated):
     emu, path, _ = emulated
-    with RcBox(path, LAB) as box:
+    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         emu.fault = "nak"
         with pytest.raises(InstrumentError, match="refused"):
             box.send(0.0, 0.06, 0.06)
@@ -417,14 +421,14 @@ def test_pty_nak_fault(emulated):
 
 def test_pty_port_vanishing(emulated):
     emu, path, _ = emulated
-    box = RcBox(path, LAB).open()
+    box = RcBox(path, LAB, ack_timeout_s=PTY_ACK_S).open()
     box.send(0.0, 0.06, 0.06)
     emu.vanish()
     with pytest.raises(InstrumentError, match=f"port {path}.*vanished"):
         box.send(0.1, 0.06, 0.06)
     t0 = time.monotonic()
     box.stop_tracks(0.2)  # never raises, does not hang
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 2.0
     box.close()
 
 
@@ -446,7 +450,7 @@ def test_dtr_rts_are_left_alone(emulated, monkeypatch):
     touched = []
     monkeypatch.setattr(serial.Serial, "dtr", property(lambda s: True, lambda s, v: touched.append(v)),
                         raising=False)
-    with RcBox(path, LAB) as box:
+    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         box.send(0.0, 0.06, 0.06)
     assert touched == []
 

@@ -1,0 +1,400 @@
+"""The Textual app: screens, app-wide keys (emergency stop on every screen), the run's life cycle,
+and the one safe stop that keys, quitting and signals (SIGINT, SIGTERM, SIGHUP) all go through.
+
+Threads: the runner owns its control thread (`Runner.start_thread`); opening instruments and the
+session happens in a thread worker; the UI polls `Runner.snapshot()` and notices the end of the
+run itself, so the control thread never calls into Textual.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from textual import work
+from textual.app import App
+from textual.binding import Binding
+
+from .messages import RunFailedToStart, RunFinished, RunStarted
+from .screens.calibration import CalibrationScreen
+from .screens.choices import Choices, build_setup, choices_from_args
+from .screens.connect import ConnectScreen
+from .screens.help import HelpScreen
+from .screens.live import LiveScreen
+from .screens.sessions import SessionsScreen
+from .screens.summary import SummaryScreen
+from .screens.trajectory import TrajectoryScreen
+
+SCREEN_KEYS = Binding.Group("screens", compact=True)
+SAFE_STOP_WAIT_S = 15.0
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@dataclass
+class RunContext:
+    runner: object  # core.runner.Runner
+    writer: object  # core.session.SessionWriter
+    inst: object  # dozer_tui.compose.Instruments
+    setup: object  # dozer_tui.compose.Setup
+    end_posted: bool = False
+    closed: bool = False
+
+    @property
+    def session_path(self) -> Path:
+        return Path(self.writer.path)
+
+
+def outside_multiplexer() -> bool:
+    return not (os.environ.get("TMUX") or os.environ.get("STY"))
+
+
+MULTIPLEXER_WARNING = ("dozer-tui is not running inside tmux or screen: a dropped SSH connection "
+                       "will stop the run (tracks stopped, session closed as aborted). "
+                       "Start it as `tmux new -s dozer dozer-tui` to keep runs alive.")
+
+
+class DozerApp(App):
+    TITLE = "dozer-tui"
+    SUB_TITLE = "lateral control of a tracked model dozer"
+
+    SCREENS = {"connect": ConnectScreen, "calibration": CalibrationScreen,
+               "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
+               "sessions": SessionsScreen}
+
+    BINDINGS = [
+        Binding("ctrl+e", "estop", "E-STOP", priority=True),
+        Binding("f1", "help", "Help"),
+        Binding("question_mark", "help", "Help", show=False),
+        Binding("f2", "goto('connect')", "Connect", group=SCREEN_KEYS),
+        Binding("f3", "goto('calibration')", "Calib.", group=SCREEN_KEYS),
+        Binding("f4", "goto('trajectory')", "Traj.", group=SCREEN_KEYS),
+        Binding("f5", "goto('live')", "Live", group=SCREEN_KEYS),
+        Binding("f6", "goto('summary')", "Summary", group=SCREEN_KEYS),
+        Binding("f7", "goto('sessions')", "Sessions", group=SCREEN_KEYS),
+        Binding("q", "quit", "Quit"),
+        Binding("ctrl+q", "quit", "Quit", show=False, priority=True),
+        Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
+    ]
+
+    def __init__(self, choices: Choices | None = None, *, install_signals: bool = True,
+                 first_screen: str = "connect") -> None:
+        super().__init__()
+        self.choices = choices or Choices()
+        self.install_signals = install_signals
+        self.first_screen = first_screen
+        self.run_ctx: RunContext | None = None
+        self.summary_path: Path | None = None
+        self.compare_paths: list[Path] = []
+        self.progress_lines: deque[str] = deque(maxlen=50)  # appended by the control thread
+        self.last_status = ""
+        self.signals_received: list[str] = []
+        self._signals: list[int] = []
+        self._starting = threading.Event()
+        self._stopping = False
+
+    # ---- state the screens read -------------------------------------------------------------
+
+    @property
+    def runner(self):
+        return self.run_ctx.runner if self.run_ctx is not None else None
+
+    @property
+    def run_active(self) -> bool:
+        return self.run_ctx is not None and not self.run_ctx.runner.wait(0)
+
+    # ---- life cycle -------------------------------------------------------------------------
+
+    def on_mount(self) -> None:
+        self.push_screen(self.first_screen)
+        self.set_interval(0.2, self._watch_run)
+        if self.install_signals:
+            loop = asyncio.get_running_loop()
+            for sig in STOP_SIGNALS:
+                try:
+                    loop.add_signal_handler(sig, self.on_stop_signal, sig)
+                    self._signals.append(sig)
+                except (ValueError, RuntimeError, NotImplementedError):
+                    pass  # not the main thread, or no signals on this platform
+        if outside_multiplexer():
+            self.notify(MULTIPLEXER_WARNING, severity="warning", timeout=10)
+
+    def on_unmount(self) -> None:
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return
+        for sig in self._signals:
+            try:
+                loop.remove_signal_handler(sig)
+            except (ValueError, RuntimeError):
+                pass
+        self._signals.clear()
+
+    def on_stop_signal(self, signum: int) -> None:
+        """SIGINT / SIGTERM / SIGHUP: safe stop, then exit (runs on the UI loop, not in C)."""
+        name = signal.Signals(signum).name
+        self.signals_received.append(name)
+        self.run_worker(self.safe_stop(f"stopped by signal {name}", return_code=128 + signum),
+                        group="safe-stop", exit_on_error=False)
+
+    async def safe_stop(self, reason: str, return_code: int = 0, exit_app: bool = True) -> None:
+        """The one way out while a run may be active: tracks stop now, the runner closes the
+        session (status aborted), the instruments are released, then the app exits."""
+        if self._stopping:
+            return
+        self._stopping = True
+        deadline = time.monotonic() + SAFE_STOP_WAIT_S
+        while self._starting.is_set() and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)  # instruments still opening: let that finish first
+        ctx = self.run_ctx
+        if ctx is not None:
+            if not ctx.runner.wait(0):
+                self.notify("stopping the tracks and closing the session ...", severity="warning")
+                ctx.runner.estop(reason)
+                done = await asyncio.to_thread(ctx.runner.wait, SAFE_STOP_WAIT_S)
+                if not done:
+                    self.last_status = "the control loop did not finish in time"
+            await self._close_instruments(ctx)
+        if exit_app:
+            self.exit(return_code=return_code)
+        else:
+            self._stopping = False
+
+    def ensure_stopped(self, reason: str = "the app ended") -> None:
+        """After `run()` returned (even by an exception): a still-running loop is stopped."""
+        ctx = self.run_ctx
+        if ctx is None:
+            return
+        if not ctx.runner.wait(0):
+            ctx.runner.estop(reason)
+            ctx.runner.wait(SAFE_STOP_WAIT_S)
+        if not ctx.closed:
+            ctx.closed = True
+            ctx.inst.close()
+
+    async def _close_instruments(self, ctx: RunContext) -> None:
+        if not ctx.closed:
+            ctx.closed = True
+            await asyncio.to_thread(ctx.inst.close)
+
+    # ---- actions ------------------------------------------------------------------------------
+
+    def goto(self, name: str) -> None:
+        if isinstance(self.screen, HelpScreen):
+            self.pop_screen()
+        if self.screen is not self.get_screen(name):
+            self.switch_screen(name)
+
+    def action_goto(self, name: str) -> None:
+        self.goto(name)
+
+    def action_help(self) -> None:
+        if not isinstance(self.screen, HelpScreen):
+            self.push_screen(HelpScreen())
+
+    def action_estop(self) -> None:
+        if not self.run_active:
+            self.notify("E-STOP: no run is active", severity="warning")
+            return
+        self.run_ctx.runner.estop("emergency stop by the operator")
+        self.last_status = "EMERGENCY STOP: tracks stopped"
+        self.notify("EMERGENCY STOP: tracks stopped, the run ends", severity="error", timeout=8)
+
+    async def action_quit(self) -> None:
+        if self.run_active or self._starting.is_set():
+            self.run_worker(self.safe_stop("quit by the operator"), group="safe-stop",
+                            exit_on_error=False)
+        else:
+            self.exit()
+
+    def show_summary(self, path: Path) -> None:
+        self.summary_path = Path(path)
+        self.goto("summary")
+
+    # ---- the run --------------------------------------------------------------------------------
+
+    def start_run(self) -> bool:
+        """Build the setup from the choices and start the run (instruments open in a worker)."""
+        if self._stopping:
+            return False
+        if self.run_active or self._starting.is_set():
+            self.notify("a run is already active", severity="warning")
+            return False
+        try:
+            setup = build_setup(self.choices)
+        except Exception as exc:
+            self.last_status = f"cannot start: {exc}"
+            self.notify(self.last_status, severity="error", timeout=10)
+            return False
+        from core.interfaces import RealClock
+
+        clock = RealClock(self.choices.speed_factor if setup.simulated else 1.0)
+        self.progress_lines.clear()
+        self.last_status = "opening the session and the instruments ..."
+        self._starting.set()
+        self._prepare_and_start(setup, clock)
+        return True
+
+    @work(thread=True, exclusive=True, group="run-start", exit_on_error=False)
+    def _prepare_and_start(self, setup, clock) -> None:
+        from .compose import prepare_run
+
+        try:
+            try:
+                runner, writer, inst = prepare_run(setup, clock, progress=self.progress_lines.append)
+            except Exception as exc:
+                self.post_message(RunFailedToStart(str(exc)))
+                return
+            if self._stopping:
+                writer.close("aborted", "the app was closing before the run started")
+                inst.close()
+                self.post_message(RunFailedToStart("the app was closing"))
+                return
+            self.run_ctx = RunContext(runner, writer, inst, setup)
+            runner.start_thread()
+            self.post_message(RunStarted(Path(writer.path)))
+        finally:
+            self._starting.clear()
+
+    def stop_run(self) -> None:
+        if not self.run_active:
+            self.notify("no run is active", severity="warning")
+            return
+        self.run_ctx.runner.request_stop("stopped by the operator")
+        self.notify("stopping at the next control cycle ...")
+
+    def on_run_started(self, message: RunStarted) -> None:
+        self.last_status = f"running: session {message.session_path.name}"
+        self.notify(f"run started: {message.session_path.name}")
+
+    def on_run_failed_to_start(self, message: RunFailedToStart) -> None:
+        self.last_status = f"could not start: {message.reason}"
+        self.notify(self.last_status, severity="error", timeout=10)
+
+    def _watch_run(self) -> None:
+        ctx = self.run_ctx
+        if ctx is None or ctx.end_posted or not ctx.runner.wait(0):
+            return
+        ctx.end_posted = True
+        res = ctx.runner.result
+        status = res.status if res is not None else "aborted"
+        reason = res.reason if res is not None else "the control loop ended without a result"
+        laps = res.laps_completed if res is not None else 0
+        self.post_message(RunFinished(status, reason, ctx.session_path, laps))
+
+    async def on_run_finished(self, message: RunFinished) -> None:
+        ctx = self.run_ctx
+        if ctx is not None:
+            await self._close_instruments(ctx)
+        self.last_status = f"run {message.status}: {message.reason}"
+        self.notify(self.last_status, severity="information" if message.status == "completed"
+                    else "error", timeout=8)
+        if not self._stopping:
+            self.show_summary(message.session_path)
+
+
+# ---- entry points ---------------------------------------------------------------------------------
+
+def _locale_is_utf8() -> bool:
+    for var in ("LC_ALL", "LC_CTYPE", "LANG"):
+        value = os.environ.get(var)
+        if value:
+            return "utf-8" in value.lower() or "utf8" in value.lower()
+    return False
+
+
+def run_app(args) -> int:
+    """`dozer-tui` without --batch. Returns the exit status (128 + signal after a signal stop)."""
+    choices = choices_from_args(args)
+    if outside_multiplexer():
+        print(f"dozer-tui: warning: {MULTIPLEXER_WARNING}", file=sys.stderr, flush=True)
+    if not choices.ascii and not _locale_is_utf8():
+        print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
+              "start with --ascii", file=sys.stderr, flush=True)
+    app = DozerApp(choices)
+    try:
+        app.run(mouse=not getattr(args, "no_mouse", False))
+    finally:
+        app.ensure_stopped()
+    if app.last_status:
+        print(f"dozer-tui: {app.last_status}", file=sys.stderr)
+    return int(app.return_code or 0)
+
+
+async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1.0, *,
+                              sessions_dir: str | os.PathLike | None = None,
+                              trajectory: str = "oval", speed_mps: float = 0.10,
+                              size: tuple[int, int] = (120, 40)) -> dict:
+    """Drive a simulated run in real time (times `speed_factor`) with the Live screen drawing
+    headless at its normal rates; stop after `seconds_sim` simulated seconds.
+
+    Returns {"lateness_s": [...] (runner.result.lateness_s, control-clock seconds), "status",
+    "reason", "session_path", "summary", "sim_time_s", "cycles", "plot_updates",
+    "p50_wall_ms", "p99_wall_ms", "max_wall_ms" (lateness / speed_factor, in wall ms)}.
+    """
+    import tempfile
+
+    from core.session import resolve_sessions_dir
+
+    tmp = None
+    if sessions_dir is None:
+        tmp = tempfile.mkdtemp(prefix="dozer-bench-")
+        sessions_dir = tmp
+    ch = Choices(trajectory=trajectory, speed_mps=speed_mps, speed_factor=speed_factor,
+                 sessions_dir=resolve_sessions_dir(sessions_dir))
+    from .compose import resolve_trajectory
+
+    length = resolve_trajectory(trajectory).length_m
+    ch.laps = max(1, math.ceil(seconds_sim * speed_mps / length) + 1)
+    app = DozerApp(ch, install_signals=False, first_screen="live")
+    async with app.run_test(size=size) as pilot:
+        await pilot.pause()
+        if not app.start_run():
+            raise RuntimeError(app.last_status)
+        while app.run_ctx is None:
+            if not app._starting.is_set() and app.run_ctx is None:
+                raise RuntimeError(app.last_status or "the run did not start")
+            await asyncio.sleep(0.02)
+        runner = app.runner
+        live = app.get_screen("live")
+        while not runner.wait(0):
+            if runner.snapshot().t_s >= seconds_sim:
+                runner.request_stop(f"bench: {seconds_sim:g} s simulated", status="completed")
+            await asyncio.sleep(0.05)
+        plot_updates = live.plot_updates
+        while not app.run_ctx.closed:
+            await asyncio.sleep(0.02)
+    res = runner.result
+    path = app.run_ctx.session_path
+    summary = None
+    try:
+        import json
+
+        summary = json.loads((path / "summary.json").read_text())
+    except (OSError, ValueError):
+        pass
+    late_ms = sorted(x * 1000.0 / speed_factor for x in res.lateness_s)  # wall-clock ms
+
+    def pct(q: float) -> float:
+        if not late_ms:
+            return math.nan
+        return late_ms[min(len(late_ms) - 1, int(round(q / 100 * (len(late_ms) - 1))))]
+
+    return {"lateness_s": list(res.lateness_s), "status": res.status, "reason": res.reason,
+            "session_path": str(path), "summary": summary, "sim_time_s": res.sim_time_s,
+            "cycles": res.cycles, "plot_updates": plot_updates, "speed_factor": speed_factor,
+            "p50_wall_ms": pct(50), "p99_wall_ms": pct(99),
+            "max_wall_ms": late_ms[-1] if late_ms else math.nan}
+
+
+def measure_live_jitter_sync(seconds_sim: float = 60.0, speed_factor: float = 1.0, **kwargs) -> dict:
+    """`measure_live_jitter` for callers without an event loop (the bench command)."""
+    return asyncio.run(measure_live_jitter(seconds_sim, speed_factor, **kwargs))

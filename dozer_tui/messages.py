@@ -1,0 +1,59 @@
+"""Typed messages that cross from worker threads (and between screens) to the app.
+
+Threads only ever `post_message` these (non-blocking); the control loop posts nothing at all: the
+app polls `Runner.snapshot()` and notices the end of a run itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from textual.message import Message
+
+
+@dataclass
+class RunStarted(Message):
+    """The session folder exists, the instruments are open and the control thread runs."""
+
+    session_path: Path
+
+
+@dataclass
+class RunFailedToStart(Message):
+    reason: str
+
+
+@dataclass
+class RunFinished(Message):
+    """The runner closed its session (completed or aborted)."""
+
+    status: str
+    reason: str
+    session_path: Path
+    laps_completed: int
+
+
+@dataclass
+class ConnectionTested(Message):
+    """Result of the Connect screen's test: identity lines, or what went wrong in plain words."""
+
+    ok: bool
+    lines: list[str] = field(default_factory=list)
+
+
+@dataclass
+class SessionLoaded(Message):
+    """A session read from disk for the Summary screen (core.session.Session), or an error."""
+
+    path: Path
+    session: object | None
+    error: str = ""
+
+
+@dataclass
+class ComparisonLoaded(Message):
+    """Summaries of several sessions for the Table 3 comparison: label -> summary dict."""
+
+    summaries: dict
+    errors: list[str] = field(default_factory=list)

@@ -1,0 +1,113 @@
+"""Live: start / stop, the numbers of the running lap (5 Hz), the track map and the lateral
+deviation (redrawn about 1.5 times a second), and warnings that stand out.
+
+Everything comes from `Runner.snapshot()`, polled with timers; the control thread never waits on
+this screen.
+"""
+
+from __future__ import annotations
+
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.screen import Screen
+from textual.widgets import Footer, Static
+
+from ..widgets.panels import LiveNumbers, WarningLine
+from ..widgets.plot import PlotView, Series
+
+NUMBERS_PERIOD_S = 0.2  # 5 Hz
+PLOT_PERIOD_S = 0.7  # about 1.5 Hz
+
+
+class LiveScreen(Screen):
+    BINDINGS = [Binding("s", "start", "Start"), Binding("x", "stop", "Stop")]
+
+    DEFAULT_CSS = """
+    LiveScreen #body { height: 1fr; }
+    LiveScreen #left { width: 30; }
+    LiveScreen #settings { height: auto; padding: 0 1; color: $text-muted; }
+    LiveScreen #map { height: 3fr; }
+    LiveScreen #dev { height: 2fr; }
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._ref: tuple[list, list] | None = None
+        self._ref_runner = None
+        self.plot_updates = 0
+
+    def compose(self) -> ComposeResult:
+        ascii = self.app.choices.ascii
+        yield WarningLine("", id="warn")
+        with Horizontal(id="body"):
+            with Vertical(id="left"):
+                yield LiveNumbers(id="numbers")
+                yield Static("", id="settings")
+            with Vertical(id="plots"):
+                yield PlotView(ascii=ascii, title="track (E, N) [m]", equal_aspect=True, id="map")
+                yield PlotView(ascii=ascii, title="lateral deviation [mm] over time [s]", id="dev")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.set_interval(NUMBERS_PERIOD_S, self.refresh_numbers)
+        self.set_interval(PLOT_PERIOD_S, self.refresh_plots)
+        self.refresh_numbers()
+
+    def on_screen_resume(self) -> None:
+        self.refresh_numbers()
+        self.refresh_plots()
+
+    # ---- actions ---------------------------------------------------------------------------
+
+    def action_start(self) -> None:
+        self.app.start_run()
+
+    def action_stop(self) -> None:
+        self.app.stop_run()
+
+    # ---- polling ---------------------------------------------------------------------------
+
+    def refresh_numbers(self) -> None:
+        app = self.app
+        runner = app.runner
+        warn = self.query_one("#warn", WarningLine)
+        self.query_one("#settings", Static).update(app.choices.describe()
+                                                   if runner is None or not app.run_active else "")
+        if runner is None:
+            self.query_one("#numbers", LiveNumbers).show(None)
+            warn.show(app.last_status or "idle: press s to start, ctrl+e is the emergency stop",
+                      alarm=False)
+            return
+        snap = runner.snapshot()
+        self.query_one("#numbers", LiveNumbers).show(snap)
+        if snap.warnings:
+            warn.show(" | ".join(snap.warnings), alarm=True)
+        elif snap.phase in ("completed", "aborted"):
+            warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
+        else:
+            line = app.progress_lines[-1] if app.progress_lines else "running"
+            warn.show(f"{snap.phase}: {line}   (x stop, ctrl+e emergency stop)", alarm=False)
+
+    def refresh_plots(self) -> None:
+        runner = self.app.runner
+        if runner is None or not self.is_current:
+            return
+        snap = runner.snapshot()
+        if self._ref_runner is not runner:
+            pts = runner.traj.points(0.05)
+            self._ref = ([float(v) for v in pts["e_m"]], [float(v) for v in pts["n_m"]])
+            self._ref_runner = runner
+        series = [Series(*self._ref, "reference", "blue", "line")]
+        if snap.path_e:
+            series.append(Series(snap.path_e, snap.path_n, "driven", "red", "line"))
+            if snap.dozer_pose is not None:
+                pos = ([snap.dozer_pose[0]], [snap.dozer_pose[1]])
+            else:
+                pos = ([snap.path_e[-1]], [snap.path_n[-1]])
+            series.append(Series(*pos, "dozer", "green", "marker"))
+        self.query_one("#map", PlotView).set_series(series)
+        dev = self.query_one("#dev", PlotView)
+        if snap.dev_t:
+            dev.set_series([Series(snap.dev_t, snap.dev_mm, "", "red", "line")])
+        self.plot_updates += 1

@@ -1,0 +1,138 @@
+"""Sessions: the saved sessions in a table; open one into the Summary, mark several for the
+comparison, recover crashed ones, export one to a zip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.screen import Screen
+from textual.widgets import DataTable, Footer, Static
+
+
+def _fmt(value, spec: str = ".2f") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, float):
+        return format(value, spec)
+    return str(value)
+
+
+class SessionsScreen(Screen):
+    BINDINGS = [Binding("enter", "open", "Open", show=False), Binding("o", "open", "Open"),
+                Binding("space", "mark", "Mark"), Binding("c", "compare", "Compare"),
+                Binding("r", "recover", "Recover"), Binding("x", "export", "Export zip"),
+                Binding("g", "reload", "Reload")]
+
+    DEFAULT_CSS = """
+    SessionsScreen #where { height: auto; padding: 0 1; }
+    SessionsScreen DataTable { height: 1fr; }
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.rows: list[dict] = []
+        self.marked: set[str] = set()
+
+    def compose(self) -> ComposeResult:
+        yield Static("", id="where")
+        yield DataTable(id="table", cursor_type="row", zebra_stripes=True)
+        yield Footer()
+
+    def on_mount(self) -> None:
+        t = self.query_one(DataTable)
+        t.add_column("*", key="mark")
+        t.add_columns("date (UTC)", "trajectory", "settings", "status", "laps", "RMS mm", "true mm",
+                      "name")
+        self.action_reload()
+
+    def on_screen_resume(self) -> None:
+        self.action_reload()
+
+    def action_reload(self) -> None:
+        from core.session import list_sessions
+
+        directory = self.app.choices.sessions_dir
+        try:
+            self.rows = list_sessions(directory)
+        except Exception as exc:
+            self.rows = []
+            self.query_one("#where", Static).update(f"[red]{exc}[/red]")
+            return
+        t = self.query_one(DataTable)
+        cursor = t.cursor_row
+        t.clear()
+        for r in self.rows:
+            settings = (f"{'ff' if r.get('precontrol') else 'no-ff'} "
+                        f"{'kf' if r.get('filter') else 'no-kf'} {r.get('sim_profile') or 'hw'}")
+            created = str(r.get("created_utc") or "")[:19].replace("T", " ")
+            t.add_row("*" if r["name"] in self.marked else "", created, _fmt(r.get("trajectory")),
+                      settings, _fmt(r.get("status")), _fmt(r.get("laps")),
+                      _fmt(r.get("total_rms_mm")), _fmt(r.get("true_total_rms_mm")), r["name"],
+                      key=r["name"])
+        if self.rows:
+            t.move_cursor(row=min(max(cursor, 0), len(self.rows) - 1))
+        self.query_one("#where", Static).update(
+            f"[b]Sessions[/b] in {directory}: {len(self.rows)}  (o open, space mark, c compare "
+            f"marked, r recover crashed, x export zip)")
+
+    def _current(self) -> dict | None:
+        t = self.query_one(DataTable)
+        if not self.rows or t.cursor_row < 0 or t.cursor_row >= len(self.rows):
+            return None
+        return self.rows[t.cursor_row]
+
+    def on_data_table_row_selected(self, event: DataTable.RowSelected) -> None:
+        self.action_open()
+
+    def action_open(self) -> None:
+        row = self._current()
+        if row is None:
+            self.notify("no session to open", severity="warning")
+            return
+        self.app.show_summary(Path(row["path"]))
+
+    def action_mark(self) -> None:
+        row = self._current()
+        if row is None:
+            return
+        name = row["name"]
+        self.marked ^= {name}
+        self.query_one(DataTable).update_cell(name, "mark", "*" if name in self.marked else "")
+
+    def action_compare(self) -> None:
+        paths = [Path(r["path"]) for r in self.rows if r["name"] in self.marked]
+        if len(paths) < 2:
+            self.notify("mark 2 or more sessions with space first", severity="warning")
+            return
+        self.app.compare_paths = paths
+        self.app.goto("summary")
+
+    def action_recover(self) -> None:
+        from core.session import recover_crashed
+
+        try:
+            done = recover_crashed(self.app.choices.sessions_dir)
+        except Exception as exc:
+            self.notify(f"recovery failed: {exc}", severity="error")
+            return
+        self.notify(f"closed {len(done)} crashed session(s)" if done
+                    else "no crashed sessions (running ones of live processes are left alone)")
+        self.action_reload()
+
+    def action_export(self) -> None:
+        from core.session import export_session
+
+        row = self._current()
+        if row is None:
+            return
+        path = Path(row["path"])
+        try:
+            out = export_session(path, path.parent / f"{path.name}.zip")
+        except Exception as exc:
+            self.notify(f"export failed: {exc}", severity="error")
+            return
+        self.notify(f"exported to {out}")

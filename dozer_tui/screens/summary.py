@@ -1,0 +1,182 @@
+"""Summary: the paper's Table 2 for one session (per lap and segment type, measured and, in
+simulation, true), a histogram of the deviations, and the Table 3 comparison of chosen sessions.
+
+The tables are recomputed from the session's samples (core.analysis) when the first-lap exclusion
+is toggled; the session is read in a thread worker.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from textual import work
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, VerticalScroll
+from textual.screen import Screen
+from textual.widgets import Footer, Static
+
+from ..messages import ComparisonLoaded, SessionLoaded
+from ..widgets.panels import TextPanel
+from ..widgets.plot import PlotView, Series
+
+
+def comparison_label(manifest: dict, name: str) -> str:
+    pre = "ff" if manifest.get("precontrol", True) else "no-ff"
+    filt = "kf" if manifest.get("filter", True) else "no-kf"
+    traj = manifest.get("trajectory") or {}
+    traj = traj.get("name", "") if isinstance(traj, dict) else str(traj)
+    return f"{name[:15]} {traj} {pre}/{filt}"
+
+
+class SummaryScreen(Screen):
+    BINDINGS = [Binding("e", "toggle_exclude", "Lap 1 in/out"),
+                Binding("o", "sessions", "Sessions")]
+
+    DEFAULT_CSS = """
+    SummaryScreen #tables { width: 1fr; }
+    SummaryScreen #hist { width: 1fr; min-width: 30; }
+    SummaryScreen #head { height: auto; padding: 0 1; }
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.session = None
+        self.path: Path | None = None
+        self.include_excluded = False  # False: leave out the manifest's excluded laps (lap 1)
+        self.summary: dict | None = None
+        self._shown_path: Path | None = None
+        self._shown_compare: tuple = ()
+
+    def compose(self) -> ComposeResult:
+        with Horizontal():
+            with VerticalScroll(id="tables"):
+                yield Static("[b]Summary[/b]: no session chosen yet (F7 sessions)", id="head",
+                             markup=True)
+                yield TextPanel("", id="measured")
+                yield TextPanel("", id="true")
+                yield TextPanel("", id="compare")
+            yield PlotView(ascii=self.app.choices.ascii, title="lateral deviation histogram [mm]",
+                           id="hist")
+        yield Footer()
+
+    def on_screen_resume(self) -> None:
+        self._sync()
+
+    def on_mount(self) -> None:
+        self._sync()
+
+    def _sync(self) -> None:
+        app = self.app
+        if app.summary_path is not None and app.summary_path != self._shown_path:
+            self._shown_path = app.summary_path
+            self.query_one("#head", Static).update(f"loading {app.summary_path.name} ...")
+            self._load(app.summary_path)
+        compare = tuple(app.compare_paths)
+        if compare != self._shown_compare:
+            self._shown_compare = compare
+            if len(compare) >= 2:
+                self.query_one("#compare", TextPanel).show("loading the comparison ...")
+                self._load_comparison(list(compare))
+            else:
+                self.query_one("#compare", TextPanel).show(
+                    "comparison: mark 2 or more sessions on the Sessions screen (F7, space), "
+                    "then press c")
+
+    @work(thread=True, exclusive=True, group="summary-load", exit_on_error=False)
+    def _load(self, path: Path) -> None:
+        try:
+            from core.session import load_session
+
+            self.post_message(SessionLoaded(path, load_session(path)))
+        except Exception as exc:
+            self.post_message(SessionLoaded(path, None, str(exc)))
+
+    @work(thread=True, exclusive=True, group="compare-load", exit_on_error=False)
+    def _load_comparison(self, paths: list[Path]) -> None:
+        from core.session import load_session, recompute_summary
+
+        summaries, errors = {}, []
+        for p in paths:
+            try:
+                s = load_session(p)
+                summary = s.summary or recompute_summary(p)
+                summaries[comparison_label(s.manifest, p.name)] = summary
+            except Exception as exc:
+                errors.append(f"{Path(p).name}: {exc}")
+        self.post_message(ComparisonLoaded(summaries, errors))
+
+    def on_session_loaded(self, message: SessionLoaded) -> None:
+        if message.session is None:
+            self.query_one("#head", Static).update(f"[red]cannot open {message.path}: "
+                                                   f"{message.error}[/red]")
+            return
+        self.session = message.session
+        self.path = message.path
+        self._show()
+
+    def on_comparison_loaded(self, message: ComparisonLoaded) -> None:
+        from core.analysis import format_comparison
+
+        parts = []
+        if message.summaries:
+            parts.append(format_comparison(message.summaries, "rms_mm",
+                                           "Table 3: measured RMS, all laps"))
+            if any(s.get("true_rms_mm") for s in message.summaries.values()):
+                parts.append(format_comparison(message.summaries, "true_rms_mm",
+                                               "True RMS (simulator), all laps"))
+        parts += message.errors
+        self.query_one("#compare", TextPanel).show("\n\n".join(parts))
+
+    def excluded_laps(self) -> list[int]:
+        if self.include_excluded or self.session is None:
+            return []
+        from core.session import _manifest_excluded_laps  # noqa: PLC2701  (one place for the rule)
+
+        return [int(x) for x in _manifest_excluded_laps(self.session.manifest)]
+
+    def _show(self) -> None:
+        from core.analysis import format_rms_table, histogram, summary_from_columns
+
+        s = self.session
+        m = s.manifest
+        excluded = self.excluded_laps()
+        self.summary = summary_from_columns(s.samples, excluded)
+        reason = f" ({m.get('exit_reason')})" if m.get("exit_reason") else ""
+        self.query_one("#head", Static).update(
+            f"[b]{s.path.name}[/b]\nstatus [b]{m.get('status')}[/b]{reason}\n"
+            f"laps completed {m.get('laps_completed')}  samples {self.summary['samples']}  "
+            f"excluded laps {excluded or 'none'}  (e toggles)")
+        self.query_one("#measured", TextPanel).show(format_rms_table(
+            self.summary, "Table 2: measured RMS of the lateral deviation", "rms_mm"))
+        if self.summary.get("true_rms_mm"):
+            self.query_one("#true", TextPanel).show(format_rms_table(
+                self.summary, "True RMS (simulator)", "true_rms_mm"))
+        else:
+            self.query_one("#true", TextPanel).show("")
+        dev = s.samples.get("lat_dev_mm")
+        lap = s.samples.get("lap")
+        hist = self.query_one("#hist", PlotView)
+        if dev is None or lap is None or not len(dev):
+            hist.set_series([], message="no samples")
+            return
+        keep = (lap >= 1) & ~_isin(lap, excluded)
+        counts, edges = histogram(dev[keep], bins=21)
+        centres = [(a + b) / 2 for a, b in zip(edges[:-1], edges[1:])]
+        hist.set_series([Series(centres, [int(c) for c in counts], "", "blue", "bar")])
+
+    def action_toggle_exclude(self) -> None:
+        if self.session is None:
+            self.notify("no session loaded", severity="warning")
+            return
+        self.include_excluded = not self.include_excluded
+        self._show()
+
+    def action_sessions(self) -> None:
+        self.app.goto("sessions")
+
+
+def _isin(lap, excluded):
+    import numpy as np
+
+    return np.isin(lap, excluded)

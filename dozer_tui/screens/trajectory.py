@@ -1,0 +1,162 @@
+"""Trajectory: a built-in shape or a point file, its preview coloured by segment type, length,
+minimum radius, start pose and segment table; and the run settings (laps, speed, pre-control,
+filter)."""
+
+from __future__ import annotations
+
+from textual import on
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical, VerticalScroll
+from textual.screen import Screen
+from textual.widgets import Button, DataTable, Footer, Input, Label, Select, Static, Switch
+
+from ..widgets.plot import PlotView, Series
+
+SEGMENT_COLOURS = {"straight": "blue", "clothoid": "green", "circle": "red"}
+FILE = "__file__"
+
+
+def builtin_names() -> list[str]:
+    try:
+        from core.trajectory import builtin_names as names
+
+        return list(names())
+    except ImportError:
+        return []
+
+
+def segment_series(points: dict) -> list[Series]:
+    """One scatter series per segment type from Trajectory.points() columns."""
+    seg = [str(s) for s in points["segment"]]
+    out = []
+    for kind, colour in SEGMENT_COLOURS.items():
+        idx = [i for i, s in enumerate(seg) if s == kind]
+        if idx:
+            out.append(Series([float(points["e_m"][i]) for i in idx],
+                              [float(points["n_m"][i]) for i in idx], kind, colour, "scatter"))
+    return out
+
+
+class TrajectoryScreen(Screen):
+    BINDINGS = [Binding("l", "load", "Load"), Binding("n", "next", "Next: live")]
+
+    DEFAULT_CSS = """
+    TrajectoryScreen #left { width: 38; }
+    TrajectoryScreen .row { height: auto; }
+    TrajectoryScreen .row Label { width: 12; padding: 1 1 0 0; }
+    TrajectoryScreen Input { width: 24; }
+    TrajectoryScreen Select { width: 24; }
+    TrajectoryScreen #info { height: auto; padding: 0 1; }
+    TrajectoryScreen #segments { height: 8; }
+    TrajectoryScreen #preview { min-height: 10; }
+    """
+
+    def compose(self) -> ComposeResult:
+        ch = self.app.choices
+        names = builtin_names()
+        opts = [(n, n) for n in names] + [("point file ...", FILE)]
+        is_builtin = ch.trajectory in names
+        with Horizontal():
+            with VerticalScroll(id="left"):
+                yield Static("[b]Trajectory[/b] and run settings", markup=True)
+                with Horizontal(classes="row"):
+                    yield Label("Shape")
+                    yield Select(opts, value=ch.trajectory if is_builtin else FILE,
+                                 allow_blank=False, id="shape")
+                with Horizontal(classes="row"):
+                    yield Label("File")
+                    yield Input("" if is_builtin else ch.trajectory, placeholder="points.csv",
+                                id="path")
+                yield Button("Load file (l)", id="load")
+                with Horizontal(classes="row"):
+                    yield Label("Laps")
+                    yield Input(str(ch.laps), type="integer", id="laps")
+                with Horizontal(classes="row"):
+                    yield Label("Speed m/s")
+                    yield Input(f"{ch.speed_mps:g}", type="number", id="speed")
+                with Horizontal(classes="row"):
+                    yield Label("Pre-control")
+                    yield Switch(ch.precontrol, id="precontrol")
+                with Horizontal(classes="row"):
+                    yield Label("Filter")
+                    yield Switch(ch.filter, id="filter")
+                yield Button("Next: live (n)", id="next", variant="primary")
+            with Vertical():
+                yield PlotView(ascii=ch.ascii, title="preview (E, N) [m]", equal_aspect=True,
+                               id="preview")
+                yield Static("", id="info")
+                yield DataTable(id="segments", cursor_type="row", zebra_stripes=True)
+        yield Footer()
+
+    def on_mount(self) -> None:
+        table = self.query_one("#segments", DataTable)
+        table.add_columns("#", "kind", "start m", "length m", "kappa start", "kappa end")
+        self._load(self.app.choices.trajectory)
+
+    def _load(self, name_or_path: str) -> None:
+        info = self.query_one("#info", Static)
+        if not name_or_path:
+            info.update("choose a shape or type a point-file path and press l")
+            return
+        try:
+            from core.trajectory import load_trajectory
+        except ImportError:
+            info.update("trajectories are not available yet (core.trajectory missing)")
+            return
+        try:
+            traj = load_trajectory(name_or_path)
+        except Exception as exc:
+            info.update(f"[red]cannot load {name_or_path}: {exc}[/red]")
+            return
+        ch = self.app.choices
+        ch.trajectory = name_or_path
+        ch.trajectory_obj = traj
+        pts = traj.points(0.05)
+        self.query_one("#preview", PlotView).set_series(
+            segment_series(pts), title=f"{traj.name}: straight blue, clothoid green, circle red")
+        e0, n0, h0 = traj.start_pose()
+        bb = traj.bounding_box()
+        import math
+
+        info.update(f"{traj.name}  length {traj.length_m:.2f} m  min radius "
+                    f"{traj.min_radius_m():.2f} m  {'closed' if traj.closed else 'open'}\n"
+                    f"start E {e0:.2f} N {n0:.2f} m heading {math.degrees(h0):.1f} deg  "
+                    f"box {bb[2] - bb[0]:.2f} x {bb[3] - bb[1]:.2f} m")
+        table = self.query_one("#segments", DataTable)
+        table.clear()
+        for i, row in enumerate(traj.segment_table(), start=1):
+            table.add_row(str(i), str(row.get("kind", "")), f"{row.get('start_m', 0):.2f}",
+                          f"{row.get('length_m', 0):.2f}", f"{row.get('kappa_start', 0):.3f}",
+                          f"{row.get('kappa_end', 0):.3f}")
+
+    @on(Select.Changed, "#shape")
+    def _shape(self, event: Select.Changed) -> None:
+        if event.value != FILE:
+            self._load(str(event.value))
+
+    @on(Input.Submitted, "#path")
+    @on(Button.Pressed, "#load")
+    def action_load(self) -> None:
+        path = self.query_one("#path", Input).value.strip()
+        self.query_one("#shape", Select).value = FILE
+        self._load(path)
+
+    @on(Input.Changed)
+    def _settings(self, event: Input.Changed) -> None:
+        ch = self.app.choices
+        try:
+            if event.input.id == "laps":
+                ch.laps = max(1, int(event.value))
+            elif event.input.id == "speed":
+                ch.speed_mps = float(event.value)
+        except ValueError:
+            pass
+
+    @on(Switch.Changed)
+    def _switch(self, event: Switch.Changed) -> None:
+        setattr(self.app.choices, event.switch.id, event.value)
+
+    @on(Button.Pressed, "#next")
+    def action_next(self) -> None:
+        self.app.goto("live")

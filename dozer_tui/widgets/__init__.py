@@ -1,0 +1,1 @@
+"""Widgets render the state they are given; they hold no maths and no protocol code."""

@@ -1,0 +1,78 @@
+"""Text panels: the warning line, the live numbers, the RMS tables."""
+
+from __future__ import annotations
+
+import math
+
+from rich.text import Text
+from textual.widgets import Static
+
+
+class WarningLine(Static):
+    """One line: quiet when all is well, red and reversed while a warning is active."""
+
+    DEFAULT_CSS = """
+    WarningLine { height: 1; width: 1fr; padding: 0 1; background: $panel; }
+    WarningLine.-alarm { background: red; color: white; text-style: bold; }
+    """
+
+    def show(self, text: str, alarm: bool) -> None:
+        self.set_class(alarm, "-alarm")
+        self.update(Text(text))
+
+
+def _num(value, fmt: str, unit: str = "") -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{format(value, fmt)}{unit}"
+
+
+class LiveNumbers(Static):
+    """The numbers of one runner snapshot (core.runner.RunnerSnapshot), as a small table."""
+
+    DEFAULT_CSS = """
+    LiveNumbers { width: 30; height: auto; padding: 0 1; }
+    """
+
+    def show(self, snap, extra: dict | None = None) -> None:
+        if snap is None:
+            self.update(Text("no run yet\n\npress s to start", style="dim"))
+            return
+        lap_rms = snap.lap_rms_mm or {}
+        lines = [
+            ("phase", snap.phase),
+            ("lap", f"{snap.lap} of {snap.laps_total}"),
+            ("segment", snap.segment or "-"),
+            ("station", _num(snap.station_m, ".2f", " m")),
+            ("lat. dev.", _num(snap.lat_dev_mm, "+.1f", " mm")),
+            ("p", _num(snap.p, ".1f")),
+            ("v left", _num(snap.v_left_mps * 100, ".1f", " cm/s")),
+            ("v right", _num(snap.v_right_mps * 100, ".1f", " cm/s")),
+            ("meas. rate", _num(snap.meas_rate_hz, ".1f", " Hz")),
+            ("meas. age", _num(snap.meas_age_s, ".2f", " s")),
+            ("lock", snap.lock_state),
+            ("filter", "on" if snap.filter_enabled else "off"),
+            ("pre-control", "on" if snap.precontrol else "off"),
+            ("sim time", _num(snap.t_s, ".1f", " s")),
+        ]
+        for k, v in (extra or {}).items():
+            lines.append((k, v))
+        text = Text()
+        for k, v in lines:
+            text.append(f"{k:<12}", style="bold")
+            text.append(f"{v}\n")
+        text.append("lap RMS [mm]\n", style="bold underline")
+        for seg in ("straight", "clothoid", "circle", "total"):
+            text.append(f"  {seg:<10}{_num(lap_rms.get(seg), '.2f')}\n")
+        self.update(text)
+
+
+class TextPanel(Static):
+    """Preformatted text (the paper-style tables from core.analysis), shown as given."""
+
+    DEFAULT_CSS = """
+    TextPanel { height: auto; width: auto; padding: 0 1; }
+    """
+
+    def show(self, text: str) -> None:
+        self.update(Text(text))

@@ -1,0 +1,137 @@
+"""Byte links for instrument emulators: a pseudo-terminal pair, or any pair of file descriptors.
+
+The emulator owns the master side; the driver under test opens `PtyLink.slave_path` with a normal
+`serial.Serial`. A reader thread hands received bytes to `on_data(data)`. `vanish()` closes the
+master so the driver sees EIO / SerialException, as when a USB adapter is unplugged. Modem lines
+(DTR/RTS) are never touched: on a pty they raise ENOTTY.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import threading
+import tty
+from typing import Callable
+
+
+class FdLink:
+    """Reader thread on `read_fd`, writes to `write_fd` (both raw fds; sockets via fileno())."""
+
+    def __init__(self, read_fd: int, write_fd: int | None = None,
+                 on_data: Callable[[bytes], None] | None = None, owns_fds: bool = True,
+                 keep: object = None) -> None:
+        self._rfd = read_fd
+        self._wfd = read_fd if write_fd is None else write_fd
+        self._owns = owns_fds
+        self._keep = keep  # e.g. a socket object whose fileno we use
+        self.on_data = on_data
+        self._wake_r, self._wake_w = os.pipe()
+        self._write_lock = threading.Lock()
+        self._closed = False
+        self.vanished = False
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._reader, name="link-reader", daemon=True)
+            self._thread.start()
+
+    def _reader(self) -> None:
+        while not self._closed:
+            try:
+                ready, _, _ = select.select([self._rfd, self._wake_r], [], [], 0.5)
+            except (OSError, ValueError):
+                return
+            if self._wake_r in ready or self._closed:
+                return
+            if self._rfd in ready:
+                try:
+                    data = os.read(self._rfd, 4096)
+                except OSError as exc:
+                    if exc.errno in (errno.EAGAIN, errno.EINTR):
+                        continue
+                    return  # EIO: the other side closed; keep quiet, the owner decides
+                if not data:
+                    return
+                cb = self.on_data
+                if cb is not None:
+                    cb(data)
+
+    def write(self, data: bytes) -> bool:
+        """Write all bytes; False if the link is gone (never raises)."""
+        with self._write_lock:
+            if self._closed:
+                return False
+            view = memoryview(data)
+            while view:
+                try:
+                    n = os.write(self._wfd, view)
+                except InterruptedError:
+                    continue
+                except OSError:
+                    return False
+                view = view[n:]
+            return True
+
+    def _stop_reader(self) -> None:
+        self._closed = True
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=2.0)
+
+    def _close_fds(self, fds) -> None:
+        for fd in fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        """Stop the reader and close everything. Safe to call twice."""
+        if self._closed and self._wake_r is None:
+            return
+        with self._write_lock:
+            self._stop_reader()
+        if self._owns:
+            self._close_fds({self._rfd, self._wfd} - {None})
+        if self._keep is not None and hasattr(self._keep, "close"):
+            self._keep.close()
+        if self._wake_r is not None:
+            self._close_fds((self._wake_r, self._wake_w))
+            self._wake_r = self._wake_w = None
+
+
+class PtyLink(FdLink):
+    """A pty pair: the emulator reads/writes the master; `slave_path` is the port for the driver."""
+
+    def __init__(self, on_data: Callable[[bytes], None] | None = None) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no CR/LF translation before the driver opens the port
+        self.master_fd = master
+        self.slave_fd = slave  # kept open so the master does not see EIO before the driver opens
+        self.slave_path = os.ttyname(slave)
+        super().__init__(master, master, on_data=on_data, owns_fds=False)
+
+    def vanish(self) -> None:
+        """Unplug the cable: close the master; the driver's next read/write fails with EIO."""
+        with self._write_lock:
+            self._stop_reader()
+            self.vanished = True
+            self._close_fds((self.master_fd,))
+            self.master_fd = -1
+
+    def close(self) -> None:
+        if self._wake_r is None:
+            return
+        with self._write_lock:
+            self._stop_reader()
+        self._close_fds(tuple(fd for fd in (self.master_fd, self.slave_fd) if fd >= 0))
+        self.master_fd = self.slave_fd = -1
+        self._close_fds((self._wake_r, self._wake_w))
+        self._wake_r = self._wake_w = None
