@@ -147,7 +147,7 @@ def format_rms_table(summary: Mapping, title: str = "", which: str = "rms_mm") -
     table = summary.get(which)
     if not table:
         return f"{head}\n  (not recorded)"
-    width = max(_TABLE_LABEL_WIDTH, *(len(f"Lap {k}") + 2 for k in table.get("laps", {})))
+    width = max([_TABLE_LABEL_WIDTH, *(len(f"Lap {k}") + 2 for k in table.get("laps", {}))])
     lines = [head, _header(width)]
     for key in sorted(table.get("laps", {}), key=int):
         lines.append(_row(f"Lap {key}", table["laps"][key], width))

@@ -76,7 +76,7 @@ class PidGains:
 @dataclass(frozen=True)
 class ControllerConfig:
     precontrol: bool = True
-    gains_precontrol: PidGains = PidGains(kp=6400.0, ki=0.0, kd=200.0)
+    gains_precontrol: PidGains = PidGains(kp=8000.0, ki=400.0, kd=800.0)
     gains_feedback_only: PidGains = PidGains(kp=12800.0, ki=6400.0, kd=1600.0)
     derivative_filter_s: float = 0.2  # first-order filter on the derivative term
     integral_limit_m_s: float = 0.01  # anti-windup clamp on the integral of e
@@ -143,7 +143,7 @@ class CalibrationConfig:
     speeds_mps: tuple[float, ...] = (0.06, 0.10)
     p_values: tuple[float, ...] = (60, 70, 80, 90, 95, 105, 110, 120, 130, 140)
     repeats: int = 2
-    min_heading_change_rad: float = 6.6  # a bit more than one full circle
+    min_heading_change_rad: float = 13.0  # two full circles: averages the slip and speed noise
     min_path_length_m: float = 1.0
     transient_length_m: float = 0.5  # dropped at the start of each drive
     floor_min_e_m: float = -2.0
@@ -189,7 +189,7 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         },
         "filter": {"model_lag_s": 0.30, "sigma_meas_m": 0.003},
         "controller": {
-            "gains_precontrol": {"kp": 4800.0, "ki": 0.0, "kd": 1600.0},
+            "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
             "gains_feedback_only": {"kp": 4800.0, "ki": 3200.0, "kd": 1600.0},
         },
     },

@@ -9,6 +9,7 @@ run itself, so the control thread never calls into Textual.
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import os
 import signal
@@ -64,6 +65,7 @@ MULTIPLEXER_WARNING = ("dozer-tui is not running inside tmux or screen: a droppe
 class DozerApp(App):
     TITLE = "dozer-tui"
     SUB_TITLE = "lateral control of a tracked model dozer"
+    ENABLE_COMMAND_PALETTE = False  # every action has a key; the footer needs the room
 
     SCREENS = {"connect": ConnectScreen, "calibration": CalibrationScreen,
                "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
@@ -237,6 +239,10 @@ class DozerApp(App):
         from core.interfaces import RealClock
 
         clock = RealClock(self.choices.speed_factor if setup.simulated else 1.0)
+        # A full garbage collection of the UI's objects holds the GIL for 50-150 ms and stalls
+        # the control thread (measured); frozen objects are never scanned again.
+        gc.collect()
+        gc.freeze()
         self.progress_lines.clear()
         self.last_status = "opening the session and the instruments ..."
         self._starting.set()
@@ -294,6 +300,7 @@ class DozerApp(App):
         ctx = self.run_ctx
         if ctx is not None:
             await self._close_instruments(ctx)
+        gc.unfreeze()
         self.last_status = f"run {message.status}: {message.reason}"
         self.notify(self.last_status, severity="information" if message.status == "completed"
                     else "error", timeout=8)
@@ -365,8 +372,12 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
             await asyncio.sleep(0.02)
         runner = app.runner
         live = app.get_screen("live")
+        t_first = None
         while not runner.wait(0):
-            if runner.snapshot().t_s >= seconds_sim:
+            snap = runner.snapshot()
+            if t_first is None and snap.phase == "running" and snap.lap >= 1:
+                t_first = snap.t_s
+            if t_first is not None and snap.t_s - t_first >= seconds_sim:
                 runner.request_stop(f"bench: {seconds_sim:g} s simulated", status="completed")
             await asyncio.sleep(0.05)
         plot_updates = live.plot_updates

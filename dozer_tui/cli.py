@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from core.interfaces import ConfigError, DozerError
@@ -66,6 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dozer-tui: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: one line for the user, the traceback on request
+        if os.environ.get("DOZER_TUI_DEBUG"):
+            raise
+        print(f"dozer-tui: internal error: {type(exc).__name__}: {exc} "
+              "(set DOZER_TUI_DEBUG=1 to see the traceback, and please report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -194,3 +194,22 @@ def check_finite(name: str, value: float) -> float:
     if not math.isfinite(value):
         raise DozerError(f"{name} is not a finite number: {value}")
     return value
+
+
+def run_simulated(cfg: Config, sessions_dir: Path, calibration=None, calibration_ref: str = "",
+                  label: str = "", progress=None):
+    """One lap session on the simulator, on a virtual clock. Returns (result, summary, path)."""
+    import json
+
+    from core.interfaces import VirtualClock
+
+    setup = Setup(cfg=cfg, trajectory=resolve_trajectory(cfg.run.trajectory),
+                  sessions_dir=Path(sessions_dir), calibration=calibration,
+                  calibration_ref=calibration_ref, label=label)
+    runner, writer, inst = prepare_run(setup, VirtualClock(), progress)
+    try:
+        result = runner.run()
+    finally:
+        inst.close()
+    summary = json.loads((writer.path / "summary.json").read_text())
+    return result, summary, writer.path

@@ -601,7 +601,7 @@ class GeoComTotalStation:
         self._clock = clock
         self._transport = transport
         self._read_timeout_s = read_timeout_s
-        self._ser = None
+        self._ser = transport  # tests may call exchange() on a given transport without the thread
         self._raw_log = None
         self._rx_buf = bytearray()
         self._trid = 0

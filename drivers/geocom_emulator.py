@@ -448,6 +448,19 @@ class GeoComEmulator:
         i = self._rng.choice(digits)
         return (text[:i] + str((int(text[i]) + 1 + self._rng.randrange(8)) % 10) + text[i + 1:]).encode()
 
+    def answer(self, line: bytes | str) -> bytes:
+        """Process one request synchronously (no wire time, no faults): the reply bytes."""
+        req = parse_request(line)
+        if req is None:
+            return b"%R1P,3080,0:0\r\n"
+        try:
+            rc, values = self._dispatch(req)
+        except (ValueError, IndexError):
+            rc, values = GRC_IVPARAM, ()
+        except _Abort:
+            rc, values = GRC_ABORT, ()
+        return format_reply(0, req.trid, rc, values, self.precision)
+
     # ---- the RPCs (7.4) ----------------------------------------------------------------------------
 
     def _dispatch(self, req: Request) -> tuple[int, tuple]:
@@ -624,6 +637,7 @@ class GeoComEmulator:
 
     def _h_set_station(self, p):
         vals = tuple(decode_double(x) for x in p)
+        self._advance()
         if self.last is not None or self.edm_running:
             return GRC_TMC_BUSY, ()
         self.station = vals
@@ -634,9 +648,9 @@ class GeoComEmulator:
 
     def _h_set_orientation(self, p):
         hz = decode_double(p[0])
+        self._advance()
         if self.last is not None:
             return GRC_TMC_BUSY, ()
-        self._advance()
         hz_raw, _ = self._current_raw_angles(self.now(), noise=False)
         self.hz_offset = (hz_raw - hz) % TWO_PI
         return 0, ()
@@ -820,6 +834,7 @@ class GeoComEmulator:
         cfg = self.config
         hz, v, d = self._polar_true(t)
         if self.status == 1:
+            rate_before = self._tel_rate  # the smooth tracking rate, before this tick's chase
             step = cfg.omega_max_rad_s * dt
             dhz = max(-step, min(step, _wrap_pi(hz - self.tel_hz)))
             dv = max(-step, min(step, v - self.tel_v))
@@ -830,7 +845,7 @@ class GeoComEmulator:
                     not cfg.d_min_lock_m <= d <= cfg.d_max_lock_m:
                 self.status = 2
                 self._t_pred_start = t
-                self._pred_rate = self._tel_rate
+                self._pred_rate = rate_before
         elif self.status == 2:
             self.tel_hz = (self.tel_hz + self._pred_rate[0] * dt) % TWO_PI
             self.tel_v += self._pred_rate[1] * dt

@@ -98,10 +98,10 @@ class FdLink:
             return
         with self._write_lock:
             self._stop_reader()
-        if self._owns:
-            self._close_fds({self._rfd, self._wfd} - {None})
         if self._keep is not None and hasattr(self._keep, "close"):
-            self._keep.close()
+            self._keep.close()  # the object owns the fd (e.g. a socket): let it close it
+        elif self._owns:
+            self._close_fds({self._rfd, self._wfd})
         if self._wake_r is not None:
             self._close_fds((self._wake_r, self._wake_w))
             self._wake_r = self._wake_w = None

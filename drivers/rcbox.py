@@ -287,25 +287,27 @@ class RcBox:
     """The interface box as a `core.interfaces.TrackCommandSink`.
 
     url: any pyserial URL (`/dev/ttyUSB0`, a pty path, `socket://host:port`, `spy://...`).
-    voltage_cfg: per-track speed -> voltage maps. ack_timeout_s: wait for each ACK (default 50 ms).
+    voltage: per-track speed -> voltage maps (core.config.VoltageConfig). ack_timeout_s: wait for each ACK (default 50 ms).
     open_timeout_s: wait for the identify reply. watchdog_ms: sent to the box at open (None: keep
     the box's). clock: seconds, for deadlines and the raw log. raw_log_path: TX/RX line log.
     transport: an already open pyserial-like object instead of opening `url` (tests).
 
-    Construct, then `open()` (or use as a context manager); no I/O happens in the constructor.
+    No I/O happens in the constructor. `open()` (or the context manager) connects explicitly;
+    otherwise the first send() or stop_tracks() does (the TrackCommandSink protocol has no open),
+    and send() re-opens after the port was lost. After close() nothing re-opens it.
     DTR/RTS are never touched.
     """
 
     kind = "rc_box"
 
-    def __init__(self, url: str, voltage_cfg: VoltageConfig = VoltageConfig(), *,
+    def __init__(self, url: str, voltage: VoltageConfig = VoltageConfig(), *,
                  baud: int = DEFAULT_BAUD, ack_timeout_s: float = 0.05,
                  open_timeout_s: float = 0.5, watchdog_ms: int | None = 300,
                  clock: Callable[[], float] = time.monotonic,
                  raw_log_path: str | Path | None = None, transport=None,
                  read_poll_s: float = 0.005) -> None:
         self.url = url
-        self.voltage_cfg = voltage_cfg
+        self.voltage_cfg = voltage
         self.baud = baud
         self.ack_timeout_s = ack_timeout_s
         self.open_timeout_s = open_timeout_s
@@ -318,10 +320,10 @@ class RcBox:
         self._raw: RawLineLog | None = None
         self._rx = bytearray()
         self._seq = 0
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._closed = False
         self._id: IdReply | None = None
-        self._standstill = standstill_volts(voltage_cfg)
+        self._standstill = standstill_volts(voltage)
         self.last_ack: Ack | None = None
         self.watchdog_trips = 0
         self.stopped = True  # last thing commanded was a stop (or nothing yet)
@@ -330,15 +332,19 @@ class RcBox:
 
     def open(self) -> "RcBox":
         """Open the port, identify the box, set its standstill voltages and watchdog time."""
-        if self._raw_log_path is not None and self._raw is None:
-            self._raw = RawLineLog(self._raw_log_path, self._clock)
         with self._lock:
             self._open_port()
-            self._handshake()
-        self._closed = False
+            try:
+                self._handshake()
+            except InstrumentError:
+                self._close_port()  # so that the next send() identifies the box again
+                raise
+            self._closed = False
         return self
 
     def _open_port(self) -> None:
+        if self._raw_log_path is not None and self._raw is None:
+            self._raw = RawLineLog(self._raw_log_path, self._clock)
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
@@ -425,8 +431,10 @@ class RcBox:
         u_l = quantise_volts(cfg.left.volts(v_left_mps))
         u_r = quantise_volts(cfg.right.volts(v_right_mps))
         with self._lock:
+            if self._closed:
+                raise InstrumentError(f"RC box on {self.url} is closed")
             if self._port is None:
-                raise InstrumentError(f"RC box on {self.url} is not open")
+                self.open()
             ack = self._transact(set_frame(self._next_seq(), u_l, u_r), Ack, self.ack_timeout_s, "SET")
             self.stopped = False
             self._note_ack(ack)
@@ -445,6 +453,7 @@ class RcBox:
                 try:
                     if self._port is None:
                         self._open_port()
+                        self._handshake()
                     ack = self._transact(stop_frame(self._next_seq()), Ack,
                                          max(self.ack_timeout_s, 0.05), "STOP")
                     self._note_ack(ack)

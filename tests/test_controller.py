@@ -9,7 +9,7 @@ from core.controller import LateralController, ideal_p_of_kappa
 from core.vehicle import p_from_curvature
 
 
-def _ctl(precontrol=True, gains=PidGains(6400.0, 0.0, 200.0), **kw):
+def _ctl(precontrol=True, gains=PidGains(6400.0, 0.0, 200.0), **kw):  # gains fixed here, not the defaults
     cfg = dataclasses.replace(ControllerConfig(), precontrol=precontrol, **kw)
     return LateralController(cfg, gains, ideal_p_of_kappa(0.184), 0.25)
 

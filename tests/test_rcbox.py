@@ -462,3 +462,66 @@ def test_slave_is_a_tty(emulated):
         assert os.isatty(fd)
     finally:
         os.close(fd)
+
+
+# -- `dozer-tui emulate rc` as a process ----------------------------------------------------------
+
+
+def test_cli_emulate_rc_drives_the_plant():
+    import queue
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", "rc", "--seconds", "20"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
+    try:
+        first = lines.get(timeout=10)
+        assert first.startswith("port: ")
+        path = first.split(": ", 1)[1].strip()
+        with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
+            deadline = time.monotonic() + 1.5
+            while time.monotonic() < deadline:
+                box.send(0.0, 0.10, 0.10)
+                time.sleep(0.05)
+            box.stop_tracks(0.0)
+        status = []
+        while not any("STANDSTILL" in s and "prism E" in s for s in status[-1:]):
+            status.append(lines.get(timeout=3))
+        e_values = [float(s.split("prism E ")[1].split()[0]) for s in status]
+        assert max(e_values) > 0.1  # started at E 0.07 facing east; drove about 0.15 m
+        assert any("driving" in s for s in status)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_first_send_opens_the_box(emulated):
+    """The TrackCommandSink protocol has no open(): the first command connects."""
+    emu, path, applied = emulated
+    box = RcBox(path, voltage=LAB, ack_timeout_s=PTY_ACK_S)
+    try:
+        assert box.identity()["name"] == ""  # nothing opened by the constructor
+        cmd = box.send(0.0, 0.10, 0.10)
+        assert cmd.u_left_v == 1.075 and box.identity()["name"] == "DOZER-RCBOX"
+    finally:
+        box.close()
+    assert emu.at_standstill  # close() stopped the moving tracks
+    with pytest.raises(InstrumentError, match="closed"):
+        box.send(0.1, 0.1, 0.1)
+    box.stop_tracks(0.2)  # no-op after close, never raises
+
+
+def test_stop_before_anything_else_opens_and_stops(emulated):
+    emu, path, _ = emulated
+    emu.receive(set_frame(900, 1.0, 1.0))  # somebody left the tracks running
+    box = RcBox(path, LAB, ack_timeout_s=PTY_ACK_S)
+    box.stop_tracks(0.0)
+    assert emu.at_standstill and box.identity()["serial"] == "RCB-0001"
+    assert box.stopped and box.last_ack.flags & FLAG_STANDSTILL
+    box.close()

@@ -337,3 +337,35 @@ def test_raw_log_has_one_row_per_line(tmp_path):
     src.stop()
     rows = [r.split("\t")[3] for r in log.read_text().splitlines()[1:]]
     assert rows == ["0", "37=2.0", "38=1.0", "39=0.5"]
+
+
+def test_cli_emulate_sps930_streams_a_circle():
+    import subprocess
+    import sys
+
+    from dozer_tui.commands.emulate import circle_path
+
+    proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", "sps930", "--rate", "20",
+                             "--seconds", "10"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("port: ")
+        src = Sps930Stream(first.split(": ", 1)[1].strip(), XYZ)
+        src.start(time.monotonic())
+        got = []
+        try:
+            assert wait_until(lambda: got.extend(src.poll(time.monotonic())) or len(got) >= 5,
+                              timeout_s=5)
+        finally:
+            src.stop()
+        for m in got:  # on the circle (its phase is the emulator's own clock)
+            ce, cn = 0.0, 0.7638
+            assert math.hypot(m.e_m - ce, m.n_m - cn) == pytest.approx(1.0, abs=1e-3)
+        assert circle_path(0.0) == pytest.approx((1.0, 0.7638, 0.05))
+        proc.terminate()
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -73,9 +73,9 @@ class CalibrationScreen(Screen):
             with VerticalScroll(id="left"):
                 yield Static("", id="plan", markup=True)
                 yield Static("[b]Library[/b] (enter shows, a uses it)", markup=True)
-                yield OptionList(id="library")
+                yield OptionList(id="library", compact=True)
                 yield Static("", id="current")
-                yield Button("Run calibration drives", id="run", disabled=True)
+                yield Button("Run calibration drives", id="run", disabled=True, compact=True)
                 yield Static("", id="note")
             with Vertical():
                 yield PlotView(ascii=self.app.choices.ascii,

@@ -108,12 +108,14 @@ class ConnectScreen(Screen):
     DEFAULT_CSS = """
     ConnectScreen #form { height: 1fr; }
     ConnectScreen .row { height: auto; }
-    ConnectScreen .row Label { width: 16; padding: 1 1 0 0; }
+    ConnectScreen .row Label { width: 16; padding: 0 1 0 0; }
     ConnectScreen Input { width: 30; }
     ConnectScreen Select { width: 40; }
     ConnectScreen RadioSet { width: auto; }
     ConnectScreen #result { height: auto; min-height: 3; padding: 0 1; border: round $primary; }
-    ConnectScreen #buttons { height: auto; }
+    ConnectScreen #buttons { height: auto; margin: 1 0; }
+    ConnectScreen Button { margin: 0 2 0 0; }
+    ConnectScreen #sim-box, ConnectScreen #real-box { height: auto; margin: 1 0 0 0; }
     """
 
     def compose(self) -> ComposeResult:
@@ -126,7 +128,7 @@ class ConnectScreen(Screen):
                          markup=True)
             with Horizontal(classes="row"):
                 yield Label("Source")
-                with RadioSet(id="source"):
+                with RadioSet(id="source", compact=True):
                     yield RadioButton("Simulator", value=ch.source == "sim", id="src-sim")
                     yield RadioButton("Total station GeoCOM (Leica)", value=ch.source == "geocom",
                                       id="src-geocom")
@@ -136,42 +138,43 @@ class ConnectScreen(Screen):
                 with Horizontal(classes="row"):
                     yield Label("Profile")
                     yield Select([("nominal", "nominal"), ("stress", "stress")],
-                                 value=ch.sim_profile, allow_blank=False, id="profile")
+                                 value=ch.sim_profile, allow_blank=False, id="profile", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Seed")
-                    yield Input(str(ch.seed), type="integer", id="seed")
+                    yield Input(str(ch.seed), type="integer", id="seed", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Speed factor")
                     factors = sorted(set(SPEED_FACTORS) | {ch.speed_factor})
                     yield Select([(f"{f:g}x", f) for f in factors], value=ch.speed_factor,
-                                 allow_blank=False, id="factor")
+                                 allow_blank=False, id="factor", compact=True)
             with Vertical(id="real-box"):
                 with Horizontal(classes="row"):
                     yield Label("Station port")
                     yield Select(port_opts, value=ch.ts_port if ch.ts_port in known else OTHER_PORT,
-                                 allow_blank=False, id="ts-port")
+                                 allow_blank=False, id="ts-port", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("  or path/URL")
                     yield Input(ch.ts_port if ch.ts_port not in known else "",
-                                placeholder="/dev/ttyUSB0, socket://h:p", id="ts-url")
+                                placeholder="/dev/ttyUSB0, socket://h:p", id="ts-url", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Baud")
-                    yield Input(str(ch.baud or ""), placeholder="19200", type="integer", id="baud")
+                    yield Input(str(ch.baud or ""), placeholder="19200", type="integer", id="baud", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Box port")
                     yield Select(port_opts, value=ch.rc_port if ch.rc_port in known else OTHER_PORT,
-                                 allow_blank=False, id="rc-port")
+                                 allow_blank=False, id="rc-port", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("  or path/URL")
                     yield Input(ch.rc_port if ch.rc_port not in known else "",
-                                placeholder="/dev/ttyACM0", id="rc-url")
+                                placeholder="/dev/ttyACM0", id="rc-url", compact=True)
             with Horizontal(id="buttons"):
-                yield Button("Test connection (t)", id="test", variant="primary")
-                yield Button("Next: trajectory (n)", id="next")
+                yield Button("Test connection (t)", id="test", variant="primary", compact=True)
+                yield Button("Next: trajectory (n)", id="next", compact=True)
             yield Static("", id="result")
         yield Footer()
 
     def on_mount(self) -> None:
+        self.query_one("#source", RadioSet).focus()
         self._show_source()
         self._show_result()
 

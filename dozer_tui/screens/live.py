@@ -81,13 +81,23 @@ class LiveScreen(Screen):
             return
         snap = runner.snapshot()
         self.query_one("#numbers", LiveNumbers).show(snap)
-        if snap.warnings:
-            warn.show(" | ".join(snap.warnings), alarm=True)
+        warnings = list(snap.warnings)
+        if snap.phase == "running" and self._behind(runner, snap):
+            warnings.append(f"the simulation cannot keep up at {app.choices.speed_factor:g}x: "
+                            "choose a lower speed factor (F2)")
+        if warnings:
+            warn.show(" | ".join(warnings), alarm=True)
         elif snap.phase in ("completed", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
             line = app.progress_lines[-1] if app.progress_lines else "running"
             warn.show(f"{snap.phase}: {line}   (x stop, ctrl+e emergency stop)", alarm=False)
+
+    def _behind(self, runner, snap) -> bool:
+        """Simulator faster than real time, and positions are handled at well under their rate."""
+        factor = self.app.choices.speed_factor
+        rate = runner.cfg.total_station.rate_hz
+        return factor > 1 and snap.t_s > 5.0 and 0 < snap.meas_rate_hz < 0.6 * rate
 
     def refresh_plots(self) -> None:
         runner = self.app.runner

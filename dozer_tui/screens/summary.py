@@ -21,6 +21,17 @@ from ..widgets.panels import TextPanel
 from ..widgets.plot import PlotView, Series
 
 
+def table_text(summary: dict, title: str, which: str) -> str:
+    """core.analysis.format_rms_table, or a plain note when no lap is left to show."""
+    from core.analysis import format_rms_table
+
+    table = summary.get(which) or {}
+    if not table.get("laps"):
+        return (f"{title} [mm]\n  no laps to show: the run ended before a lap that counts "
+                f"(excluded laps {summary.get('excluded_laps') or 'none'}; e toggles lap 1)")
+    return format_rms_table(summary, title, which)
+
+
 def comparison_label(manifest: dict, name: str) -> str:
     pre = "ff" if manifest.get("precontrol", True) else "no-ff"
     filt = "kf" if manifest.get("filter", True) else "no-kf"
@@ -34,8 +45,8 @@ class SummaryScreen(Screen):
                 Binding("o", "sessions", "Sessions")]
 
     DEFAULT_CSS = """
-    SummaryScreen #tables { width: 1fr; }
-    SummaryScreen #hist { width: 1fr; min-width: 30; }
+    SummaryScreen #tables { width: 56; }
+    SummaryScreen #hist { width: 1fr; min-width: 22; }
     SummaryScreen #head { height: auto; padding: 0 1; }
     """
 
@@ -136,7 +147,7 @@ class SummaryScreen(Screen):
         return [int(x) for x in _manifest_excluded_laps(self.session.manifest)]
 
     def _show(self) -> None:
-        from core.analysis import format_rms_table, histogram, summary_from_columns
+        from core.analysis import histogram, summary_from_columns
 
         s = self.session
         m = s.manifest
@@ -147,10 +158,10 @@ class SummaryScreen(Screen):
             f"[b]{s.path.name}[/b]\nstatus [b]{m.get('status')}[/b]{reason}\n"
             f"laps completed {m.get('laps_completed')}  samples {self.summary['samples']}  "
             f"excluded laps {excluded or 'none'}  (e toggles)")
-        self.query_one("#measured", TextPanel).show(format_rms_table(
+        self.query_one("#measured", TextPanel).show(table_text(
             self.summary, "Table 2: measured RMS of the lateral deviation", "rms_mm"))
         if self.summary.get("true_rms_mm"):
-            self.query_one("#true", TextPanel).show(format_rms_table(
+            self.query_one("#true", TextPanel).show(table_text(
                 self.summary, "True RMS (simulator)", "true_rms_mm"))
         else:
             self.query_one("#true", TextPanel).show("")
@@ -161,6 +172,9 @@ class SummaryScreen(Screen):
             hist.set_series([], message="no samples")
             return
         keep = (lap >= 1) & ~_isin(lap, excluded)
+        if not keep.any():
+            hist.set_series([], message="no samples in the laps that count")
+            return
         counts, edges = histogram(dev[keep], bins=21)
         centres = [(a + b) / 2 for a, b in zip(edges[:-1], edges[1:])]
         hist.set_series([Series(centres, [int(c) for c in counts], "", "blue", "bar")])

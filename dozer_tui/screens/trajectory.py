@@ -9,7 +9,7 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.screen import Screen
-from textual.widgets import Button, DataTable, Footer, Input, Label, Select, Static, Switch
+from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, Select, Static
 
 from ..widgets.plot import PlotView, Series
 
@@ -34,7 +34,7 @@ def segment_series(points: dict) -> list[Series]:
         idx = [i for i, s in enumerate(seg) if s == kind]
         if idx:
             out.append(Series([float(points["e_m"][i]) for i in idx],
-                              [float(points["n_m"][i]) for i in idx], kind, colour, "scatter"))
+                              [float(points["n_m"][i]) for i in idx], "", colour, "scatter"))
     return out
 
 
@@ -42,14 +42,16 @@ class TrajectoryScreen(Screen):
     BINDINGS = [Binding("l", "load", "Load"), Binding("n", "next", "Next: live")]
 
     DEFAULT_CSS = """
-    TrajectoryScreen #left { width: 38; }
+    TrajectoryScreen #left { width: 34; }
     TrajectoryScreen .row { height: auto; }
-    TrajectoryScreen .row Label { width: 12; padding: 1 1 0 0; }
+    TrajectoryScreen .row Label { width: 12; padding: 0 1 0 0; }
     TrajectoryScreen Input { width: 24; }
     TrajectoryScreen Select { width: 24; }
     TrajectoryScreen #info { height: auto; padding: 0 1; }
     TrajectoryScreen #segments { height: 8; }
     TrajectoryScreen #preview { min-height: 10; }
+    TrajectoryScreen Checkbox { border: none; height: 1; padding: 0; }
+    TrajectoryScreen Button { margin: 1 0 0 0; }
     """
 
     def compose(self) -> ComposeResult:
@@ -63,25 +65,22 @@ class TrajectoryScreen(Screen):
                 with Horizontal(classes="row"):
                     yield Label("Shape")
                     yield Select(opts, value=ch.trajectory if is_builtin else FILE,
-                                 allow_blank=False, id="shape")
+                                 allow_blank=False, id="shape", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("File")
                     yield Input("" if is_builtin else ch.trajectory, placeholder="points.csv",
-                                id="path")
-                yield Button("Load file (l)", id="load")
+                                id="path", compact=True)
+                yield Button("Load file (l)", id="load", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Laps")
-                    yield Input(str(ch.laps), type="integer", id="laps")
+                    yield Input(str(ch.laps), type="integer", id="laps", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Speed m/s")
-                    yield Input(f"{ch.speed_mps:g}", type="number", id="speed")
-                with Horizontal(classes="row"):
-                    yield Label("Pre-control")
-                    yield Switch(ch.precontrol, id="precontrol")
-                with Horizontal(classes="row"):
-                    yield Label("Filter")
-                    yield Switch(ch.filter, id="filter")
-                yield Button("Next: live (n)", id="next", variant="primary")
+                    yield Input(f"{ch.speed_mps:g}", type="number", id="speed", compact=True)
+                yield Checkbox("Pre-control (curvature feed-forward)", ch.precontrol,
+                               id="precontrol")
+                yield Checkbox("Kalman filter", ch.filter, id="filter")
+                yield Button("Next: live (n)", id="next", variant="primary", compact=True)
             with Vertical():
                 yield PlotView(ascii=ch.ascii, title="preview (E, N) [m]", equal_aspect=True,
                                id="preview")
@@ -114,7 +113,7 @@ class TrajectoryScreen(Screen):
         ch.trajectory_obj = traj
         pts = traj.points(0.05)
         self.query_one("#preview", PlotView).set_series(
-            segment_series(pts), title=f"{traj.name}: straight blue, clothoid green, circle red")
+            segment_series(pts), title="straight blue, clothoid green, circle red")
         e0, n0, h0 = traj.start_pose()
         bb = traj.bounding_box()
         import math
@@ -153,9 +152,9 @@ class TrajectoryScreen(Screen):
         except ValueError:
             pass
 
-    @on(Switch.Changed)
-    def _switch(self, event: Switch.Changed) -> None:
-        setattr(self.app.choices, event.switch.id, event.value)
+    @on(Checkbox.Changed)
+    def _switch(self, event: Checkbox.Changed) -> None:
+        setattr(self.app.choices, event.checkbox.id, event.value)
 
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:

@@ -135,6 +135,6 @@ class PlotView(Widget):
         x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         plot_w, plot_h = max(w - 10, 1), max(h - 5, 1)
-        per_col = max((x1 - x0) / plot_w, 2 * (y1 - y0) / plot_h, 1e-6) * 1.05
-        half_x, half_y = per_col * plot_w / 2, per_col * plot_h / 4
+        per_col = max((x1 - x0) / plot_w, (y1 - y0) / (2 * plot_h), 1e-6) * 1.05
+        half_x, half_y = per_col * plot_w / 2, per_col * plot_h
         return cx - half_x, cx + half_x, cy - half_y, cy + half_y

@@ -1,0 +1,177 @@
+"""`dozer-tui bench`: speed, timing and accuracy figures as JSON (never asserted in tests).
+
+Sections: `realtime` (a 4-lap batch run with its session files: simulated s per wall s, per-cycle
+compute time of filter + projection + controller, peak memory), `rms` (the reference scenario,
+nominal and stress, with and without pre-control, on fixed seeds), `calibration` (laps through a
+fitted calibration vs the ideal eq. (9) with the geometric gauge), `geocom` (position rate against
+the emulator at 19200 and 115200 baud, and epoch-to-command latency), `tui` (control-loop
+lateness with the Live screen drawing vs batch). Progress goes to stderr, JSON to stdout.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from core.config import build_config
+
+SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
+SEEDS = (11, 12)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
+    p.add_argument("--only", default=",".join(SECTIONS),
+                   help=f"comma-separated sections (default all: {','.join(SECTIONS)})")
+    p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
+    p.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
+    p.set_defaults(func=handler)
+
+
+def _progress(msg: str) -> None:
+    print(f"bench: {msg}", file=sys.stderr, flush=True)
+
+
+def _ms(values_s, q) -> float:
+    from core.runner import percentile_ms
+
+    return round(percentile_ms(values_s, q), 4)
+
+
+def _cells(table: dict | None) -> dict | None:
+    if not table:
+        return None
+    return {k: (round(v, 3) if isinstance(v, (int, float)) and v is not None else v)
+            for k, v in table["all"].items()}
+
+
+def bench_realtime(tmp: Path) -> dict:
+    from ..compose import run_simulated
+
+    cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 4}})
+    t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    result, summary, path = run_simulated(cfg, tmp / "realtime")
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    return {
+        "laps": 4, "sim_time_s": round(result.sim_time_s, 2), "wall_s": round(wall, 3),
+        "cpu_s": round(cpu, 3),
+        "realtime_factor": round(result.sim_time_s / wall, 1),
+        "realtime_factor_cpu": round(result.sim_time_s / cpu, 1),
+        "cycles": result.cycles,
+        "cycle_compute_ms": {"p50": _ms(result.cycle_compute_s, 50), "p99": _ms(result.cycle_compute_s, 99),
+                             "max": _ms(result.cycle_compute_s, 100)},
+        "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "session_files_included": True,
+    }
+
+
+def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None, gauge=None) -> dict:
+    from ..compose import run_simulated
+
+    totals, tables, trues = [], [], []
+    for seed in seeds:
+        over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol}}
+        if gauge is not None:
+            over["controller"]["effective_gauge_m"] = gauge
+        cfg = build_config(profile, overrides=over)
+        result, summary, _ = run_simulated(cfg, tmp / "rms", calibration=calibration)
+        if result.status != "completed":
+            return {"status": result.status, "reason": result.reason}
+        tables.append(_cells(summary["rms_mm"]))
+        trues.append(_cells(summary.get("true_rms_mm")))
+        totals.append(summary["rms_mm"]["all"]["total"])
+    mean = lambda xs: round(sum(xs) / len(xs), 3)  # noqa: E731
+    return {"measured_total_mm": mean(totals), "per_seed": tables,
+            "true_total_mm": mean([t["total"] for t in trues if t]), "seeds": list(seeds)}
+
+
+def bench_rms(tmp: Path, seeds) -> dict:
+    out = {}
+    for profile in ("nominal", "stress"):
+        with_ff = _scenario(tmp, profile, True, seeds)
+        without = _scenario(tmp, profile, False, seeds)
+        _progress(f"rms {profile}: {with_ff.get('measured_total_mm')} mm with pre-control, "
+                  f"{without.get('measured_total_mm')} mm without")
+        gain = None
+        if "measured_total_mm" in with_ff and "measured_total_mm" in without:
+            gain = round(1 - with_ff["measured_total_mm"] / without["measured_total_mm"], 3)
+        out[profile] = {"with_precontrol": with_ff, "without_precontrol": without,
+                        "precontrol_reduction": gain}
+    return out
+
+
+def bench_calibration(tmp: Path, seeds) -> dict:
+    from core.calibration_run import trajectory_kappa_range
+    from core.trajectory import load_trajectory
+
+    from .calibration import calibrate_simulated
+
+    out = {}
+    for profile in ("nominal", "stress"):
+        cfg = build_config(profile, overrides={"run": {"seed": 99}})
+        t0 = time.perf_counter()
+        cal = calibrate_simulated(cfg, "bench-" + profile,
+                                  trajectory_kappa_range([load_trajectory("oval")]))
+        wall = time.perf_counter() - t0
+        fitted = _scenario(tmp, profile, True, seeds, calibration=cal)
+        geometric = _scenario(tmp, profile, True, seeds, gauge=cfg.vehicle.track_gauge_m)
+        _progress(f"calibration {profile}: fitted {fitted.get('measured_total_mm')} mm, "
+                  f"ideal eq. (9) with geometric gauge {geometric.get('measured_total_mm')} mm")
+        out[profile] = {"calibration_wall_s": round(wall, 2), "drives": len(cal.drives),
+                        "fitted_calibration": fitted, "ideal_geometric_gauge": geometric}
+    return out
+
+
+def bench_geocom() -> dict:
+    try:
+        from drivers.geocom_emulator import bench_geocom_rate
+    except ImportError as exc:
+        return {"status": "not available", "reason": str(exc)}
+    return {str(baud): bench_geocom_rate(baud, 5.0) for baud in (19200, 115200)}
+
+
+def bench_tui() -> dict:
+    try:
+        from ..app import measure_live_jitter
+    except ImportError as exc:
+        return {"status": "not available", "reason": str(exc)}
+    return measure_live_jitter()
+
+
+def handler(args) -> int:
+    wanted = [s.strip() for s in args.only.split(",") if s.strip()]
+    unknown = [s for s in wanted if s not in SECTIONS]
+    if unknown:
+        from core.interfaces import ConfigError
+
+        raise ConfigError(f"unknown bench section(s) {', '.join(unknown)} (known: {', '.join(SECTIONS)})")
+    seeds = tuple(int(s) for s in args.seeds.split(","))
+    report: dict = {"seeds": list(seeds)}
+    with tempfile.TemporaryDirectory(prefix="dozer-bench-") as tmpdir:
+        tmp = Path(tmpdir)
+        for section in wanted:
+            _progress(f"{section} ...")
+            t0 = time.perf_counter()
+            if section == "realtime":
+                report["realtime"] = bench_realtime(tmp)
+            elif section == "rms":
+                report["rms"] = bench_rms(tmp, seeds)
+            elif section == "calibration":
+                report["calibration"] = bench_calibration(tmp, seeds)
+            elif section == "geocom":
+                report["geocom"] = bench_geocom()
+            elif section == "tui":
+                report["tui"] = bench_tui()
+            _progress(f"{section} done in {time.perf_counter() - t0:.1f} s")
+    text = json.dumps(report, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o))
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0

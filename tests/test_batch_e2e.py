@@ -1,0 +1,168 @@
+"""`dozer-tui --batch` end to end: the CLI, the session on disk, determinism, crash recovery,
+bad input, and the controller against no control."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from core.config import build_config
+from core.session import load_session, recompute_summary
+from dozer_tui.compose import run_simulated
+
+CLI = [sys.executable, "-m", "dozer_tui"]
+
+
+def _cli(*args, timeout=120):
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_batch_prints_the_table_and_the_session(tmp_path):
+    out = _cli("--batch", "--laps", "2", "--sessions-dir", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert lines[-1].startswith("session: ")
+    path = Path(lines[-1].split("session: ", 1)[1])
+    assert path.parent == tmp_path
+    assert "straight" in out.stdout and "All Laps" in out.stdout and "Lap 2" in out.stdout
+    session = load_session(path)
+    assert session.manifest["status"] == "completed"
+    for name in ("manifest.json", "samples.csv", "measurements.csv", "events.jsonl",
+                 "trajectory.csv", "summary.json"):
+        assert (path / name).is_file(), name
+    s = session.samples
+    assert set(s["segment"]) == {"straight", "clothoid", "circle"}
+    assert int(s["lap"].min()) == 1 and int(s["lap"].max()) == 2
+    assert {"true_lat_dev_mm", "filt_e_m", "p", "v_left_mps"} <= set(s)
+    # the summary recomputed from samples.csv alone matches summary.json
+    assert recompute_summary(path) == json.loads((path / "summary.json").read_text())
+    total = session.summary["rms_mm"]["all"]["total"]
+    assert 0.8 < total < 3.0  # measured RMS: never below the noise floor on this simulator
+    assert session.summary["excluded_laps"] == [1]
+
+
+def test_identical_seeds_give_identical_sessions(tmp_path):
+    cfg = build_config("nominal", overrides={"run": {"laps": 2, "seed": 5}})
+    _, s1, p1 = run_simulated(cfg, tmp_path / "a")
+    _, s2, p2 = run_simulated(cfg, tmp_path / "b")
+    assert (p1 / "samples.csv").read_bytes() == (p2 / "samples.csv").read_bytes()
+    assert (p1 / "measurements.csv").read_bytes() == (p2 / "measurements.csv").read_bytes()
+    assert s1 == s2
+    other = build_config("nominal", overrides={"run": {"laps": 2, "seed": 6}})
+    _, _, p3 = run_simulated(other, tmp_path / "c")
+    assert (p3 / "samples.csv").read_bytes() != (p1 / "samples.csv").read_bytes()
+
+
+def test_the_controller_beats_no_control(tmp_path):
+    ctl = build_config("nominal", overrides={"run": {"laps": 1, "excluded_laps": []}})
+    res, summ, _ = run_simulated(ctl, tmp_path)
+    assert res.status == "completed"
+    off = build_config("nominal", overrides={
+        "run": {"laps": 1, "excluded_laps": [], "max_duration_factor": 0.5},
+        "controller": {"precontrol": False, "gains_feedback_only": {"kp": 0.0, "ki": 0.0, "kd": 0.0}}})
+    res_off, summ_off, _ = run_simulated(off, tmp_path)
+    assert res_off.status == "aborted"  # drove off the oval and never finished the lap
+    assert summ["rms_mm"]["all"]["total"] < 3.0
+    assert summ_off["rms_mm"]["all"]["total"] > 30 * summ["rms_mm"]["all"]["total"]
+
+
+def test_killed_run_is_recovered_as_crashed_on_next_start(tmp_path):
+    proc = subprocess.Popen([*CLI, "--batch", "--laps", "40", "--sessions-dir", str(tmp_path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        samples = None
+        while time.monotonic() < deadline:
+            found = list(tmp_path.glob("*/samples.csv"))
+            if found and found[0].stat().st_size > 60_000:
+                samples = found[0]
+                break
+            time.sleep(0.05)
+        assert samples is not None, "the batch run wrote no samples"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    path = samples.parent
+    assert json.loads((path / "manifest.json").read_text())["status"] == "running"
+    rows_on_disk = (path / "samples.csv").read_text().count("\n") - 1
+    out = _cli("--batch", "--laps", "1", "--sessions-dir", str(tmp_path))  # the next start
+    assert out.returncode == 0, out.stderr
+    session = load_session(path)
+    assert session.manifest["status"] == "crashed"
+    assert session.n_samples >= rows_on_disk - 1  # at most a partial last line is dropped
+    assert session.summary is not None
+    assert session.summary == recompute_summary(path)
+
+
+def test_sigterm_stops_the_tracks_and_closes_the_session(tmp_path):
+    proc = subprocess.Popen([*CLI, "--batch", "--laps", "40", "--sessions-dir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(tmp_path.glob("*/samples.csv")):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    path = Path(out.strip().splitlines()[-1].split("session: ", 1)[1])
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["status"] == "aborted"
+    assert "SIGTERM" in manifest["exit_reason"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--laps", "0"], ["run.laps"]),
+    (["--speed", "0.5"], ["speed_mps", "maximum track speed"]),
+    (["--sim-profile", "nominal", "--trajectory", "no/such/file.txt"], ["no/such/file.txt"]),
+])
+def test_bad_arguments_give_one_line_and_exit_2(tmp_path, args, words):
+    out = _cli("--batch", "--sessions-dir", str(tmp_path), *args)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    for w in words:
+        assert w in out.stderr
+
+
+def test_bad_trajectory_file_names_the_line(tmp_path):
+    f = tmp_path / "path.txt"
+    f.write_text("# E N\n0 0\n1 0\n2 zero\n3 0\n")
+    out = _cli("--batch", "--sessions-dir", str(tmp_path), "--trajectory", str(f))
+    assert out.returncode == 2
+    assert f"{f}:4:" in out.stderr and "zero" in out.stderr  # file:line: what is wrong
+    assert "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[run]\nlaps = 'four'\n", ["run.laps", "whole number"]),
+    ("[controler]\nkp = 1\n", ["controler"]),
+    ("[run\nlaps = 2\n", ["config.toml"]),
+    ("[filter]\nsigma_meas_m = -1.0\n", ["filter.sigma_meas_m"]),
+])
+def test_bad_config_names_file_and_key(tmp_path, text, words):
+    cfg = tmp_path / "config.toml"
+    cfg.write_text(text)
+    out = _cli("--batch", "--sessions-dir", str(tmp_path), "--config", str(cfg))
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr
+    for w in words:
+        assert w in out.stderr
+    assert not any(p.is_dir() and p.name != "calibrations" for p in tmp_path.iterdir()), \
+        "no session folder for a run that never started"
+
+
+def test_config_file_values_reach_the_session(tmp_path):
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text("[run]\nlaps = 2\nspeed_mps = 0.08\n[total_station]\nrate_hz = 8.0\n")
+    out = _cli("--batch", "--sessions-dir", str(tmp_path), "--config", str(cfg))
+    assert out.returncode == 0, out.stderr
+    path = Path(out.stdout.strip().splitlines()[-1].split("session: ", 1)[1])
+    m = json.loads((path / "manifest.json").read_text())
+    assert m["config"]["run"]["speed_mps"] == 0.08
+    assert m["config"]["total_station"]["rate_hz"] == 8.0
+    assert m["laps_completed"] == 2

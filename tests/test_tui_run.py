@@ -1,0 +1,128 @@
+"""Simulated runs driven through the TUI: a whole session, and every way of stopping one early
+(SIGHUP as from a dropped SSH connection, quitting, the emergency-stop key on another screen)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+from core.session import load_session
+from dozer_tui.app import DozerApp, measure_live_jitter
+from dozer_tui.screens.choices import Choices
+
+
+async def wait_until(pilot, predicate, timeout: float = 10.0) -> None:
+    """Poll `predicate` between UI pauses; fail after `timeout` seconds (no fixed sleeps)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"condition not met within {timeout} s")
+        await pilot.pause(0.02)
+
+
+def screen_name(app) -> str:
+    return type(app.screen).__name__
+
+
+async def test_full_simulated_session_through_the_ui(tmp_path):
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(100, 30)) as pilot:
+        # Connect: the simulator at 50x
+        await wait_until(pilot, lambda: screen_name(app) == "ConnectScreen")
+        app.screen.query_one("#factor").value = 50.0
+        await wait_until(pilot, lambda: app.choices.speed_factor == 50.0)
+        await pilot.press("n")
+        # Trajectory: the oval, 2 laps at 0.2 m/s, typed in
+        await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
+        await wait_until(pilot, lambda: app.choices.trajectory_obj is not None)
+        for field, text in (("#laps", "2"), ("#speed", "0.2")):
+            app.screen.query_one(field).focus()
+            await pilot.press("ctrl+a", "ctrl+k", *text)
+        await wait_until(pilot, lambda: app.choices.laps == 2 and app.choices.speed_mps == 0.2)
+        app.screen.query_one("#shape").focus()
+        await pilot.press("n")
+        # Live: start, watch it run, end on the Summary
+        await wait_until(pilot, lambda: screen_name(app) == "LiveScreen")
+        await pilot.press("s")
+        await wait_until(pilot, lambda: app.runner is not None)
+        live = app.get_screen("live")
+        await wait_until(pilot, lambda: app.runner.snapshot().lap >= 1)
+        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen", timeout=30)
+        await wait_until(pilot, lambda: app.screen.summary is not None)
+        text = str(app.screen.query_one("#measured").render())
+        assert "Lap 2" in text and "All Laps" in text
+        assert "True RMS" in str(app.screen.query_one("#true").render())
+        assert live.plot_updates >= 1
+    session = load_session(app.run_ctx.session_path)
+    assert session.status == "completed", session.manifest.get("exit_reason")
+    assert session.manifest["laps_completed"] == 2
+    assert session.summary["rms_mm"]["all"]["total"] is not None
+    assert app.run_ctx.closed
+
+
+async def _start_slow_run(app, pilot, factor: float = 5.0) -> None:
+    app.choices.speed_factor = factor
+    app.goto("live")
+    await wait_until(pilot, lambda: screen_name(app) == "LiveScreen")
+    await pilot.press("s")
+    await wait_until(pilot, lambda: app.runner is not None
+                     and app.runner.snapshot().phase == "running"
+                     and app.runner.snapshot().lap >= 1)
+
+
+async def test_sighup_during_a_run_stops_the_tracks_and_aborts_the_session(tmp_path):
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=True)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _start_slow_run(app, pilot)
+        sink = app.run_ctx.inst.sink
+        assert not sink.stopped
+        if signal.SIGHUP in app._signals:
+            os.kill(os.getpid(), signal.SIGHUP)  # what a dropped SSH connection delivers
+        else:  # handlers could not be installed here: take the same path by hand
+            app.on_stop_signal(signal.SIGHUP)
+        await wait_until(pilot, lambda: app.runner.wait(0))
+        await wait_until(pilot, lambda: app.run_ctx.closed)
+    assert app.signals_received == ["SIGHUP"]
+    assert app.return_code == 128 + signal.SIGHUP
+    assert sink.stopped
+    session = load_session(app.run_ctx.session_path)
+    assert session.status == "aborted"
+    assert "SIGHUP" in session.manifest["exit_reason"]
+
+
+async def test_quit_during_a_run_stops_safely_first(tmp_path):
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _start_slow_run(app, pilot)
+        await pilot.press("q")
+        await wait_until(pilot, lambda: app.run_ctx.closed)
+    session = load_session(app.run_ctx.session_path)
+    assert session.status == "aborted"
+    assert "quit" in session.manifest["exit_reason"]
+    assert app.run_ctx.inst.sink.stopped
+
+
+async def test_emergency_stop_works_on_another_screen(tmp_path):
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await _start_slow_run(app, pilot)
+        await pilot.press("f4")  # a screen with inputs: ctrl+e must still be the e-stop
+        await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
+        app.screen.query_one("#laps").focus()
+        await pilot.press("ctrl+e")
+        assert app.run_ctx.inst.sink.stopped  # at once, not at the next cycle
+        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen")
+    session = load_session(app.run_ctx.session_path)
+    assert session.status == "aborted"
+    assert "emergency stop" in session.manifest["exit_reason"]
+
+
+async def test_measure_live_jitter_returns_the_lateness(tmp_path):
+    result = await measure_live_jitter(4.0, 10.0, sessions_dir=tmp_path, speed_mps=0.2)
+    assert result["status"] == "completed"
+    assert len(result["lateness_s"]) > 20
+    assert result["p99_wall_ms"] >= 0
+    assert Path(result["session_path"]).is_dir()
+    assert result["summary"] is not None
