@@ -225,6 +225,10 @@ def collect(drv, seconds):
     return out + drv.poll(time.monotonic())
 
 
+def positions_arrive(drv, timeout=3.0):
+    return wait_until(lambda: bool(drv.poll(time.monotonic())), timeout)
+
+
 def test_driver_tracks_a_circle_with_dedupe_and_mapped_epochs(tracked, tmp_path):
     path_fn = circle_path(6.0, 0.0, 2.0, 0.5, 0.0)
     raw = tmp_path / "raw.tsv"
@@ -269,7 +273,7 @@ def test_time_mapping_across_the_32_bit_wrap(tracked):
 def test_lock_loss_and_recovery(tracked):
     emu, drv = tracked(static_point(5.0, 3.0, 0.0))
     drv.start(time.monotonic())
-    assert collect(drv, 0.2)
+    assert positions_arrive(drv)
     emu.faults.occluded = True
     assert wait_until(lambda: emu.status == 0 and drv.lock_state() == LockState.LOST, 3.0)
     assert wait_until(lambda: emu.counters["beeps"] >= 1)
@@ -277,7 +281,7 @@ def test_lock_loss_and_recovery(tracked):
     assert collect(drv, 0.3) == []  # nothing while the lock is lost
     emu.faults.occluded = False
     assert wait_until(lambda: drv.lock_state() == LockState.LOCKED, 5.0)
-    assert collect(drv, 0.3)
+    assert positions_arrive(drv)
     kinds = [k for _, k, _ in drv.pop_events()]
     assert "lock_lost" in kinds and "lock_recovered" in kinds
     assert drv.stats.lock_losses >= 1 and drv.stats.recoveries >= 1
@@ -287,7 +291,7 @@ def test_recovery_needs_search_when_prism_moved_away(tracked):
     pos = {"e": 5.0, "n": 0.0}
     emu, drv = tracked(lambda t: (pos["e"], pos["n"], 0.0))
     drv.start(time.monotonic())
-    assert collect(drv, 0.15)
+    assert positions_arrive(drv)
     pos["n"] = 0.6  # jumps 0.12 rad sideways: out of the FOV and the FineAdjust window
     assert wait_until(lambda: drv.lock_state() == LockState.LOST, 3.0)
     assert wait_until(lambda: drv.lock_state() == LockState.LOCKED, 6.0)
@@ -328,7 +332,7 @@ def test_stray_late_garbage_and_split_replies_through_the_driver(emu_port):
 def test_instrument_going_silent_raises_after_silent_error_s(tracked):
     emu, drv = tracked(static_point())
     drv.start(time.monotonic())
-    assert collect(drv, 0.15)
+    assert positions_arrive(drv)
     emu.faults.asleep = True
     t0 = time.monotonic()
     assert wait_until(lambda: drv.lock_state() == LockState.LOST, 2.0)
@@ -344,7 +348,7 @@ def test_instrument_going_silent_raises_after_silent_error_s(tracked):
 def test_short_silence_recovers_without_error(tracked):
     emu, drv = tracked(static_point())
     drv.start(time.monotonic())
-    assert collect(drv, 0.1)
+    assert positions_arrive(drv)
     emu.faults.asleep = True
     assert wait_until(lambda: drv.stats.timeouts >= 1, 2.0)
     emu.faults.asleep = False
@@ -357,7 +361,7 @@ def test_port_vanishing_gives_a_clear_error_without_thread_traceback(tracked, mo
     monkeypatch.setattr(threading, "excepthook", lambda args: hooked.append(args))
     emu, drv = tracked(static_point())
     drv.start(time.monotonic())
-    assert collect(drv, 0.1)
+    assert positions_arrive(drv)
     emu.unplug()
     t0 = time.monotonic()
     with pytest.raises(InstrumentError, match=rf"port {drv.port} vanished.*cable"):
