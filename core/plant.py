@@ -15,6 +15,7 @@ epochs, which is what a total station with latency needs.
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 
@@ -26,32 +27,33 @@ from .vehicle import prism_position
 
 
 class Plant:
-    """True dozer motion. Thread-safe: emulators on real clocks may call it from several threads."""
+    """True dozer motion. Thread-safe: emulators on real clocks may call it from several threads.
+
+    Steps are integrated in plain Python: the chunks between two commands are ~20 steps long,
+    where numpy's per-call overhead costs more than the arithmetic.
+    """
 
     HISTORY_S = 10.0
-    MAX_CHUNK = 2000  # steps integrated in one vectorised piece
 
     def __init__(self, cfg: PlantConfig, start_pose: tuple[float, float, float], seed: int = 0,
                  t0_s: float = 0.0) -> None:
         self.cfg = cfg
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 101]))
         self._lock = threading.RLock()
-        self.t_s = t0_s
+        self.t_s = float(t0_s)
         self._x, self._y, self._theta = (float(v) for v in start_pose)
-        self._v_act = np.zeros(2)  # left, right, after the actuator lag
-        self._v_cmd = np.zeros(2)  # after dead band and quantisation
-        self._noise = np.zeros(2)
-        self._steps = np.arange(1, self.MAX_CHUNK + 1, dtype=float)[:, None]
+        self._act_l = self._act_r = 0.0  # track speeds after the actuator lag
+        self._cmd_l = self._cmd_r = 0.0  # after dead band, quantisation and saturation
+        self._noise_l = self._noise_r = 0.0
         self._lag_decay = math.exp(-cfg.step_s / cfg.actuator_lag_s) if cfg.actuator_lag_s > 0 else 0.0
         self._ou_a = math.exp(-cfg.step_s / cfg.speed_noise_corr_s)
         self._ou_b = math.sqrt(1 - self._ou_a ** 2) * cfg.speed_noise_rel
         self._inv_gauge = 1.0 / (cfg.gauge_expansion * cfg.track_gauge_m)
-        self._w_block = np.empty((0, 2))
+        self._w: list[float] = []
         self._w_pos = 0
-        self._hist_t = np.empty(4096)
-        self._hist_pose = np.empty((4096, 3))
-        self._hist_n = 0
-        self._append_history(np.array([t0_s]), np.array([[self._x, self._y, self._theta]]))
+        self._hist_keep = int(self.HISTORY_S / cfg.step_s) + 2
+        self._ht: list[float] = [self.t_s]
+        self._hp: list[tuple[float, float, float]] = [(self._x, self._y, self._theta)]
 
     @staticmethod
     def start_pose_for_prism(prism_e_m: float, prism_n_m: float, heading_rad: float,
@@ -64,113 +66,91 @@ class Plant:
         """Apply a new track-speed command from time t_s on (at the next step boundary)."""
         with self._lock:
             self.advance_to(t_s)
-            cmd = np.array([v_left_mps, v_right_mps], dtype=float)
-            cmd = np.where(np.abs(cmd) < self.cfg.dead_band_mps, 0.0, cmd)
-            q = self.cfg.quantisation_mps
-            if q > 0:
-                cmd = np.round(cmd / q) * q
-            vmax = self.cfg.max_track_speed_mps
-            self._v_cmd = np.clip(cmd, -vmax, vmax)
+            self._cmd_l = _actuator_command(self.cfg, v_left_mps)
+            self._cmd_r = _actuator_command(self.cfg, v_right_mps)
 
     def advance_to(self, t_s: float) -> None:
         with self._lock:
-            dt = self.cfg.step_s
-            n = math.ceil((t_s - self.t_s) / dt - 1e-9)
-            while n > 0:
-                chunk = min(n, self.MAX_CHUNK)
-                self._integrate(chunk)
-                n -= chunk
+            n = math.ceil((t_s - self.t_s) / self.cfg.step_s - 1e-9)
+            if n > 0:
+                self._integrate(n)
 
     def _integrate(self, n: int) -> None:
         cfg = self.cfg
         dt = cfg.step_s
-        k = self._steps[:n]  # 1..n as a column
-        # first-order lag, exact for a constant command over the chunk
-        decay = self._lag_decay ** k
-        v_act = self._v_cmd + (self._v_act - self._v_cmd) * decay  # (n, 2)
-        if cfg.speed_noise_rel > 0:
-            # OU noise n[j] = a n[j-1] + b w_j in closed form: a^j (n0 + sum_{i<=j} a^-i b w_i)
-            powers = self._ou_a ** k
-            noise = powers * (self._noise + np.cumsum(self._draw_noise(n) / powers, axis=0))
-            v = v_act * (1.0 + noise)
-        else:
-            noise = None
-            v = v_act
-        v0, v1 = v[:, 0], v[:, 1]
-        v_sum = v0 + v1
-        sigma = np.clip((v1 - v0) / np.where(np.abs(v_sum) > 1e-9, v_sum, np.inf), -1.0, 1.0)
-        # the outer track (right in a left turn) slips more, the inner less: it turns less
-        turn = cfg.slip_turning_gain * sigma
-        v_l = v0 * (1.0 - cfg.slip_mean + turn)
-        v_r = v1 * (1.0 - cfg.slip_mean - turn)
-        omega = (v_r - v_l) * self._inv_gauge
-        v_x = (v_l + v_r) * 0.5
-        h = omega * dt
-        cum = np.cumsum(h)
-        mid = self._theta + cum - 0.5 * h
-        h2 = h * h
-        c = dt * (1.0 - h2 / 24.0 + h2 * h2 / 1920.0)  # dt * sin(h/2)/(h/2), |h| << 1 here
-        cm, sm = np.cos(mid), np.sin(mid)
-        v_y = -cfg.icr_shift_m * omega
-        xs = self._x + np.cumsum(c * (v_x * cm - v_y * sm))
-        ys = self._y + np.cumsum(c * (v_x * sm + v_y * cm))
-        thetas = self._theta + cum
-        times = self.t_s + dt * k[:, 0]
-        self._x, self._y, self._theta = float(xs[-1]), float(ys[-1]), float(thetas[-1])
-        self._v_act = v_act[-1].copy()
-        if noise is not None:
-            self._noise = noise[-1].copy()
-        self.t_s = float(times[-1])
-        self._append_history(times, np.column_stack((xs, ys, thetas)))
-
-    def _draw_noise(self, n: int) -> np.ndarray:
-        """Scaled white noise for n steps, drawn in blocks (same stream whatever the chunking)."""
-        if self._w_pos + n > len(self._w_block):
-            rest = self._w_block[self._w_pos:]
-            fresh = self._rng.standard_normal((max(4096, n), 2)) * self._ou_b
-            self._w_block = np.concatenate((rest, fresh))
+        decay, a = self._lag_decay, self._ou_a
+        noisy = cfg.speed_noise_rel > 0
+        i0, gain = cfg.slip_mean, cfg.slip_turning_gain
+        inv_gauge, icr = self._inv_gauge, cfg.icr_shift_m
+        cl, cr = self._cmd_l, self._cmd_r
+        al, ar = self._act_l, self._act_r
+        nl, nr = self._noise_l, self._noise_r
+        x, y, th, t = self._x, self._y, self._theta, self.t_s
+        ht, hp = self._ht, self._hp
+        cos, sin = math.cos, math.sin
+        if noisy and self._w_pos + 2 * n > len(self._w):
+            fresh = (self._rng.standard_normal(max(8192, 2 * n)) * self._ou_b).tolist()
+            self._w = self._w[self._w_pos:] + fresh
             self._w_pos = 0
-        w = self._w_block[self._w_pos:self._w_pos + n]
-        self._w_pos += n
-        return w
-
-    def _append_history(self, times: np.ndarray, poses: np.ndarray) -> None:
-        """Append to a flat buffer; when it is full, keep the last HISTORY_S only."""
-        m = len(times)
-        if self._hist_n + m > len(self._hist_t):
-            keep_from = int(np.searchsorted(self._hist_t[:self._hist_n], self.t_s - self.HISTORY_S))
-            keep_from = min(keep_from, self._hist_n - 1) if self._hist_n else 0
-            kept = self._hist_n - keep_from
-            size = max(len(self._hist_t), 2 * (kept + m))
-            t_new, p_new = np.empty(size), np.empty((size, 3))
-            t_new[:kept] = self._hist_t[keep_from:self._hist_n]
-            p_new[:kept] = self._hist_pose[keep_from:self._hist_n]
-            self._hist_t, self._hist_pose, self._hist_n = t_new, p_new, kept
-        self._hist_t[self._hist_n:self._hist_n + m] = times
-        self._hist_pose[self._hist_n:self._hist_n + m] = poses
-        self._hist_n += m
+        w, wi = self._w, self._w_pos
+        for _ in range(n):
+            al = cl + (al - cl) * decay  # first-order lag, exact per step
+            ar = cr + (ar - cr) * decay
+            if noisy:  # multiplicative Ornstein-Uhlenbeck speed noise per track
+                nl = a * nl + w[wi]
+                nr = a * nr + w[wi + 1]
+                wi += 2
+            vl = al * (1.0 + nl)
+            vr = ar * (1.0 + nr)
+            vs = vl + vr
+            sigma = (vr - vl) / vs if abs(vs) > 1e-9 else 0.0
+            sigma = -1.0 if sigma < -1.0 else (1.0 if sigma > 1.0 else sigma)
+            # the outer track (right in a left turn) slips more, the inner less: it turns less
+            turn = gain * sigma
+            vl *= 1.0 - i0 + turn
+            vr *= 1.0 - i0 - turn
+            omega = (vr - vl) * inv_gauge
+            v_x = (vl + vr) * 0.5
+            v_y = -icr * omega
+            h = omega * dt
+            c = dt * (1.0 - h * h / 24.0)  # dt * sin(h/2)/(h/2): exact arc, |h| << 1 per step
+            mid = th + 0.5 * h
+            cm, sm = cos(mid), sin(mid)
+            x += c * (v_x * cm - v_y * sm)
+            y += c * (v_x * sm + v_y * cm)
+            th += h
+            t += dt
+            ht.append(t)
+            hp.append((x, y, th))
+        if noisy:
+            self._w_pos = wi
+        self._act_l, self._act_r = al, ar
+        self._noise_l, self._noise_r = nl, nr
+        self._x, self._y, self._theta, self.t_s = x, y, th, t
+        if len(ht) > 2 * self._hist_keep:
+            del ht[:-self._hist_keep]
+            del hp[:-self._hist_keep]
 
     def pose_at(self, t_s: float) -> tuple[float, float, float]:
         """CG pose (e, n, heading) at time t_s, interpolated between steps; advances if needed."""
         with self._lock:
             if t_s > self.t_s:
                 self.advance_to(t_s)
-            times = self._hist_t[:self._hist_n]
-            poses = self._hist_pose
-            idx = int(np.searchsorted(times, t_s))
-            if idx <= 0:
-                pose = poses[0]
-            elif idx >= len(times):
-                pose = poses[self._hist_n - 1]
-            else:
-                t_a, t_b = times[idx - 1], times[idx]
-                f = (t_s - t_a) / (t_b - t_a)
-                pose = poses[idx - 1] + f * (poses[idx] - poses[idx - 1])
-            return float(pose[0]), float(pose[1]), float(pose[2])
+            ht, hp = self._ht, self._hp
+            i = bisect.bisect_left(ht, t_s)
+            if i <= 0:
+                return hp[0]
+            if i >= len(ht):
+                return hp[-1]
+            t_a, t_b = ht[i - 1], ht[i]
+            f = (t_s - t_a) / (t_b - t_a)
+            (xa, ya, tha), (xb, yb, thb) = hp[i - 1], hp[i]
+            return xa + f * (xb - xa), ya + f * (yb - ya), tha + f * (thb - tha)
 
     def prism_at(self, t_s: float) -> tuple[float, float]:
         x, y, th = self.pose_at(t_s)
-        return prism_position(x, y, th, self.cfg.prism_offset_m)
+        d = self.cfg.prism_offset_m
+        return x + d * math.cos(th), y + d * math.sin(th)
 
     def truth(self, t_s: float) -> TruthSample:
         x, y, th = self.pose_at(t_s)
@@ -180,16 +160,25 @@ class Plant:
     def track_speeds(self) -> tuple[float, float]:
         """Current actual track speeds after the lag (before noise and slip)."""
         with self._lock:
-            return float(self._v_act[0]), float(self._v_act[1])
+            return self._act_l, self._act_r
 
     def reposition(self, pose: tuple[float, float, float]) -> None:
         """Put the (stopped) dozer somewhere else: the operator carrying it during calibration."""
         with self._lock:
             self._x, self._y, self._theta = (float(v) for v in pose)
-            self._v_act[:] = 0.0
-            self._v_cmd[:] = 0.0
-            self._hist_n = 0
-            self._append_history(np.array([self.t_s]), np.array([[self._x, self._y, self._theta]]))
+            self._act_l = self._act_r = self._cmd_l = self._cmd_r = 0.0
+            self._ht = [self.t_s]
+            self._hp = [(self._x, self._y, self._theta)]
+
+
+def _actuator_command(cfg: PlantConfig, v_mps: float) -> float:
+    """What a track is actually told: dead band, quantisation (round half to even), saturation."""
+    v = float(v_mps)
+    if abs(v) < cfg.dead_band_mps:
+        v = 0.0
+    if cfg.quantisation_mps > 0:
+        v = round(v / cfg.quantisation_mps) * cfg.quantisation_mps
+    return max(-cfg.max_track_speed_mps, min(cfg.max_track_speed_mps, v))
 
 
 def steady_state_curvature(cfg: PlantConfig, v_left_mps: float, v_right_mps: float) -> float:
@@ -198,11 +187,7 @@ def steady_state_curvature(cfg: PlantConfig, v_left_mps: float, v_right_mps: flo
     The same physics as `Plant._integrate` without noise and lag: what a perfect calibration
     would measure (used to check the calibration against the simulator's truth).
     """
-    cmd = np.array([v_left_mps, v_right_mps], dtype=float)
-    cmd = np.where(np.abs(cmd) < cfg.dead_band_mps, 0.0, cmd)
-    if cfg.quantisation_mps > 0:
-        cmd = np.round(cmd / cfg.quantisation_mps) * cfg.quantisation_mps
-    vl, vr = np.clip(cmd, -cfg.max_track_speed_mps, cfg.max_track_speed_mps)
+    vl, vr = _actuator_command(cfg, v_left_mps), _actuator_command(cfg, v_right_mps)
     if vl + vr == 0:
         return 0.0
     sigma = max(-1.0, min(1.0, (vr - vl) / (vl + vr)))

@@ -101,12 +101,14 @@ class Runner:
         self._kappa_lookup = CurvatureLookup(trajectory)
         self.meas_projector = Projector(trajectory)
         self.ctrl_projector = Projector(trajectory)
+        self.truth_projector = Projector(trajectory)
         self._lock = threading.Lock()
         self._sink_lock = threading.Lock()
         self._stop_request: tuple[str, str] | None = None
         self._phase = "idle"
         self._reason = ""
-        self._snapshot = self._initial_snapshot()
+        self._live: dict = {}
+        self._age = (0.0, math.inf)
         self._path = deque(maxlen=self.PATH_BUFFER)
         self._dev = deque(maxlen=self.PATH_BUFFER)
         self._arrivals = deque(maxlen=50)
@@ -133,7 +135,7 @@ class Runner:
 
     def snapshot(self) -> RunnerSnapshot:
         with self._lock:
-            snap = self._snapshot
+            snap = self._build_snapshot()
             path = tuple(self._path)
             dev = tuple(self._dev)
         if path:
@@ -201,9 +203,11 @@ class Runner:
                 if meas:
                     last_arrival = meas[-1].t_arrival_s
                     self._arrivals.append(now)
-                    t0 = time.perf_counter()
+                    # CPU time of this thread: what the cycle costs, not how long it waited for
+                    # the GIL while the session writer ran
+                    t0 = time.thread_time()
                     cycle = self._cycle(now, meas, speed, first, laps_done)
-                    compute.append(time.perf_counter() - t0 - cycle.pop("_io_s", 0.0))
+                    compute.append(time.thread_time() - t0 - cycle.pop("_io_s", 0.0))
                     first = False
                     cycles += 1
                     if cycle["laps_done"] > laps_done:
@@ -257,12 +261,12 @@ class Runner:
                 else:
                     used = flt.update(m)
             if self.writer is not None:
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 self.writer.measurement({
                     "t_meas_s": m.t_meas_s, "t_arrival_s": m.t_arrival_s, "e_m": m.e_m,
                     "n_m": m.n_m, "h_m": m.h_m, "instrument_time_ms": m.instrument_time_ms,
                     "rc": m.rc, "source": m.source})
-                io_s += time.perf_counter() - t0
+                io_s += time.thread_time() - t0
         m = meas[-1]
         mp = self.meas_projector.update(m.e_m, m.n_m)
         laps_now = self.meas_projector.laps_completed
@@ -281,9 +285,9 @@ class Runner:
             cp = self.ctrl_projector.update(m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading))
         kappa_ahead = self._kappa_lookup(cp.station_m + speed * cfg.controller.lookahead_s)
         out = self.controller.step(now, cp.lat_dev_m, kappa_ahead, speed)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         cmd = self._send(now, out.v_left_mps, out.v_right_mps)
-        io_s += time.perf_counter() - t0
+        io_s += time.thread_time() - t0
         lap = laps_now + 1
         lat_dev_mm = mp.lat_dev_m * 1000.0
         row = {
@@ -299,13 +303,13 @@ class Runner:
                        filt_used=int(bool(used)))
         if self.truth is not None:
             tr = self.truth.truth(m.t_meas_s)
-            tp = self.traj.project(tr.prism_e_m, tr.prism_n_m, near_station_m=mp.station_m)
+            tp = self.truth_projector.update(tr.prism_e_m, tr.prism_n_m)
             row.update(true_e_m=tr.prism_e_m, true_n_m=tr.prism_n_m,
                        true_lat_dev_mm=tp.lat_dev_m * 1000.0)
         if self.writer is not None and laps_now < cfg.run.laps:
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             self.writer.sample(row)
-            io_s += time.perf_counter() - t0
+            io_s += time.thread_time() - t0
         self._record(now, m, mp, out, row, lap, filt_pose)
         return {"laps_done": laps_now, "_io_s": io_s}
 
@@ -317,12 +321,29 @@ class Runner:
         return cmd
 
     def _record(self, now, m, mp, out, row, lap, filt_pose) -> None:
+        """Keep what the UI shows; the snapshot dataclass is only built when someone asks."""
         seg = mp.segment
-        if lap != self._snapshot.lap:
+        if lap != self._live.get("lap"):
             self._lap_sq = {s: [0.0, 0] for s in SEGMENTS}
         acc = self._lap_sq.setdefault(seg, [0.0, 0])
         acc[0] += row["lat_dev_mm"] ** 2
         acc[1] += 1
+        with self._lock:
+            self._path.append((m.e_m, m.n_m))
+            self._dev.append((now, row["lat_dev_mm"]))
+            self._live = {"t_s": now, "lap": lap, "segment": seg, "station_m": mp.station_m,
+                          "lat_dev_mm": row["lat_dev_mm"], "p": out.p,
+                          "v_left_mps": row["v_left_mps"], "v_right_mps": row["v_right_mps"],
+                          "meas_age_s": now - m.t_meas_s, "clipped": out.clipped,
+                          "dozer_pose": filt_pose}
+
+    def _build_snapshot(self) -> RunnerSnapshot:
+        """Called under self._lock."""
+        live = self._live
+        if not live:
+            base = self._initial_snapshot()
+            return RunnerSnapshot(**{**base.__dict__, "phase": self._phase, "reason": self._reason,
+                                     "t_s": self._age[0], "meas_age_s": self._age[1]})
         lap_rms = {s: math.sqrt(v[0] / v[1]) if v[1] else None for s, v in self._lap_sq.items()}
         tot_n = sum(v[1] for v in self._lap_sq.values())
         lap_rms["total"] = (math.sqrt(sum(v[0] for v in self._lap_sq.values()) / tot_n)
@@ -331,30 +352,23 @@ class Runner:
         if len(self._arrivals) > 1:
             span = self._arrivals[-1] - self._arrivals[0]
             rate = (len(self._arrivals) - 1) / span if span > 0 else 0.0
-        warnings = []
         lock = self.source.lock_state()
+        t_s, age = max(live["t_s"], self._age[0]), self._age[1]
+        warnings = []
         if lock not in (LockState.LOCKED, LockState.UNKNOWN):
             warnings.append(f"LOCK {lock.upper()}")
-        if out.clipped:
+        if age > self.cfg.run.max_measurement_age_s / 2:
+            warnings.append(f"STALE position: {age:.1f} s old")
+        if live["clipped"]:
             warnings.append("CLIPPING at the maximum track speed or the p limits")
-        with self._lock:
-            self._path.append((m.e_m, m.n_m))
-            self._dev.append((now, row["lat_dev_mm"]))
-            self._snapshot = RunnerSnapshot(
-                now, self._phase, lap, self.cfg.run.laps, seg, mp.station_m, row["lat_dev_mm"],
-                out.p, row["v_left_mps"], row["v_right_mps"], rate, now - m.t_meas_s, lock,
-                self.filter is not None, self.cfg.controller.precontrol, out.clipped, lap_rms,
-                tuple(warnings), self._reason, dozer_pose=filt_pose)
+        return RunnerSnapshot(
+            t_s, self._phase, live["lap"], self.cfg.run.laps, live["segment"], live["station_m"],
+            live["lat_dev_mm"], live["p"], live["v_left_mps"], live["v_right_mps"], rate, age, lock,
+            self.filter is not None, self.cfg.controller.precontrol, live["clipped"], lap_rms,
+            tuple(warnings), self._reason, dozer_pose=live["dozer_pose"])
 
     def _update_age(self, now: float, age: float, lap: int) -> None:
-        stale = age > self.cfg.run.max_measurement_age_s / 2
-        with self._lock:
-            snap = self._snapshot
-            warnings = tuple(w for w in snap.warnings if not w.startswith("STALE"))
-            if stale:
-                warnings += (f"STALE position: {age:.1f} s old",)
-            self._snapshot = RunnerSnapshot(**{**snap.__dict__, "t_s": now, "meas_age_s": age,
-                                               "warnings": warnings, "phase": self._phase})
+        self._age = (now, age)
 
     def _lap_end(self, lap: int, now: float) -> None:
         self._event("lap_end", now, lap=lap)
@@ -388,11 +402,9 @@ class Runner:
                 self.writer.close(status, reason)
             except Exception as exc:  # the tracks are already stopped; say what was lost
                 reason = reason + f"; closing the session failed: {exc}"
-        self._phase = status
-        self._reason = reason
         with self._lock:
-            self._snapshot = RunnerSnapshot(**{**self._snapshot.__dict__, "phase": status,
-                                               "reason": reason, "t_s": now})
+            self._phase = status
+            self._reason = reason
         self.result = RunResult(status, reason, laps_done, cycles, now, compute, lateness)
         self._finished.set()
         return self.result

@@ -132,6 +132,9 @@ def describe_columns(names: list[str]) -> list[dict]:
 
 def format_value(value: Any) -> str:
     """One CSV cell: full-precision float, "" for None/NaN, 1/0 for booleans."""
+    kind = type(value)
+    if kind is float:  # the common case, first
+        return repr(value) if value == value else ""
     if value is None:
         return ""
     if isinstance(value, (bool, np.bool_)):
@@ -352,22 +355,30 @@ class _CsvAppender:
             self._write_line(self.columns)
 
     def _write_line(self, cells: list[str]) -> None:
-        self._buf.seek(0)
-        self._buf.truncate()
         self._csv.writerow(cells)
-        self.fh.write(self._buf.getvalue())
-        self.fh.flush()
+        self.flush()
 
     def append(self, row: dict) -> set[str]:
-        """Write one row; returns the keys of `row` that are not columns, first sightings only."""
-        self._write_line([format_value(row.get(c)) for c in self.columns])
+        """Buffer one row (written to the OS by the next `flush`); returns the keys of `row`
+        that are not columns, first sightings only."""
+        self._csv.writerow([format_value(row.get(c)) for c in self.columns])
         self.rows += 1
-        new = set(row) - self._known - self.unknown_keys
-        self.unknown_keys |= new
-        return new
+        if len(row) > len(self._known) or not row.keys() <= self._known:
+            new = set(row) - self._known - self.unknown_keys
+            self.unknown_keys |= new
+            return new
+        return set()
+
+    def flush(self) -> None:
+        text = self._buf.getvalue()
+        if text:
+            self.fh.write(text)
+            self._buf.seek(0)
+            self._buf.truncate()
+        self.fh.flush()
 
     def sync(self) -> None:
-        self.fh.flush()
+        self.flush()
         os.fsync(self.fh.fileno())
 
     def close(self) -> None:
@@ -558,24 +569,37 @@ class SessionWriter:
             while True:
                 # Drain in batches on a short sleep rather than blocking in get(): a blocked
                 # getter is woken by every put(), and that hand-over of the GIL costs the
-                # control thread about 0.3 ms per row. Rows still reach the file within
-                # WRITER_PERIOD_S.
-                try:
-                    item = self._queue.get_nowait()
-                except queue.Empty:
-                    if self._dirty and time.monotonic() - self._last_sync >= FSYNC_PERIOD_S:
-                        self._sync()
-                    self._wake.wait(WRITER_PERIOD_S)
-                    self._wake.clear()
-                    continue
-                if item[0] == "close":
+                # control thread about 0.3 ms per row. Rows reach the OS within WRITER_PERIOD_S
+                # (one write and flush per batch), fsync follows at least once a second.
+                closing = False
+                handled = 0
+                while True:
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item[0] == "close":
+                        closing = True
+                        break
+                    try:
+                        self._handle(item)
+                    except Exception as exc:  # noqa: BLE001 - outlive a bad row or a full disk
+                        self._note_error(f"{self.path}: {type(exc).__name__}: {exc}")
+                    handled += 1
+                if handled or closing:
+                    try:
+                        self._samples.flush()
+                        self._measurements.flush()
+                        self._events.flush()
+                    except Exception as exc:  # noqa: BLE001
+                        self._note_error(f"{self.path}: {type(exc).__name__}: {exc}")
+                if closing:
                     break
-                try:
-                    self._handle(item)
-                except Exception as exc:  # noqa: BLE001 - outlive a bad row or a full disk
-                    self._note_error(f"{self.path}: {type(exc).__name__}: {exc}")
                 if self._dirty and time.monotonic() - self._last_sync >= FSYNC_PERIOD_S:
                     self._sync()
+                if not handled:
+                    self._wake.wait(WRITER_PERIOD_S)
+                    self._wake.clear()
         finally:
             for closer in (self._samples.close, self._measurements.close, self._close_events):
                 try:

@@ -101,6 +101,9 @@ class DozerApp(App):
         self._signals: list[int] = []
         self._starting = threading.Event()
         self._stopping = False
+        # Set by run_app (a real terminal) only: a signal stop ends the process even if Textual
+        # cannot restore a terminal that went away. Never in tests.
+        self.hard_exit_after_s: float | None = None
 
     # ---- state the screens read -------------------------------------------------------------
 
@@ -127,6 +130,13 @@ class DozerApp(App):
                     pass  # not the main thread, or no signals on this platform
         if outside_multiplexer():
             self.notify(MULTIPLEXER_WARNING, severity="warning", timeout=10)
+        self._warm_up()
+
+    @work(thread=True, group="warm-up", exit_on_error=False)
+    def _warm_up(self) -> None:
+        """Import the engine (filterpy, scipy: over a second) before the operator presses start."""
+        import dozer_tui.compose  # noqa: F401
+        import plotext  # noqa: F401
 
     def on_unmount(self) -> None:
         try:
@@ -166,9 +176,21 @@ class DozerApp(App):
                     self.last_status = "the control loop did not finish in time"
             await self._close_instruments(ctx)
         if exit_app:
+            if self.hard_exit_after_s is not None:
+                self._start_exit_watchdog(return_code)
             self.exit(return_code=return_code)
         else:
             self._stopping = False
+
+    def _start_exit_watchdog(self, return_code: int) -> None:
+        """After a hang-up the terminal is gone and Textual can block for ever restoring it
+        (measured: its output queue fills while the tty is dead). The session is closed by now,
+        so if the process has not ended a few seconds later, end it."""
+        def guard() -> None:
+            time.sleep(self.hard_exit_after_s)
+            os._exit(return_code)
+
+        threading.Thread(target=guard, name="exit-watchdog", daemon=True).start()
 
     def ensure_stopped(self, reason: str = "the app ended") -> None:
         """After `run()` returned (even by an exception): a still-running loop is stopped."""
@@ -327,6 +349,7 @@ def run_app(args) -> int:
         print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
               "start with --ascii", file=sys.stderr, flush=True)
     app = DozerApp(choices)
+    app.hard_exit_after_s = 3.0
     try:
         app.run(mouse=not getattr(args, "no_mouse", False))
     finally:

@@ -29,10 +29,13 @@ def screen_name(app) -> str:
 async def test_full_simulated_session_through_the_ui(tmp_path):
     app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
-        # Connect: the simulator at 50x
+        # Connect: the simulator at 10x (2 laps of 11 m at 0.2 m/s = 110 s simulated, 11 s wall).
+        # The control loop costs about 2 ms of CPU (and GIL) per 10 Hz cycle: at 50x it needs a
+        # whole core, at 20x 40 % of the GIL beside the drawing UI, which a loaded 2-core VM
+        # does not reliably give; then the loop lags and the dozer leaves the path.
         await wait_until(pilot, lambda: screen_name(app) == "ConnectScreen")
-        app.screen.query_one("#factor").value = 50.0
-        await wait_until(pilot, lambda: app.choices.speed_factor == 50.0)
+        app.screen.query_one("#factor").value = 10.0
+        await wait_until(pilot, lambda: app.choices.speed_factor == 10.0)
         await pilot.press("n")
         # Trajectory: the oval, 2 laps at 0.2 m/s, typed in
         await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
@@ -49,7 +52,7 @@ async def test_full_simulated_session_through_the_ui(tmp_path):
         await wait_until(pilot, lambda: app.runner is not None)
         live = app.get_screen("live")
         await wait_until(pilot, lambda: app.runner.snapshot().lap >= 1)
-        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen", timeout=30)
+        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen", timeout=40)
         await wait_until(pilot, lambda: app.screen.summary is not None)
         text = str(app.screen.query_one("#measured").render())
         assert "Lap 2" in text and "All Laps" in text

@@ -83,12 +83,25 @@ def setup_from_args(args):
     return setup
 
 
-def _install_signal_handlers(runner) -> None:
-    def handler(signum, frame):
-        runner.request_stop(f"stopped by signal {signal.Signals(signum).name}")
+class _SignalStop:
+    """SIGINT, SIGTERM and SIGHUP all become a stop request to the runner, even if they arrive
+    before the runner exists (the session folder is already there by then)."""
 
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, handler)
+    def __init__(self) -> None:
+        self.runner = None
+        self.reason: str | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.reason = f"stopped by signal {signal.Signals(signum).name}"
+        if self.runner is not None:
+            self.runner.request_stop(self.reason)
+
+    def attach(self, runner) -> None:
+        self.runner = runner
+        if self.reason is not None:
+            runner.request_stop(self.reason)
 
 
 def progress(msg: str) -> None:
@@ -106,8 +119,9 @@ def run_batch(args) -> int:
 
         calibrate_for_setup(setup, progress)
     clock = VirtualClock() if setup.simulated and setup.rc_port is None else RealClock()
+    stopper = _SignalStop()
     runner, writer, inst = prepare_run(setup, clock, progress)
-    _install_signal_handlers(runner)
+    stopper.attach(runner)
     progress(f"session {writer.path}: {setup.cfg.run.laps} laps on {setup.trajectory.name} at "
              f"{setup.cfg.run.speed_mps:.3f} m/s")
     try:

@@ -145,7 +145,8 @@ class ConnectScreen(Screen):
                 with Horizontal(classes="row"):
                     yield Label("Speed factor")
                     factors = sorted(set(SPEED_FACTORS) | {ch.speed_factor})
-                    yield Select([(f"{f:g}x", f) for f in factors], value=ch.speed_factor,
+                    yield Select([(f"{f:g}x" + ("  (fast PC only)" if f > 20 else ""), f)
+                                  for f in factors], value=ch.speed_factor,
                                  allow_blank=False, id="factor", compact=True)
             with Vertical(id="real-box"):
                 with Horizontal(classes="row"):
