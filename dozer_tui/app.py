@@ -277,7 +277,8 @@ class DozerApp(App):
 
         try:
             try:
-                runner, writer, inst = prepare_run(setup, clock, progress=self.progress_lines.append)
+                runner, writer, inst = prepare_run(setup, clock,
+                                                   progress=self.progress_lines.append)
             except Exception as exc:
                 self.post_message(RunFailedToStart(str(exc)))
                 return
@@ -330,7 +331,7 @@ class DozerApp(App):
             self.show_summary(message.session_path)
 
 
-# ---- entry points ---------------------------------------------------------------------------------
+# ---- entry points ------------------------------------------------------------------------------
 
 def _locale_is_utf8() -> bool:
     for var in ("LC_ALL", "LC_CTYPE", "LANG"):
@@ -349,7 +350,7 @@ def run_app(args) -> int:
         print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
               "start with --ascii", file=sys.stderr, flush=True)
     app = DozerApp(choices)
-    app.hard_exit_after_s = 3.0
+    app.hard_exit_after_s = 2.0
     try:
         app.run(mouse=not getattr(args, "no_mouse", False))
     finally:
@@ -429,6 +430,7 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
             "max_wall_ms": late_ms[-1] if late_ms else math.nan}
 
 
-def measure_live_jitter_sync(seconds_sim: float = 60.0, speed_factor: float = 1.0, **kwargs) -> dict:
+def measure_live_jitter_sync(seconds_sim: float = 60.0, speed_factor: float = 1.0,
+                             **kwargs) -> dict:
     """`measure_live_jitter` for callers without an event loop (the bench command)."""
     return asyncio.run(measure_live_jitter(seconds_sim, speed_factor, **kwargs))

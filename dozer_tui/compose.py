@@ -88,10 +88,13 @@ def _real_instruments(setup: Setup, clock: Clock, session_path: Path | None) -> 
     inst.closers.append(inst.sink.close)
     try:
         if kind == "geocom":
-            from drivers.geocom import GeoComTotalStation
+            from drivers.geocom import GeoComSetup, GeoComTotalStation
 
+            ts = setup.cfg.total_station
             kwargs = {"baud": setup.baud} if setup.baud else {}
-            inst.source = GeoComTotalStation(port, clock=clock.now, raw_log_path=ts_log, **kwargs)
+            gsetup = GeoComSetup(station=(ts.station_e_m, ts.station_n_m, ts.station_h_m, 0.0))
+            inst.source = GeoComTotalStation(port, setup=gsetup, clock=clock.now,
+                                             raw_log_path=ts_log, **kwargs)
         else:
             from drivers.sps930 import Sps930Stream
 

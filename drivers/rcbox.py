@@ -258,6 +258,10 @@ class PortLostError(InstrumentError):
     """The serial port failed on read or write: unplugged, or the emulator went away."""
 
 
+class AckTimeout(InstrumentError):
+    """The box did not acknowledge a frame in time."""
+
+
 class RawLineLog:
     """Every TX/RX line with host timestamps: `t_clock_s <TAB> utc_iso <TAB> TX|RX|EV <TAB> text`."""
 
@@ -301,7 +305,7 @@ class RcBox:
     kind = "rc_box"
 
     def __init__(self, url: str, voltage: VoltageConfig = VoltageConfig(), *,
-                 baud: int = DEFAULT_BAUD, ack_timeout_s: float = 0.05,
+                 baud: int = DEFAULT_BAUD, ack_timeout_s: float = 0.05, max_missed_acks: int = 1,
                  open_timeout_s: float = 0.5, watchdog_ms: int | None = 300,
                  clock: Callable[[], float] = time.monotonic,
                  raw_log_path: str | Path | None = None, transport=None,
@@ -310,6 +314,9 @@ class RcBox:
         self.voltage_cfg = voltage
         self.baud = baud
         self.ack_timeout_s = ack_timeout_s
+        self.max_missed_acks = max_missed_acks
+        self.missed_acks = 0
+        self._missed_in_row = 0
         self.open_timeout_s = open_timeout_s
         self.watchdog_ms = watchdog_ms
         self._clock = clock
@@ -435,7 +442,21 @@ class RcBox:
                 raise InstrumentError(f"RC box on {self.url} is closed")
             if self._port is None:
                 self.open()
-            ack = self._transact(set_frame(self._next_seq(), u_l, u_r), Ack, self.ack_timeout_s, "SET")
+            try:
+                ack = self._transact(set_frame(self._next_seq(), u_l, u_r), Ack, self.ack_timeout_s,
+                                     "SET")
+            except AckTimeout as exc:
+                # One late ACK on a busy PC is not a box that stopped answering: carry on once
+                # (its late reply is skipped by its sequence number); the second in a row stops.
+                self.missed_acks += 1
+                self._missed_in_row += 1
+                if self._missed_in_row > self.max_missed_acks:
+                    raise InstrumentError(f"{exc}; {self._missed_in_row} in a row. Check the box's "
+                                          "power and cable") from None
+                self._event(f"late acknowledgement tolerated: {exc}")
+                return TrackCommand(t_s=now_s, v_left_mps=v_left_mps, v_right_mps=v_right_mps,
+                                    u_left_v=u_l, u_right_v=u_r)
+            self._missed_in_row = 0
             self.stopped = False
             self._note_ack(ack)
         return TrackCommand(t_s=now_s,
@@ -494,8 +515,8 @@ class RcBox:
             line = self._read_line(deadline)
             if line is None:
                 detail = f" (ignored: {'; '.join(skipped[-3:])})" if skipped else ""
-                raise InstrumentError(f"RC box on {self.url}: no acknowledgement of {what} seq {seq} "
-                                      f"within {timeout_s * 1000:.0f} ms{detail}")
+                raise AckTimeout(f"RC box on {self.url}: no acknowledgement of {what} seq {seq} "
+                                 f"within {timeout_s * 1000:.0f} ms{detail}")
             if not line.strip():
                 continue
             try:

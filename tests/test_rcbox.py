@@ -270,19 +270,35 @@ def test_stale_and_garbled_lines_are_skipped():
     port.assert_done()
 
 
-def test_no_ack_raises_naming_the_port():
-    box, port, clock = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"")])
+def test_one_late_ack_is_tolerated_the_second_in_a_row_raises_naming_the_port():
+    box, port, clock = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b""),
+                                 (b"$SET,5,0.860,0.860*5B\r\n", b"")])
     t0 = clock.t
-    with pytest.raises(InstrumentError, match="fake://rcbox.*SET seq 4"):
-        box.send(0.0, 0.06, 0.06)
+    cmd = box.send(0.0, 0.06, 0.06)  # the first miss: carried on, not acknowledged
     assert clock.t - t0 == pytest.approx(0.05, abs=0.006)
+    assert (cmd.u_left_v, cmd.u_right_v) == (0.86, 0.86) and box.missed_acks == 1
+    with pytest.raises(InstrumentError, match="fake://rcbox.*SET seq 5.*2 in a row"):
+        box.send(0.1, 0.06, 0.06)
     port.assert_done()
 
 
-def test_wrong_seq_only_raises():
-    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,3,0.860,0.860,00*7A\r\n")])
+def test_a_good_ack_resets_the_tolerance():
+    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b""),
+                             (b"$SET,5,0.860,0.860*5B\r\n", b"$ACK,5,0.860,0.860,00*7C\r\n"),
+                             (b"$SET,6,0.860,0.860*58\r\n", b"")])
+    box.send(0.0, 0.06, 0.06)
+    box.send(0.1, 0.06, 0.06)
+    box.send(0.2, 0.06, 0.06)  # a miss again, but not two in a row
+    assert box.missed_acks == 2
+    port.assert_done()
+
+
+def test_wrong_seq_only_raises_when_it_persists():
+    box, port, _ = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b"$ACK,3,0.860,0.860,00*7A\r\n"),
+                             (b"$SET,5,0.860,0.860*5B\r\n", b"$ACK,3,0.860,0.860,00*7A\r\n")])
+    box.send(0.0, 0.06, 0.06)
     with pytest.raises(InstrumentError, match="ACK seq 3"):
-        box.send(0.0, 0.06, 0.06)
+        box.send(0.1, 0.06, 0.06)
     port.assert_done()
 
 
@@ -403,8 +419,9 @@ def test_pty_box_not_acknowledging(emulated, fault):
     emu, path, _ = emulated
     with RcBox(path, LAB, ack_timeout_s=0.05) as box:
         emu.fault = fault
+        box.send(0.0, 0.06, 0.06)  # one late acknowledgement is tolerated
         with pytest.raises(InstrumentError) as info:
-            box.send(0.0, 0.06, 0.06)
+            box.send(0.05, 0.06, 0.06)
         assert path in str(info.value) and "no acknowledgement" in str(info.value)
         emu.fault = None
         box.ack_timeout_s = PTY_ACK_S

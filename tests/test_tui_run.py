@@ -111,9 +111,9 @@ async def test_emergency_stop_works_on_another_screen(tmp_path):
     app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await _start_slow_run(app, pilot)
-        await pilot.press("f4")  # a screen with inputs: ctrl+e must still be the e-stop
-        await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
-        app.screen.query_one("#laps").focus()
+        await pilot.press("f2")  # a screen with inputs: ctrl+e must still be the e-stop
+        await wait_until(pilot, lambda: screen_name(app) == "ConnectScreen")
+        app.screen.query_one("#seed").focus()
         await pilot.press("ctrl+e")
         assert app.run_ctx.inst.sink.stopped  # at once, not at the next cycle
         await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen")

@@ -5,8 +5,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import pytest
-
 from dozer_tui.app import DozerApp
 from dozer_tui.screens.choices import Choices
 from dozer_tui.widgets.plot import PlotView
@@ -72,8 +70,8 @@ async def test_trajectory_screen(tmp_path):
 async def test_calibration_screen(tmp_path):
     from core.calibration import CurvePoint, SpeedCurve, Calibration, save_to_library
 
-    curve = SpeedCurve(0.1, (CurvePoint(-1.0, 60.0, 0.01, 2, 0.0), CurvePoint(0.0, 100.0, 0.01, 2, 0.0),
-                             CurvePoint(1.2, 150.0, 0.01, 2, 0.0)))
+    curve = SpeedCurve(0.1, tuple(CurvePoint(k, p, 0.01, 2, 0.0)
+                                  for k, p in ((-1.0, 60.0), (0.0, 100.0), (1.2, 150.0))))
     cal = Calibration("lab2", "2026-01-01T00:00:00Z", {}, {"track_gauge_m": 0.16}, (0.1,), (),
                       (curve,))
     save_to_library(cal, tmp_path)
@@ -197,3 +195,34 @@ async def test_live_screen_idle_and_help(tmp_path):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "LiveScreen")
         await pilot.press("q")
         await wait_until(pilot, lambda: not app.is_running)
+
+
+async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
+    """Real drivers against the wire-protocol emulators on pseudo-terminals, via the Connect test."""
+    from drivers.geocom_emulator import serve_on_pty as geocom_on_pty, static_point
+    from drivers.rcbox_emulator import serve_on_pty as rcbox_on_pty
+    from dozer_tui.screens.connect import ConnectScreen
+
+    monkeypatch.setattr(ConnectScreen, "LISTEN_S", 0.5)
+    ts_emu, ts_path = geocom_on_pty(prism_at=static_point())
+    rc_emu, rc_path = rcbox_on_pty()
+    try:
+        app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+        async with app.run_test(size=(80, 24)) as pilot:
+            await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
+            app.screen.query_one("#src-geocom").value = True
+            await wait_until(pilot, lambda: app.choices.source == "geocom")
+            app.screen.query_one("#ts-url").value = ts_path
+            app.screen.query_one("#rc-url").value = rc_path
+            await wait_until(pilot, lambda: app.choices.rc_port == rc_path)
+            app.screen.query_one("#source").focus()
+            await pilot.press("t")
+            await wait_until(pilot, lambda: "OK" in static_text(app, "#result")
+                             and "testing" not in static_text(app, "#result"), timeout=15)
+            text = static_text(app, "#result")
+            assert text.startswith("OK"), text
+            assert "TCRP1201" in text and "firmware" in text and "lock: locked" in text
+            assert "DOZER-RCBOX" in text
+    finally:
+        ts_emu.close()
+        rc_emu.close()

@@ -48,7 +48,8 @@ class Tmux:
             if text in screen:
                 return screen
             if time.monotonic() > deadline:
-                raise AssertionError(f"{text!r} did not appear within {timeout} s; screen:\n{screen}")
+                raise AssertionError(f"{text!r} did not appear within {timeout} s; "
+                                     f"screen:\n{screen}")
             time.sleep(0.1)
 
     def kill(self) -> None:

@@ -21,13 +21,15 @@ from pathlib import Path
 from core.config import build_config
 
 SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
+SLOW_SECTIONS = ("hil",)  # real time: 4 laps take 7.5 minutes; only with --only hil
 SEEDS = (11, 12)
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
     p.add_argument("--only", default=",".join(SECTIONS),
-                   help=f"comma-separated sections (default all: {','.join(SECTIONS)})")
+                   help=f"comma-separated sections (default: {','.join(SECTIONS)}; also: "
+                        f"{','.join(SLOW_SECTIONS)}, which runs in real time)")
     p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
     p.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
     p.set_defaults(func=handler)
@@ -129,6 +131,43 @@ def bench_calibration(tmp: Path, seeds) -> dict:
     return out
 
 
+def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
+    """The same lap session through the real drivers against the emulated lab, in real time,
+    beside the pure-simulator run on the same seed and profile."""
+    from core.interfaces import RealClock
+    from core.plant import Plant
+    from core.trajectory import load_trajectory
+    from drivers.lab_emulator import EmulatedLab
+
+    from ..compose import Setup, prepare_run, run_simulated
+
+    cfg = build_config("nominal", overrides={"run": {"seed": seed, "laps": laps}})
+    _, sim_summary, _ = run_simulated(cfg, tmp / "hil-sim")
+    traj = load_trajectory(cfg.run.trajectory)
+    e, n, heading = traj.start_pose()
+    lab = EmulatedLab(cfg, Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m),
+                      baud=115200)
+    try:
+        setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp / "hil",
+                      total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port, baud=115200)
+        runner, writer, inst = prepare_run(setup, RealClock(), _progress)
+        try:
+            result = runner.run()
+        finally:
+            inst.close()
+    finally:
+        lab.close()
+    summary = json.loads((writer.path / "summary.json").read_text())
+    hil_total = summary["rms_mm"]["all"]["total"]
+    sim_total = sim_summary["rms_mm"]["all"]["total"]
+    lat = [c for c in result.cycle_compute_s]
+    return {"status": result.status, "reason": result.reason, "laps": result.laps_completed,
+            "hil_measured_total_mm": hil_total, "sim_measured_total_mm": sim_total,
+            "ratio": round(hil_total / sim_total, 3) if hil_total and sim_total else None,
+            "hil_table": _cells(summary["rms_mm"]), "sim_table": _cells(sim_summary["rms_mm"]),
+            "cycle_compute_ms_p99": _ms(lat, 99), "loop_lateness_ms_p99": _ms(result.lateness_s, 99)}
+
+
 def bench_geocom() -> dict:
     try:
         from drivers.geocom_emulator import bench_geocom_rate
@@ -147,7 +186,7 @@ def bench_tui() -> dict:
 
 def handler(args) -> int:
     wanted = [s.strip() for s in args.only.split(",") if s.strip()]
-    unknown = [s for s in wanted if s not in SECTIONS]
+    unknown = [s for s in wanted if s not in SECTIONS + SLOW_SECTIONS]
     if unknown:
         from core.interfaces import ConfigError
 
@@ -169,6 +208,8 @@ def handler(args) -> int:
                 report["geocom"] = bench_geocom()
             elif section == "tui":
                 report["tui"] = bench_tui()
+            elif section == "hil":
+                report["hil"] = bench_hil(tmp)
             _progress(f"{section} done in {time.perf_counter() - t0:.1f} s")
     text = json.dumps(report, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o))
     print(text)

@@ -52,6 +52,17 @@ def register(subparsers) -> None:
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_geocom)
 
+    p = sub.add_parser("lab", help="GeoCOM total station + interface box around one simulated "
+                                   "dozer (hardware-in-the-loop rehearsal)")
+    p.add_argument("--profile", choices=("tcrp1201", "ts30"), default="tcrp1201")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--trajectory", help="where the dozer starts (default: the config's, oval)")
+    p.add_argument("--sim-profile", choices=("nominal", "stress"))
+    p.add_argument("--seed", type=int)
+    p.add_argument("--config", metavar="FILE.toml")
+    p.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until ^C)")
+    p.set_defaults(func=_lab)
+
 
 def _run_until_stopped(seconds: float | None, every_s: float, status) -> None:
     """Call `status()` every `every_s` until SIGINT/SIGTERM or `seconds` have passed."""
@@ -179,3 +190,9 @@ def _geocom(args) -> int:
         print(f"dozer-tui: error: the GeoCOM emulator is not available ({exc})", file=sys.stderr)
         return 1
     return int(main_emulate_geocom(args) or 0)
+
+
+def _lab(args) -> int:
+    from drivers.lab_emulator import main_emulate_lab
+
+    return main_emulate_lab(args)

@@ -30,10 +30,12 @@ def plan_text(cal_cfg) -> str:
     speeds = ", ".join(f"{v * 100:.0f}" for v in cal_cfg.speeds_mps)
     ps = ", ".join(f"{p:g}" for p in cal_cfg.p_values)
     n = len(cal_cfg.speeds_mps) * len(cal_cfg.p_values) * cal_cfg.repeats
-    return (f"[b]Plan[/b]  speeds {speeds} cm/s\n  p {ps}\n  {cal_cfg.repeats} repeats: {n} drives, "
+    return (f"[b]Plan[/b]  speeds {speeds} cm/s\n  p {ps}\n"
+            f"  {cal_cfg.repeats} repeats: {n} drives, "
             f"each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
             f"{cal_cfg.min_path_length_m:.1f} m\n  floor E {cal_cfg.floor_min_e_m:g}..."
-            f"{cal_cfg.floor_max_e_m:g} m, N {cal_cfg.floor_min_n_m:g}...{cal_cfg.floor_max_n_m:g} m")
+            f"{cal_cfg.floor_max_e_m:g} m, N {cal_cfg.floor_min_n_m:g}..."
+            f"{cal_cfg.floor_max_n_m:g} m")
 
 
 def curve_series(cal, samples: int = 120) -> list[Series]:
@@ -86,7 +88,8 @@ class CalibrationScreen(Screen):
         try:
             from .choices import build_config
 
-            self.query_one("#plan", Static).update(plan_text(build_config(self.app.choices).calibration))
+            plan = plan_text(build_config(self.app.choices).calibration)
+            self.query_one("#plan", Static).update(plan)
         except Exception as exc:
             self.query_one("#plan", Static).update(f"plan unavailable: {exc}")
         available = calibration_run_available()

@@ -49,8 +49,9 @@ class Choices:
             where = f"simulator ({self.sim_profile}, seed {self.seed}, {self.speed_factor:g}x)"
         else:
             where = f"{self.source} on {self.ts_port or '?'}, box on {self.rc_port or '?'}"
-        cal = self.calibration_ref or "none (ideal eq. 9)"
-        return (f"{where} | {Path(self.trajectory).name if '/' in self.trajectory else self.trajectory}"
+        cal = Path(self.calibration_ref).stem if self.calibration_ref else "none (ideal eq. 9)"
+        traj = Path(self.trajectory).name
+        return (f"{where} | {traj}"
                 f", {self.laps} laps at {self.speed_mps:.2f} m/s | pre-control "
                 f"{'on' if self.precontrol else 'off'}, filter {'on' if self.filter else 'off'} | "
                 f"calibration {cal}")

@@ -55,15 +55,15 @@ def test_instruments(source: str, ts_port: str, rc_port: str, baud: int | None,
         ident = ts.identity()
         lines.append("total station: " + ", ".join(f"{k} {v}" for k, v in ident.items()
                                                    if v not in ("", None)))
+        ts.start(time.monotonic())  # blocks until the prism is locked
         t0 = time.monotonic()
-        ts.start(t0)
         n = 0
         t_end = time.monotonic() + listen_s
         while time.monotonic() < t_end:
             n += len(ts.poll(time.monotonic()))
             time.sleep(0.02)
         span = time.monotonic() - t0
-        lines.append(f"lock: {ts.lock_state()}; {n} positions in {span:.1f} s = "
+        lines.append(f"lock: {ts.lock_state()}; {n} positions in {span:.1f} s after the lock = "
                      f"{n / span:.1f} Hz")
     except Exception as exc:
         ok = False
@@ -103,6 +103,8 @@ def test_instruments(source: str, ts_port: str, rc_port: str, baud: int | None,
 
 
 class ConnectScreen(Screen):
+    LISTEN_S = 2.0  # how long the test collects positions to measure the rate
+
     BINDINGS = [Binding("t", "test", "Test"), Binding("n", "next", "Next: trajectory")]
 
     DEFAULT_CSS = """
@@ -138,7 +140,8 @@ class ConnectScreen(Screen):
                 with Horizontal(classes="row"):
                     yield Label("Profile")
                     yield Select([("nominal", "nominal"), ("stress", "stress")],
-                                 value=ch.sim_profile, allow_blank=False, id="profile", compact=True)
+                                 value=ch.sim_profile, allow_blank=False, id="profile",
+                                 compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Seed")
                     yield Input(str(ch.seed), type="integer", id="seed", compact=True)
@@ -159,7 +162,8 @@ class ConnectScreen(Screen):
                                 placeholder="/dev/ttyUSB0, socket://h:p", id="ts-url", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Baud")
-                    yield Input(str(ch.baud or ""), placeholder="19200", type="integer", id="baud", compact=True)
+                    yield Input(str(ch.baud or ""), placeholder="19200", type="integer",
+                                id="baud", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Box port")
                     yield Select(port_opts, value=ch.rc_port if ch.rc_port in known else OTHER_PORT,
@@ -221,7 +225,8 @@ class ConnectScreen(Screen):
 
     def _ports(self) -> None:
         ch = self.app.choices
-        for sel, url, attr in (("#ts-port", "#ts-url", "ts_port"), ("#rc-port", "#rc-url", "rc_port")):
+        for sel, url, attr in (("#ts-port", "#ts-url", "ts_port"),
+                               ("#rc-port", "#rc-url", "rc_port")):
             value = self.query_one(sel, Select).value
             typed = self.query_one(url, Input).value.strip()
             setattr(ch, attr, typed if (value == OTHER_PORT or typed) else str(value))
@@ -240,7 +245,7 @@ class ConnectScreen(Screen):
     @work(thread=True, exclusive=True, group="connect-test", exit_on_error=False)
     def _run_test(self, source: str, ts_port: str, rc_port: str, baud: int | None) -> None:
         try:
-            ok, lines = test_instruments(source, ts_port, rc_port, baud)
+            ok, lines = test_instruments(source, ts_port, rc_port, baud, self.LISTEN_S)
         except Exception as exc:  # a driver bug must not take the app down
             ok, lines = False, [f"test failed: {exc}"]
         self.post_message(ConnectionTested(ok, lines))

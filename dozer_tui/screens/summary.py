@@ -142,9 +142,12 @@ class SummaryScreen(Screen):
     def excluded_laps(self) -> list[int]:
         if self.include_excluded or self.session is None:
             return []
-        from core.session import _manifest_excluded_laps  # noqa: PLC2701  (one place for the rule)
-
-        return [int(x) for x in _manifest_excluded_laps(self.session.manifest)]
+        try:  # core's one place for the rule (manifest, then config, then lap 1)
+            from core.session import _manifest_excluded_laps as excluded_of
+        except ImportError:
+            def excluded_of(manifest: dict):
+                return manifest.get("excluded_laps", (1,))
+        return [int(x) for x in excluded_of(self.session.manifest)]
 
     def _show(self) -> None:
         from core.analysis import histogram, summary_from_columns

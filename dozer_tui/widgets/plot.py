@@ -29,7 +29,7 @@ class Series:
 
 
 def thin(x: Sequence[float], y: Sequence[float], max_points: int) -> tuple[list, list]:
-    """Every k-th point (and the last) so at most about `max_points` remain: a display decimation."""
+    """Every k-th point (and the last), at most about `max_points`: a display decimation."""
     n = min(len(x), len(y))
     if n <= max_points or max_points < 2:
         return list(x[:n]), list(y[:n])
@@ -48,7 +48,8 @@ class PlotView(Widget):
     """
 
     def __init__(self, *, ascii: bool = False, title: str = "", xlabel: str = "", ylabel: str = "",
-                 equal_aspect: bool = False, id: str | None = None, classes: str | None = None) -> None:
+                 equal_aspect: bool = False, id: str | None = None,
+                 classes: str | None = None) -> None:
         super().__init__(id=id, classes=classes)
         self.ascii = ascii
         self.title = title

@@ -1,0 +1,82 @@
+"""The whole lab on pseudo-terminals: a GeoCOM total station and the interface box around ONE
+simulated dozer, on one real-time clock (hardware-in-the-loop rehearsal).
+
+The box emulator turns the voltages it receives back into track speeds and commands the plant;
+the total-station emulator measures the plant's prism from its own axis position. The program
+under test sees two serial ports and cannot tell them from the lab's instruments.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from core.config import Config
+from core.plant import Plant
+
+
+class EmulatedLab:
+    def __init__(self, cfg: Config, start_pose: tuple[float, float, float], *,
+                 profile: str = "tcrp1201", baud: int = 115200, watchdog_ms: int = 300,
+                 seed: int | None = None) -> None:
+        from .geocom_emulator import EmulatorConfig, serve_on_pty as serve_geocom
+        from .rcbox_emulator import serve_on_pty as serve_rc
+
+        self.cfg = cfg
+        self._t_base = time.monotonic()
+        self.clock = lambda: time.monotonic() - self._t_base
+        self.plant = Plant(cfg.plant, start_pose, seed=cfg.run.seed if seed is None else seed,
+                           t0_s=self.clock())
+        ts = cfg.total_station
+        self._geocom_t0 = self.clock()
+        emu_cfg = replace(EmulatorConfig(), axis_enh=(ts.station_e_m, ts.station_n_m, ts.station_h_m))
+        self.geocom, self.geocom_port = serve_geocom(
+            profile, baud, prism_at=self._prism_at, config=emu_cfg, clock=self.clock)
+        self.rc, self.rc_port = serve_rc(cfg.voltage, apply=self._apply, watchdog_ms=watchdog_ms,
+                                         clock=self.clock)
+        self.baud = baud
+
+    def _prism_at(self, t_emu_s: float) -> tuple[float, float, float]:
+        """The GeoCOM emulator's time counts from its own start; the plant's from the lab's."""
+        e, n = self.plant.prism_at(self.geocom.clock_time(t_emu_s) if hasattr(self, "geocom")
+                                   else t_emu_s + self._geocom_t0)
+        return e, n, 0.0
+
+    def _apply(self, t_s: float, v_left_mps: float, v_right_mps: float) -> None:
+        self.plant.command(t_s, v_left_mps, v_right_mps)
+
+    def close(self) -> None:
+        for part in (getattr(self, "geocom", None), getattr(self, "rc", None)):
+            if part is not None:
+                try:
+                    part.close()
+                except Exception:
+                    pass
+
+
+def main_emulate_lab(args) -> int:
+    """`dozer-tui emulate lab`: print both ports, serve until SIGINT/SIGTERM or --seconds."""
+    import signal
+    import threading
+
+    from core.config import build_config
+    from core.trajectory import load_trajectory
+
+    cfg = build_config(profile=args.sim_profile, config_file=args.config,
+                       overrides={"run": {"seed": args.seed}} if args.seed is not None else None)
+    traj = load_trajectory(args.trajectory or cfg.run.trajectory)
+    e, n, heading = traj.start_pose()
+    start = Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m)
+    lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    print(f"total station (GeoCOM {args.profile}, {args.baud} baud): {lab.geocom_port}", flush=True)
+    print(f"interface box: {lab.rc_port}", flush=True)
+    print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --rc {lab.rc_port} "
+          f"--baud {args.baud} --trajectory {traj.name}", flush=True)
+    try:
+        done.wait(args.seconds if args.seconds else None)
+    finally:
+        lab.close()
+    return 0

@@ -1,0 +1,87 @@
+"""Hardware-in-the-loop: the real GeoCOM and interface-box drivers over pseudo-terminals against
+the emulated lab (one simulated dozer behind both emulators), in real time."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from core.config import build_config
+from core.interfaces import RealClock
+from core.plant import Plant
+from core.session import load_session
+from core.trajectory import load_trajectory
+from drivers.lab_emulator import EmulatedLab
+from dozer_tui.compose import Setup, prepare_run
+
+
+@pytest.fixture
+def lab():
+    cfg = build_config("nominal", overrides={"run": {"laps": 4, "seed": 3}})
+    traj = load_trajectory("oval")
+    e, n, heading = traj.start_pose()
+    lab = EmulatedLab(cfg, Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m),
+                      baud=115200)
+    yield cfg, traj, lab
+    lab.close()
+
+
+def test_hil_session_through_the_real_drivers(lab, tmp_path):
+    cfg, traj, lab = lab
+    setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp_path,
+                  total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port, baud=115200)
+    runner, writer, inst = prepare_run(setup, RealClock())
+    runner.start_thread()
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and runner.snapshot().station_m < 0.6:
+            time.sleep(0.1)
+        runner.request_stop("test: enough driving")
+        assert runner.wait(20)
+    finally:
+        inst.close()
+    session = load_session(writer.path)
+    m = session.manifest
+    assert m["status"] == "aborted" and m["exit_reason"] == "test: enough driving"
+    assert m["mode"] == "hardware"
+    assert m["instruments"]["total_station"]["name"] == "TCRP1201 R300"
+    assert m["instruments"]["interface_box"]["kind"] == "rc_box"
+    for log in ("total_station_raw.log", "rc_box_raw.log"):
+        text = (writer.path / log).read_text()
+        assert len(text.splitlines()) > 20, log
+    assert "%R1Q,2082," in (writer.path / "total_station_raw.log").read_text()
+    s = session.samples
+    assert len(s["t_s"]) > 30
+    assert s["station_m"].max() > 0.6  # it drove along the oval
+    dev = s["lat_dev_mm"][s["station_m"] > 0.2]
+    assert np.sqrt(np.mean(dev ** 2)) < 5.0  # and stayed on it
+    # the tracks were stopped at the end: the box sits at standstill and the dozer stands
+    assert lab.rc.at_standstill
+    time.sleep(1.0)  # the actuator lag lets it coast about v * tau = 15 mm
+    p1 = lab.plant.pose_at(lab.clock())
+    time.sleep(0.3)
+    p2 = lab.plant.pose_at(lab.clock())
+    assert abs(p2[0] - p1[0]) + abs(p2[1] - p1[1]) < 1e-4
+    assert json.loads((writer.path / "summary.json").read_text())["rms_mm"] is not None
+
+
+def test_box_watchdog_stops_the_dozer_when_the_pc_goes_silent(lab, tmp_path):
+    from drivers.rcbox import RcBox
+
+    cfg, _, lab = lab
+    box = RcBox(lab.rc_port, voltage=cfg.voltage, ack_timeout_s=0.5, watchdog_ms=200)
+    box.send(0.0, 0.1, 0.1)
+    assert not lab.rc.at_standstill
+    time.sleep(0.2)
+    lab.plant.advance_to(lab.clock())
+    moving = lab.plant.track_speeds()
+    assert min(moving) > 0.05
+    deadline = time.monotonic() + 3  # the PC sends nothing more: the watchdog must trip
+    while time.monotonic() < deadline and not lab.rc.at_standstill:
+        time.sleep(0.02)
+    assert lab.rc.at_standstill and lab.rc.watchdog_trips >= 1
+    time.sleep(1.0)
+    lab.plant.advance_to(lab.clock())
+    assert max(lab.plant.track_speeds()) < 0.005
+    box.close()
