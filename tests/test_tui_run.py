@@ -8,6 +8,8 @@ import signal
 import time
 from pathlib import Path
 
+import pytest
+
 from core.session import load_session
 from dozer_tui.app import DozerApp, measure_live_jitter
 from dozer_tui.screens.choices import Choices
@@ -26,6 +28,7 @@ def screen_name(app) -> str:
     return type(app.screen).__name__
 
 
+@pytest.mark.slow
 async def test_full_simulated_session_through_the_ui(tmp_path):
     app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:

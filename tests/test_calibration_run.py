@@ -1,0 +1,115 @@
+"""Calibration drives on the simulator, end to end: plan, drives, fits, curves, files, CLI."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.calibration import load_calibration, save_to_library
+from core.calibration_run import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_floor,
+                                  plan_calibration, true_curvature_response)
+from core.config import build_config
+from core.vehicle import curvature_from_p
+from dozer_tui.commands.calibration import calibrate_simulated
+
+CLI = [sys.executable, "-m", "dozer_tui"]
+QUIET = {"calibration": {"speeds_mps": [0.1], "repeats": 1, "min_heading_change_rad": 6.6}}
+
+
+@pytest.mark.parametrize("profile", ["nominal", "stress"])
+def test_fitted_curve_matches_the_plants_true_response(profile):
+    # without the plant's speed noise the run-to-run scatter is gone and what is left is the
+    # processing chain: transient, outliers, circle fit, prism -> CG, sign, Hermite curve
+    cfg = build_config(profile, overrides={**QUIET, "plant": {"speed_noise_rel": 0.0,
+                                                              "quantisation_mps": 0.0}})
+    cal = calibrate_simulated(cfg, "t", (-1.5, 1.5), progress=lambda info: None)
+    curve = cal.curve(0.1)
+    for p in np.linspace(curve.ps.min(), curve.ps.max(), 41):
+        truth = true_curvature_response(cfg.plant, 0.1, p, cfg.vehicle.max_track_speed_mps)
+        fitted = float(cal.kappa_of_p(p, 0.1))
+        assert abs(fitted - truth) <= max(0.02 * abs(truth), 0.01), (p, truth, fitted)
+    ps = curve.p_of_kappa(np.linspace(*curve.kappa_range, 500))
+    assert np.all(np.diff(ps) > 0)  # the Hermite curve is monotone
+    # and the plant is clearly not the ideal eq. (9) with the geometric gauge
+    assert abs(curve.effective_gauge_m() - cfg.vehicle.track_gauge_m) > 0.02
+
+
+def test_plan_keeps_circles_on_the_floor_and_covers_the_library():
+    cfg = build_config("nominal")
+    plan = plan_calibration(cfg, kappa_range=(-2.5, 2.5))
+    c = cfg.calibration
+    ps = sorted({d.p for d in plan})
+    assert ps[0] < 60 and ps[-1] > 140  # extended beyond the default set to reach |kappa| 2.5
+    assert {d.speed_mps for d in plan} == {0.06, 0.10}
+    assert all(sum(1 for d in plan if d.p == p and d.speed_mps == 0.1) == c.repeats for p in ps)
+    for d in plan:
+        if d.full_circle:
+            r = abs(1 / curvature_from_p(d.p, cfg.vehicle.track_gauge_m * PLANNING_GAUGE_FACTOR))
+            e, n, _ = d.start_pose
+            cy = n + r if d.p > 100 else n - r
+            for ang in np.linspace(0, 2 * np.pi, 24):
+                assert inside_floor(c, e + r * np.cos(ang), cy + r * np.sin(ang), FLOOR_MARGIN_M / 2)
+
+
+def test_drives_stay_on_the_floor(monkeypatch):
+    # record where the simulated dozer really went during a calibration
+    import core.calibration_run as cr
+
+    cfg = build_config("nominal", overrides=QUIET)
+    seen = []
+    real_drive = cr._drive
+
+    def spy(cfg_, drive, source, *args, **kw):
+        t, xy = real_drive(cfg_, drive, source, *args, **kw)
+        seen.append(xy)
+        return t, xy
+
+    monkeypatch.setattr(cr, "_drive", spy)
+    calibrate_simulated(cfg, "t", None, progress=lambda info: None)
+    pts = np.concatenate(seen)
+    c = cfg.calibration
+    assert pts[:, 0].min() >= c.floor_min_e_m and pts[:, 0].max() <= c.floor_max_e_m
+    assert pts[:, 1].min() >= c.floor_min_n_m and pts[:, 1].max() <= c.floor_max_n_m
+
+
+def test_batch_calibrate_then_laps(tmp_path):
+    out = subprocess.run([*CLI, "--batch", "--calibrate", "--laps", "2", "--sessions-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "calibration saved" in out.stderr and "%]" in out.stderr  # progress on stderr
+    session = Path(out.stdout.strip().splitlines()[-1].split("session: ", 1)[1])
+    manifest = json.loads((session / "manifest.json").read_text())
+    lib = list((tmp_path / "calibrations").glob("*.json"))
+    assert len(lib) == 1 and lib[0].with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert manifest["calibration"] == str(lib[0])
+    cal = load_calibration(session / "calibration.json")
+    assert cal.speeds == (0.06, 0.1) and len(cal.drives) >= 20
+    # the saved calibration is used again by name, and `calibration show` prints it
+    again = subprocess.run([*CLI, "--batch", "--laps", "2", "--sessions-dir", str(tmp_path),
+                            "--calibration", lib[0].stem], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    show = subprocess.run([*CLI, "calibration", "show", lib[0].stem, "--sessions-dir", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert show.returncode == 0 and "kappa" in show.stdout and "0.100 m/s" in show.stdout
+
+
+def test_calibration_that_does_not_cover_the_trajectory_is_refused(tmp_path):
+    cfg = build_config("nominal", overrides={"calibration": {"speeds_mps": [0.1], "repeats": 1,
+                                                             "p_values": [90, 95, 105, 110]}})
+    cal = calibrate_simulated(cfg, "narrow", None, progress=lambda info: None)
+    save_to_library(cal, tmp_path)
+    out = subprocess.run([*CLI, "--batch", "--sessions-dir", str(tmp_path), "--calibration", "narrow"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    assert "narrow" in out.stderr and "covers curvature" in out.stderr and "needs" in out.stderr
+    assert not [p for p in tmp_path.iterdir() if p.name != "calibrations"]
+
+
+def test_unknown_calibration_lists_what_there_is(tmp_path):
+    out = subprocess.run([*CLI, "--batch", "--sessions-dir", str(tmp_path), "--calibration", "nope"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "nope" in out.stderr and "Traceback" not in out.stderr
