@@ -112,12 +112,13 @@ def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink,
     try:
         for drive in plan:
             t, xy = _drive(cfg, drive, source, sink, clock, reposition, should_stop,
-                           lambda frac, pts: progress({
+                           lambda frac, pts: progress({  # pts: the drive's last 600 positions
                                "drive": drive.index + 1, "drives": len(plan), "p": drive.p,
                                "speed_mps": drive.speed_mps, "repeat": drive.repeat,
                                "drive_fraction": frac,
                                "total_fraction": (done_s + frac * drive.duration_s) / total_s,
-                               "points": pts,
+                               "points": len(pts),
+                               "xy": pts,
                                "message": f"drive {drive.index + 1}/{len(plan)}: p = {drive.p:g} "
                                           f"at {drive.speed_mps:.2f} m/s, repeat {drive.repeat}"}))
             done_s += drive.duration_s
@@ -172,7 +173,7 @@ def _drive(cfg: Config, drive: PlannedDrive, source, sink, clock, reposition, sh
             break
         sink.send(now, v_l, v_r)  # keeps the interface box's watchdog fed
         if now >= next_report:
-            report(min(1.0, (now - t_start) / drive.duration_s), len(pts))
+            report(min(1.0, (now - t_start) / drive.duration_s), list(pts[-600:]))
             next_report = now + 1.0
         hint = source.next_arrival_hint(now)
         wake = now + cfg.run.poll_period_s if hint is None else max(now, min(hint, now + 0.1))

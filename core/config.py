@@ -91,7 +91,7 @@ class FilterConfig:
     enabled: bool = True
     sigma_meas_m: float = 0.0015
     sigma_speed_rel: float = 0.03  # process noise on the mean speed, fraction of v
-    sigma_omega_base_radps: float = 0.01
+    sigma_omega_base_radps: float = 0.05  # tuned on the simulator: floor and slip variability
     sigma_omega_rel: float = 0.05  # plus this fraction of |omega|
     model_lag_s: float = 0.15  # first-order lag applied to the commanded speeds in the model
     slip_mean: float = 0.02
@@ -135,6 +135,7 @@ class RunConfig:
     max_measurement_age_s: float = 1.0  # older than this: stop the tracks
     excluded_laps: tuple[int, ...] = (1,)
     poll_period_s: float = 0.005
+    command_keepalive_s: float = 0.1  # resend the last command when no position came this long
     max_duration_factor: float = 3.0  # abort if the laps take this many times their nominal time
 
 
@@ -187,7 +188,7 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        "filter": {"model_lag_s": 0.30, "sigma_meas_m": 0.003},
+        "filter": {"model_lag_s": 0.30, "sigma_meas_m": 0.003, "sigma_omega_base_radps": 0.08},
         "controller": {
             "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
             "gains_feedback_only": {"kp": 4800.0, "ki": 3200.0, "kd": 1600.0},
@@ -296,6 +297,7 @@ def validate(cfg: Config) -> None:
     positive("controller.effective_gauge_m", cfg.controller.effective_gauge_m)
     positive("run.max_measurement_age_s", cfg.run.max_measurement_age_s)
     positive("run.poll_period_s", cfg.run.poll_period_s)
+    positive("run.command_keepalive_s", cfg.run.command_keepalive_s)
     if cfg.run.laps < 1:
         raise ConfigError(f"run.laps must be at least 1, got {cfg.run.laps}")
     if not 0 < cfg.run.speed_mps <= cfg.vehicle.max_track_speed_mps:

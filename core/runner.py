@@ -108,6 +108,8 @@ class Runner:
         self._phase = "idle"
         self._reason = ""
         self._live: dict = {}
+        self._last_cmd = (0.0, 0.0)
+        self._last_send_t = -math.inf
         self._age = (0.0, math.inf)
         self._path = deque(maxlen=self.PATH_BUFFER)
         self._dev = deque(maxlen=self.PATH_BUFFER)
@@ -235,11 +237,17 @@ class Runner:
                                         f"{cfg.run.max_duration_factor:.1f} x their nominal time",
                                         laps_done, cycles, now, compute, lateness)
                 self._update_age(now, age, lap)
+                keepalive_at = self._last_send_t + cfg.run.command_keepalive_s
+                if now >= keepalive_at:
+                    # no position for a while: keep the interface box's watchdog fed with the
+                    # last command (the stale check above stops the tracks if it goes on)
+                    self._send(now, *self._last_cmd)
+                    keepalive_at = now + cfg.run.command_keepalive_s
                 hint = self.source.next_arrival_hint(now)
                 wake = now + cfg.run.poll_period_s
                 if hint is not None:
                     wake = max(now, min(hint, now + limit - age + 1e-6))
-                self.clock.sleep_until(wake)
+                self.clock.sleep_until(min(wake, max(now, keepalive_at)))
         except Exception as exc:
             now = self.clock.now()
             detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
@@ -316,6 +324,8 @@ class Runner:
     def _send(self, now: float, v_left: float, v_right: float):
         with self._sink_lock:
             cmd = self.sink.send(now, v_left, v_right)
+        self._last_cmd = (v_left, v_right)
+        self._last_send_t = now
         if self.filter is not None:
             self.filter.command(now, cmd.v_left_mps, cmd.v_right_mps)
         return cmd

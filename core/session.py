@@ -531,7 +531,7 @@ class SessionWriter:
             if summary is None:
                 try:
                     summary = recompute_summary(self.path,
-                                                _manifest_excluded_laps(self._manifest))
+                                                manifest_excluded_laps(self._manifest))
                 except (DozerError, OSError, ValueError) as exc:
                     summary = None
                     self._note_error(f"summary not computed: {exc}")
@@ -791,7 +791,7 @@ def load_session(path: str | os.PathLike) -> Session:
                    events=read_events(path / EVENTS), summary=summary)
 
 
-def _manifest_excluded_laps(manifest: dict):
+def manifest_excluded_laps(manifest: dict):
     if manifest.get("excluded_laps") is not None:
         return manifest["excluded_laps"]
     run = ((manifest.get("config") or {}).get("run") or {})
@@ -806,7 +806,7 @@ def recompute_summary(path: str | os.PathLike, excluded_laps=None) -> dict:
     path = Path(path)
     manifest = read_manifest(path)
     if excluded_laps is None:
-        excluded_laps = _manifest_excluded_laps(manifest)
+        excluded_laps = manifest_excluded_laps(manifest)
     summary = summary_from_columns(read_csv_columns(path / SAMPLES), excluded_laps)
     summary["recomputed_from"] = SAMPLES
     return summary

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from core.config import build_config
@@ -166,3 +167,27 @@ def test_config_file_values_reach_the_session(tmp_path):
     assert m["config"]["run"]["speed_mps"] == 0.08
     assert m["config"]["total_station"]["rate_hz"] == 8.0
     assert m["laps_completed"] == 2
+
+
+def test_commands_keep_flowing_through_a_measurement_gap(tmp_path):
+    # a dropout-heavy total station: the box must still get a command at least every keepalive
+    from core.interfaces import VirtualClock
+    from dozer_tui.compose import Setup, prepare_run, resolve_trajectory
+
+    cfg = build_config("nominal", overrides={"run": {"laps": 1},
+                                             "total_station": {"dropout_prob": 0.3}})
+    setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=tmp_path)
+    runner, writer, inst = prepare_run(setup, VirtualClock())
+    sent = []
+    real_send = inst.sink.send
+
+    def spy(now, vl, vr):
+        sent.append(now)
+        return real_send(now, vl, vr)
+
+    inst.sink.send = spy
+    result = runner.run()
+    assert result.status == "completed", result.reason
+    gaps = np.diff(sent)
+    assert len(sent) > result.cycles + 1  # keep-alives were sent between the measurements
+    assert gaps.max() <= cfg.run.command_keepalive_s + cfg.run.poll_period_s + 1e-9

@@ -74,12 +74,14 @@ def bench_realtime(tmp: Path) -> dict:
     }
 
 
-def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None, gauge=None) -> dict:
+def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None, gauge=None,
+              filter_on: bool = True) -> dict:
     from ..compose import run_simulated
 
     totals, tables, trues = [], [], []
     for seed in seeds:
-        over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol}}
+        over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol},
+                "filter": {"enabled": filter_on}}
         if gauge is not None:
             over["controller"]["effective_gauge_m"] = gauge
         cfg = build_config(profile, overrides=over)
@@ -94,39 +96,67 @@ def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None
             "true_total_mm": mean([t["total"] for t in trues if t]), "seeds": list(seeds)}
 
 
+_CALIBRATIONS: dict = {}
+
+
+def fitted_calibration(profile: str):
+    """A calibration driven and fitted on the simulator (seed 99), once per profile and run."""
+    if profile not in _CALIBRATIONS:
+        from core.calibration_run import trajectory_kappa_range
+        from core.trajectory import load_trajectory
+
+        from .calibration import calibrate_simulated
+
+        cfg = build_config(profile, overrides={"run": {"seed": 99}})
+        t0 = time.perf_counter()
+        cal = calibrate_simulated(cfg, "bench-" + profile,
+                                  trajectory_kappa_range([load_trajectory("oval")]),
+                                  progress=lambda info: None)
+        _CALIBRATIONS[profile] = (cal, time.perf_counter() - t0)
+    return _CALIBRATIONS[profile]
+
+
 def bench_rms(tmp: Path, seeds) -> dict:
+    """The reference scenario (oval, 4 laps, 0.10 m/s, first lap excluded), measured RMS.
+
+    with_precontrol: PID + pre-control through a calibration fitted on the simulator (the
+    paper's configuration); with_precontrol_ideal_map: through the ideal eq. (9) with the
+    configured effective gauge (what runs when no calibration is loaded);
+    without_precontrol: PID only; without_filter: as with_precontrol, raw positions.
+    """
     out = {}
     for profile in ("nominal", "stress"):
-        with_ff = _scenario(tmp, profile, True, seeds)
+        cal, _ = fitted_calibration(profile)
+        with_ff = _scenario(tmp, profile, True, seeds, calibration=cal)
+        ideal = _scenario(tmp, profile, True, seeds)
         without = _scenario(tmp, profile, False, seeds)
+        no_filter = _scenario(tmp, profile, True, seeds, calibration=cal, filter_on=False)
         _progress(f"rms {profile}: {with_ff.get('measured_total_mm')} mm with pre-control, "
-                  f"{without.get('measured_total_mm')} mm without")
+                  f"{ideal.get('measured_total_mm')} mm through the ideal map, "
+                  f"{without.get('measured_total_mm')} mm without, "
+                  f"{no_filter.get('measured_total_mm')} mm without the filter")
         gain = None
         if "measured_total_mm" in with_ff and "measured_total_mm" in without:
             gain = round(1 - with_ff["measured_total_mm"] / without["measured_total_mm"], 3)
-        out[profile] = {"with_precontrol": with_ff, "without_precontrol": without,
+        out[profile] = {"with_precontrol": with_ff, "with_precontrol_ideal_map": ideal,
+                        "without_precontrol": without, "without_filter": no_filter,
                         "precontrol_reduction": gain}
     return out
 
 
 def bench_calibration(tmp: Path, seeds) -> dict:
-    from core.calibration_run import trajectory_kappa_range
-    from core.trajectory import load_trajectory
-
-    from .calibration import calibrate_simulated
-
+    """Laps through the fitted calibration vs the ideal eq. (9) with the geometric gauge."""
     out = {}
     for profile in ("nominal", "stress"):
-        cfg = build_config(profile, overrides={"run": {"seed": 99}})
-        t0 = time.perf_counter()
-        cal = calibrate_simulated(cfg, "bench-" + profile,
-                                  trajectory_kappa_range([load_trajectory("oval")]))
-        wall = time.perf_counter() - t0
+        cal, wall = fitted_calibration(profile)
+        cfg = build_config(profile)
         fitted = _scenario(tmp, profile, True, seeds, calibration=cal)
         geometric = _scenario(tmp, profile, True, seeds, gauge=cfg.vehicle.track_gauge_m)
         _progress(f"calibration {profile}: fitted {fitted.get('measured_total_mm')} mm, "
                   f"ideal eq. (9) with geometric gauge {geometric.get('measured_total_mm')} mm")
         out[profile] = {"calibration_wall_s": round(wall, 2), "drives": len(cal.drives),
+                        "fitted_effective_gauge_m": {str(c.speed_mps): round(c.effective_gauge_m(), 4)
+                                                     for c in cal.curves},
                         "fitted_calibration": fitted, "ideal_geometric_gauge": geometric}
     return out
 
@@ -158,6 +188,10 @@ def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
     finally:
         lab.close()
     summary = json.loads((writer.path / "summary.json").read_text())
+    from core.session import load_session
+
+    samples = load_session(writer.path).samples
+    age_s = [a for a in samples["meas_age_s"].tolist() if a == a]  # epoch -> command frame
     hil_total = summary["rms_mm"]["all"]["total"]
     sim_total = sim_summary["rms_mm"]["all"]["total"]
     lat = [c for c in result.cycle_compute_s]
@@ -165,6 +199,7 @@ def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
             "hil_measured_total_mm": hil_total, "sim_measured_total_mm": sim_total,
             "ratio": round(hil_total / sim_total, 3) if hil_total and sim_total else None,
             "hil_table": _cells(summary["rms_mm"]), "sim_table": _cells(sim_summary["rms_mm"]),
+            "epoch_to_command_ms": {"p50": _ms(age_s, 50), "p99": _ms(age_s, 99)},
             "cycle_compute_ms_p99": _ms(lat, 99), "loop_lateness_ms_p99": _ms(result.lateness_s, 99)}
 
 
@@ -176,12 +211,49 @@ def bench_geocom() -> dict:
     return {str(baud): bench_geocom_rate(baud, 5.0) for baud in (19200, 115200)}
 
 
-def bench_tui() -> dict:
+def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> dict:
+    """Control-loop lateness at 10 Hz in real time (1x) with the Live screen drawing at its
+    normal rates, against the same real-time run without a UI; lap-2 RMS of both against the
+    virtual-clock batch run on the same seed (2 laps at `speed_mps` take about 110 s)."""
     try:
-        from ..app import measure_live_jitter
+        from ..app import measure_live_jitter_sync
     except ImportError as exc:
         return {"status": "not available", "reason": str(exc)}
-    return measure_live_jitter()
+    from core.interfaces import RealClock
+
+    from ..compose import Setup, prepare_run, resolve_trajectory, run_simulated
+
+    cfg = build_config("nominal", overrides={"run": {"laps": 2, "speed_mps": speed_mps}})
+    _progress(f"tui: real-time run with the Live screen ({seconds_sim:g} s)")
+    ui = measure_live_jitter_sync(seconds_sim, 1.0, sessions_dir=tmp / "tui", speed_mps=speed_mps)
+    _progress("tui: the same run in real time without a UI")
+    setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=tmp / "tui-rt")
+    runner, writer, inst = prepare_run(setup, RealClock())
+    try:
+        rt = runner.run()
+    finally:
+        inst.close()
+    rt_summary = json.loads((writer.path / "summary.json").read_text())
+    _, virt_summary, _ = run_simulated(cfg, tmp / "tui-virtual")
+
+    def lap2(summary):
+        try:
+            return round(summary["rms_mm"]["laps"]["2"]["total"], 3)
+        except (KeyError, TypeError):
+            return None
+
+    return {
+        "period_s": 1.0 / cfg.total_station.rate_hz, "speed_mps": speed_mps,
+        "with_live_screen": {"lateness_ms": {"p50": round(ui["p50_wall_ms"], 2),
+                                             "p99": round(ui["p99_wall_ms"], 2),
+                                             "max": round(ui["max_wall_ms"], 2)},
+                             "cycles": ui["cycles"], "plot_updates": ui["plot_updates"],
+                             "lap2_rms_mm": lap2(ui["summary"]), "status": ui["status"]},
+        "realtime_without_ui": {"lateness_ms": {"p50": _ms(rt.lateness_s, 50), "p99": _ms(rt.lateness_s, 99),
+                                                "max": _ms(rt.lateness_s, 100)},
+                                "cycles": rt.cycles, "lap2_rms_mm": lap2(rt_summary), "status": rt.status},
+        "virtual_clock_batch": {"lap2_rms_mm": lap2(virt_summary)},
+    }
 
 
 def handler(args) -> int:
@@ -207,7 +279,7 @@ def handler(args) -> int:
             elif section == "geocom":
                 report["geocom"] = bench_geocom()
             elif section == "tui":
-                report["tui"] = bench_tui()
+                report["tui"] = bench_tui(tmp)
             elif section == "hil":
                 report["hil"] = bench_hil(tmp)
             _progress(f"{section} done in {time.perf_counter() - t0:.1f} s")

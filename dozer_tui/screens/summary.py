@@ -143,7 +143,7 @@ class SummaryScreen(Screen):
         if self.include_excluded or self.session is None:
             return []
         try:  # core's one place for the rule (manifest, then config, then lap 1)
-            from core.session import _manifest_excluded_laps as excluded_of
+            from core.session import manifest_excluded_laps as excluded_of
         except ImportError:
             def excluded_of(manifest: dict):
                 return manifest.get("excluded_laps", (1,))
