@@ -2,7 +2,7 @@
 
 A TOML file mirrors the dataclass tree: top-level tables `[vehicle]`, `[plant]`,
 `[total_station]`, `[controller]`, `[controller.gains_precontrol]`, `[filter]`, `[voltage]`,
-`[run]`, `[calibration]`. Unknown tables or keys and values of the wrong type are errors that name
+`[run]`, `[calibration]`, `[sps930]`. Unknown tables or keys and values of the wrong type are errors that name
 the file and the key. Precedence: CLI > config file > simulator profile > defaults.
 """
 
@@ -62,6 +62,23 @@ class TotalStationConfig:
     dropout_prob: float = 0.01
     lock_loss_per_min: float = 0.0  # optional lock-loss episodes (Poisson rate)
     lock_loss_duration_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Sps930Config:
+    """How the Trimble controller streams (protocols/geocom.md section 4; label numbers and
+    the time label are [unverified] there). The station is the [total_station] one."""
+
+    record_format: str = "xyz"  # "xyz" (labels 37/38/39) or "havasd" (7/8/9)
+    angle_unit: str = "deg"  # "deg" or "gon", the controller's display unit
+    orientation_rad: float = 0.0  # grid azimuth of HA = 0 (HAVASD)
+    instrument_height_m: float = 0.0
+    reflector_height_m: float = 0.0
+    time_label: int = 0  # GDM label carrying the instrument time; 0 = none
+    time_format: str = "hms"  # "hms" (hh.mmssss) or "seconds" of day
+    latency_s: float = 0.05  # measurement epoch -> arrival at the PC
+    lost_after_s: float = 0.5
+    baud: int = 38400
 
 
 @dataclass(frozen=True)
@@ -163,6 +180,7 @@ class Config:
     voltage: VoltageConfig = VoltageConfig()
     run: RunConfig = RunConfig()
     calibration: CalibrationConfig = CalibrationConfig()
+    sps930: Sps930Config = Sps930Config()
 
     def gains(self) -> PidGains:
         c = self.controller

@@ -96,10 +96,17 @@ def _real_instruments(setup: Setup, clock: Clock, session_path: Path | None) -> 
             inst.source = GeoComTotalStation(port, setup=gsetup, clock=clock.now,
                                              raw_log_path=ts_log, **kwargs)
         else:
-            from drivers.sps930 import Sps930Stream
+            from drivers.sps930 import Sps930Settings, Sps930Stream
 
-            kwargs = {"baud": setup.baud} if setup.baud else {}
-            inst.source = Sps930Stream(port, clock=clock.now, **kwargs)
+            ts, sp = setup.cfg.total_station, setup.cfg.sps930
+            settings = Sps930Settings(
+                record_format=sp.record_format, angle_unit=sp.angle_unit,
+                station_e_m=ts.station_e_m, station_n_m=ts.station_n_m, station_h_m=ts.station_h_m,
+                instrument_height_m=sp.instrument_height_m, reflector_height_m=sp.reflector_height_m,
+                orientation_rad=sp.orientation_rad, time_label=sp.time_label or None,
+                time_format=sp.time_format, latency_s=sp.latency_s, lost_after_s=sp.lost_after_s)
+            inst.source = Sps930Stream(port, settings, baud=setup.baud or sp.baud, clock=clock.now,
+                                       raw_log_path=ts_log)
     except Exception:
         inst.close()
         raise
