@@ -183,6 +183,7 @@ class Runner:
         compute: list[float] = []
         lateness: list[float] = []
         last_arrival = t_start
+        last_io_check = t_start
         lap = 1
         laps_done = 0
         first = True
@@ -222,6 +223,16 @@ class Runner:
                                                 laps_done, cycles, now, compute, lateness)
                         self.progress(f"lap {laps_done} of {laps_total} done at t = {now:.1f} s")
                 age = now - last_arrival
+                if not first and self.source.lock_state() == LockState.LOST:
+                    return self._finish("aborted", "the total station lost the prism; tracks "
+                                        "stopped. Check the line of sight to the prism, then "
+                                        "start again", laps_done, cycles, now, compute, lateness)
+                if self.writer is not None and self.writer.error and now - last_io_check >= 1.0:
+                    return self._finish("aborted", f"the session files cannot be written "
+                                        f"({self.writer.error}); tracks stopped. Free disk space "
+                                        "or choose another --sessions-dir", laps_done, cycles, now,
+                                        compute, lateness)
+                last_io_check = now if now - last_io_check >= 1.0 else last_io_check
                 limit = cfg.run.max_measurement_age_s + (grace_s if first else 0.0)
                 if age > limit:
                     lock = self.source.lock_state()

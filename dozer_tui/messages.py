@@ -57,3 +57,36 @@ class ComparisonLoaded(Message):
 
     summaries: dict
     errors: list[str] = field(default_factory=list)
+
+
+@dataclass
+class CalibrationProgress(Message):
+    """One progress dict of `core.calibration_run.run_calibration` (throttled to ~5 a second;
+    every fitted drive, the ones with a "result", is posted)."""
+
+    info: dict
+
+
+@dataclass
+class CalibrationFinished(Message):
+    """The calibration worker ended: the fitted calibration, or why not (tracks are stopped)."""
+
+    calibration: object | None  # core.calibration.Calibration
+    error: str = ""
+    aborted: bool = False
+
+
+@dataclass
+class RepositionRequested(Message):
+    """The worker waits until the operator has put the dozer at `request.pose`."""
+
+    request: object  # dozer_tui.screens.calibration.RepositionRequest
+
+
+@dataclass
+class CalibrationSaved(Message):
+    """Accepted and written to the library (json + png), or why saving failed."""
+
+    calibration: object | None
+    path: Path | None
+    error: str = ""

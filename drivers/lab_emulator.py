@@ -18,7 +18,11 @@ from core.plant import Plant
 class EmulatedLab:
     def __init__(self, cfg: Config, start_pose: tuple[float, float, float], *,
                  profile: str = "tcrp1201", baud: int = 115200, watchdog_ms: int = 300,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, instrument_model: str = "profile") -> None:
+        """instrument_model "profile": the total station measures as the simulator profile's
+        [total_station] says (rate, radial and tangential noise, no angle-distance desync), so a
+        rehearsal is comparable with a pure-simulator run; "leica": the instrument profile's
+        own figures (EDM 3 mm + 1.5 ppm at 0.15 s, 1", 30 ms angle-distance desync)."""
         from .geocom_emulator import EmulatorConfig, serve_on_pty as serve_geocom
         from .rcbox_emulator import serve_on_pty as serve_rc
 
@@ -30,11 +34,24 @@ class EmulatedLab:
         ts = cfg.total_station
         self._geocom_t0 = self.clock()
         emu_cfg = replace(EmulatorConfig(), axis_enh=(ts.station_e_m, ts.station_n_m, ts.station_h_m))
+        if instrument_model == "profile":
+            reach_m = self._typical_distance_m(start_pose)
+            emu_cfg = replace(emu_cfg, t_edm_s=1.0 / ts.rate_hz, sigma_d_a_m=ts.sigma_radial_m,
+                              sigma_d_b_ppm=0.0, sigma_ang_rad=ts.sigma_tangential_m / reach_m,
+                              tau_ad_s=0.0)
+        elif instrument_model != "leica":
+            raise ValueError(f"instrument model must be 'profile' or 'leica', got {instrument_model!r}")
         self.geocom, self.geocom_port = serve_geocom(
             profile, baud, prism_at=self._prism_at, config=emu_cfg, clock=self.clock)
         self.rc, self.rc_port = serve_rc(cfg.voltage, apply=self._apply, watchdog_ms=watchdog_ms,
                                          clock=self.clock)
         self.baud = baud
+
+    def _typical_distance_m(self, start_pose) -> float:
+        """Station to start distance, at least 2 m: turns the tangential noise into an angle."""
+        ts = self.cfg.total_station
+        return max(2.0, ((start_pose[0] - ts.station_e_m) ** 2
+                         + (start_pose[1] - ts.station_n_m) ** 2) ** 0.5 + 2.0)
 
     def _prism_at(self, t_emu_s: float) -> tuple[float, float, float]:
         """The GeoCOM emulator's time counts from its own start; the plant's from the lab's."""
@@ -67,7 +84,8 @@ def main_emulate_lab(args) -> int:
     traj = load_trajectory(args.trajectory or cfg.run.trajectory)
     e, n, heading = traj.start_pose()
     start = Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m)
-    lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud)
+    lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud,
+                      instrument_model=args.instrument_model)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())

@@ -191,3 +191,33 @@ def test_commands_keep_flowing_through_a_measurement_gap(tmp_path):
     gaps = np.diff(sent)
     assert len(sent) > result.cycles + 1  # keep-alives were sent between the measurements
     assert gaps.max() <= cfg.run.command_keepalive_s + cfg.run.poll_period_s + 1e-9
+
+
+def test_lost_lock_stops_the_tracks_at_once(tmp_path):
+    cfg = build_config("nominal", overrides={"run": {"laps": 2},
+                                             "total_station": {"lock_loss_per_min": 3.0}})
+    result, _, path = run_simulated(cfg, tmp_path)
+    assert result.status == "aborted" and "lost the prism" in result.reason
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["status"] == "aborted" and "lost the prism" in manifest["exit_reason"]
+    events = [json.loads(line) for line in (path / "events.jsonl").read_text().splitlines()]
+    assert any(e["type"] == "run_end" and e["status"] == "aborted" for e in events)
+
+
+def test_a_failing_disk_stops_the_run(tmp_path, monkeypatch):
+    from core import session as session_mod
+
+    cfg = build_config("nominal", overrides={"run": {"laps": 4}})
+    real_append = session_mod._CsvAppender.append
+    calls = {"n": 0}
+
+    def failing(self, row):
+        calls["n"] += 1
+        if calls["n"] > 300:
+            raise OSError(28, "No space left on device")
+        return real_append(self, row)
+
+    monkeypatch.setattr(session_mod._CsvAppender, "append", failing)
+    result, _, path = run_simulated(cfg, tmp_path)
+    assert result.status == "aborted" and "cannot be written" in result.reason
+    assert "No space left" in result.reason

@@ -44,13 +44,14 @@ def _stderr_progress(info: dict) -> None:
         print(f"[{info['total_fraction'] * 100:5.1f} %] {info['message']}", file=sys.stderr, flush=True)
 
 
-def calibrate_simulated(cfg: Config, name: str, kappa_range=None, progress=_stderr_progress):
-    """Calibration drives on a fresh simulated plant; returns the fitted Calibration."""
-    from core.calibration_run import run_calibration
+def simulated_instruments(cfg: Config):
+    """A fresh plant with its simulated total station and track box for the calibration drives.
+
+    Returns (source, sink, reposition, seed); reposition(prism_pose) moves the stopped plant there,
+    as the operator would carry the dozer."""
     from core.plant import Plant
     from drivers.simulated import SimulatedRemoteControl, SimulatedTotalStation
 
-    clock = VirtualClock()
     seed = cfg.run.seed + 1000  # a different stretch of noise than the laps
     plant = Plant(cfg.plant, (0.0, 0.0, 0.0), seed=seed)
     source = SimulatedTotalStation(plant, cfg.total_station, seed=seed)
@@ -61,8 +62,16 @@ def calibrate_simulated(cfg: Config, name: str, kappa_range=None, progress=_stde
         e, n, heading = prism_pose
         plant.reposition(Plant.start_pose_for_prism(e, n, heading, d))
 
-    return run_calibration(cfg, source, sink, clock, reposition, name, kappa_range=kappa_range,
-                           progress=progress, seed=seed)
+    return source, sink, reposition, seed
+
+
+def calibrate_simulated(cfg: Config, name: str, kappa_range=None, progress=_stderr_progress):
+    """Calibration drives on a fresh simulated plant; returns the fitted Calibration."""
+    from core.calibration_run import run_calibration
+
+    source, sink, reposition, seed = simulated_instruments(cfg)
+    return run_calibration(cfg, source, sink, VirtualClock(), reposition, name,
+                           kappa_range=kappa_range, progress=progress, seed=seed)
 
 
 def save_with_figure(cal, sessions_dir: Path, session_path: Path | None = None) -> Path:

@@ -60,6 +60,8 @@ def register(subparsers) -> None:
     p.add_argument("--sim-profile", choices=("nominal", "stress"))
     p.add_argument("--seed", type=int)
     p.add_argument("--config", metavar="FILE.toml")
+    p.add_argument("--instrument-model", choices=("profile", "leica"), default="profile",
+                   help="measure as the simulator profile says (default) or as the Leica profile")
     p.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until ^C)")
     p.set_defaults(func=_lab)
 
