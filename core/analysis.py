@@ -179,3 +179,14 @@ def histogram(values_mm, bins: int | np.ndarray = 30,
         range_mm = (-half, half)
     counts, edges = np.histogram(v, bins=bins, range=range_mm)
     return counts, edges
+
+
+def format_cell(value, spec: str = ".2f") -> str:
+    """A table cell for listings: "-" for missing, on/off for flags, floats by `spec`."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, float):
+        return format(value, spec)
+    return str(value)

@@ -730,18 +730,12 @@ class GeoComTotalStation:
         if self._transport is not None:
             self._ser = self._transport
         else:
-            import serial
+            from .transport import open_serial
 
-            try:
-                self._ser = serial.serial_for_url(
-                    self.port, baudrate=self.baud, bytesize=8, parity="N", stopbits=1,
-                    timeout=self._read_timeout_s, write_timeout=2.0, xonxoff=False,
-                    rtscts=False, dsrdtr=False)
-            except (serial.SerialException, OSError, ValueError) as exc:
-                raise InstrumentError(
-                    f"cannot open total-station port {self.port}: {exc}; check the device name "
-                    "(--port), that the cable/adapter is plugged in and no other program uses it"
-                ) from exc
+            self._ser = open_serial(
+                self.port, self.baud, self._read_timeout_s, "total-station", write_timeout_s=2.0,
+                hint="; check the device name (--port), that the cable/adapter is plugged in and "
+                     "no other program uses it")
         try:
             self._ser.reset_input_buffer()
         except Exception:  # noqa: BLE001 - some URL handlers do not support it

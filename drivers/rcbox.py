@@ -355,14 +355,9 @@ class RcBox:
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
-            import serial  # pyserial; imported here so the codec needs nothing
+            from .transport import open_serial
 
-            try:
-                self._port = serial.serial_for_url(self.url, baudrate=self.baud, bytesize=8,
-                                                   parity="N", stopbits=1,
-                                                   timeout=self._read_poll_s, write_timeout=1.0)
-            except (serial.SerialException, OSError, ValueError) as exc:
-                raise InstrumentError(f"RC box: cannot open port {self.url}: {exc}") from None
+            self._port = open_serial(self.url, self.baud, self._read_poll_s, "RC box")
         self._rx.clear()
         try:
             self._port.reset_input_buffer()

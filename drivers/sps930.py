@@ -342,13 +342,10 @@ class Sps930Stream:
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
-            import serial
+            from .transport import open_serial
 
-            try:
-                self._port = serial.serial_for_url(self.url, baudrate=self.baud, bytesize=8,
-                                                   parity="N", stopbits=1, timeout=self._read_poll_s)
-            except (serial.SerialException, OSError, ValueError) as exc:
-                raise InstrumentError(f"SPS930: cannot open port {self.url}: {exc}") from None
+            self._port = open_serial(self.url, self.baud, self._read_poll_s, "SPS930",
+                                     write_timeout_s=None)
             try:
                 self._port.reset_input_buffer()
             except Exception:

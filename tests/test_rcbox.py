@@ -451,7 +451,7 @@ def test_pty_port_vanishing(emulated):
 
 def test_open_missing_port_is_clear(tmp_path):
     missing = str(tmp_path / "no-such-tty")
-    with pytest.raises(InstrumentError, match=f"cannot open port {missing}"):
+    with pytest.raises(InstrumentError, match=f"cannot open RC box port {missing}"):
         RcBox(missing, LAB).open()
 
 

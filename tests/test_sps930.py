@@ -324,7 +324,7 @@ def test_pty_port_vanishing_raises_naming_the_port():
 
 
 def test_open_missing_port(tmp_path):
-    with pytest.raises(InstrumentError, match="cannot open port"):
+    with pytest.raises(InstrumentError, match=f"cannot open SPS930 port {tmp_path / 'nope'}"):
         Sps930Stream(str(tmp_path / "nope"), XYZ).start(0.0)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from core.analysis import format_cell as _fmt
 from core.analysis import format_rms_table
 from core.interfaces import ConfigError
 from core.session import (SessionError, export_session, list_sessions, load_session,
@@ -52,14 +53,6 @@ def _session_path(args) -> Path:
     raise SessionError(f"no session folder {args.path} (neither a folder here nor in {directory})")
 
 
-def _fmt(value, spec: str = ".2f") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if isinstance(value, float):
-        return format(value, spec)
-    return str(value)
 
 
 def _list(args) -> int:

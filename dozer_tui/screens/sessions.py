@@ -10,15 +10,9 @@ from textual.binding import Binding
 from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Static
 
+from core.analysis import format_cell as _fmt
 
-def _fmt(value, spec: str = ".2f") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if isinstance(value, float):
-        return format(value, spec)
-    return str(value)
+
 
 
 class SessionsScreen(Screen):
