@@ -1,9 +1,11 @@
 """Byte links for instrument emulators: a pseudo-terminal pair, or any pair of file descriptors.
 
 The emulator owns the master side; the driver under test opens `PtyLink.slave_path` with a normal
-`serial.Serial`. A reader thread hands received bytes to `on_data(data)`. `vanish()` closes the
-master so the driver sees EIO / SerialException, as when a USB adapter is unplugged. Modem lines
-(DTR/RTS) are never touched: on a pty they raise ENOTTY.
+`serial.Serial`. A reader thread hands received bytes to `on_data(data)` and, if given, calls
+`on_tick()` every `tick_s` (timers such as a watchdog or a position stream). Writes never block for
+long: what a listener does not take within `write_timeout_s` is dropped, as on a serial line with
+nobody reading. `vanish()` closes the master so the driver sees EIO / SerialException, as when a
+USB adapter is unplugged. Modem lines (DTR/RTS) are never touched: on a pty they raise ENOTTY.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import errno
 import os
 import select
 import threading
+import time
 import tty
 from typing import Callable
 
@@ -21,12 +24,16 @@ class FdLink:
 
     def __init__(self, read_fd: int, write_fd: int | None = None,
                  on_data: Callable[[bytes], None] | None = None, owns_fds: bool = True,
-                 keep: object = None) -> None:
+                 keep: object = None, on_tick: Callable[[], None] | None = None,
+                 tick_s: float = 0.01, write_timeout_s: float = 0.2) -> None:
         self._rfd = read_fd
         self._wfd = read_fd if write_fd is None else write_fd
         self._owns = owns_fds
         self._keep = keep  # e.g. a socket object whose fileno we use
         self.on_data = on_data
+        self.on_tick = on_tick
+        self.tick_s = tick_s
+        self.write_timeout_s = write_timeout_s
         self._wake_r, self._wake_w = os.pipe()
         self._write_lock = threading.Lock()
         self._closed = False
@@ -41,7 +48,8 @@ class FdLink:
     def _reader(self) -> None:
         while not self._closed:
             try:
-                ready, _, _ = select.select([self._rfd, self._wake_r], [], [], 0.5)
+                ready, _, _ = select.select([self._rfd, self._wake_r], [], [],
+                                            self.tick_s if self.on_tick else 0.5)
             except (OSError, ValueError):
                 return
             if self._wake_r in ready or self._closed:
@@ -50,25 +58,34 @@ class FdLink:
                 try:
                     data = os.read(self._rfd, 4096)
                 except OSError as exc:
-                    if exc.errno in (errno.EAGAIN, errno.EINTR):
-                        continue
-                    return  # EIO: the other side closed; keep quiet, the owner decides
-                if not data:
+                    if exc.errno not in (errno.EAGAIN, errno.EINTR):
+                        return  # EIO: the other side closed; keep quiet, the owner decides
+                    data = None
+                if data == b"":
                     return
                 cb = self.on_data
-                if cb is not None:
+                if data and cb is not None:
                     cb(data)
+            tick = self.on_tick
+            if tick is not None:
+                tick()
 
     def write(self, data: bytes) -> bool:
-        """Write all bytes; False if the link is gone (never raises)."""
+        """Write all bytes; False if the link is gone or nobody took them within
+        `write_timeout_s` (the rest is dropped). Never raises."""
         with self._write_lock:
             if self._closed:
                 return False
             view = memoryview(data)
+            deadline = time.monotonic() + self.write_timeout_s
             while view:
                 try:
                     n = os.write(self._wfd, view)
-                except InterruptedError:
+                except (InterruptedError, BlockingIOError):
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        return False
+                    select.select([], [self._wfd], [], min(left, 0.02))
                     continue
                 except OSError:
                     return False
@@ -110,13 +127,17 @@ class FdLink:
 class PtyLink(FdLink):
     """A pty pair: the emulator reads/writes the master; `slave_path` is the port for the driver."""
 
-    def __init__(self, on_data: Callable[[bytes], None] | None = None) -> None:
+    def __init__(self, on_data: Callable[[bytes], None] | None = None,
+                 on_tick: Callable[[], None] | None = None, tick_s: float = 0.01,
+                 write_timeout_s: float = 0.2) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no CR/LF translation before the driver opens the port
+        os.set_blocking(master, False)  # writes to a port nobody reads must not hang the emulator
         self.master_fd = master
         self.slave_fd = slave  # kept open so the master does not see EIO before the driver opens
         self.slave_path = os.ttyname(slave)
-        super().__init__(master, master, on_data=on_data, owns_fds=False)
+        super().__init__(master, master, on_data=on_data, owns_fds=False, on_tick=on_tick,
+                         tick_s=tick_s, write_timeout_s=write_timeout_s)
 
     def vanish(self) -> None:
         """Unplug the cable: close the master; the driver's next read/write fails with EIO."""

@@ -18,7 +18,7 @@ from .rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG, 
                     NAK_RANGE, NAK_SYNTAX, NAK_UNKNOWN, FrameError, build_frame, format_volts,
                     parse_frame, parse_seq, parse_volts, quantise_volts, speed_for_volts,
                     standstill_volts)
-from .serial_pty import PtyPair
+from .pty_link import PtyLink
 
 ApplyFn = Callable[[float, float, float], None]
 
@@ -60,7 +60,7 @@ class RcBoxEmulator:
         self._last_valid_s = clock()
         self._buf = bytearray()
         self._lock = threading.RLock()
-        self._pty: PtyPair | None = None
+        self._pty: PtyLink | None = None
 
     # -- the box -----------------------------------------------------------------------------------
 
@@ -201,8 +201,8 @@ class RcBoxEmulator:
 
     def serve_pty(self) -> str:
         """Start serving on a new pty; returns the slave path for the driver."""
-        self._pty = PtyPair(on_data=self._on_pty_data, on_tick=self.tick, tick_s=0.01,
-                            name="rcbox-emu").open()
+        self._pty = PtyLink(on_data=self._on_pty_data, on_tick=self.tick, tick_s=0.01)
+        self._pty.start()
         return self._pty.slave_path
 
     def _on_pty_data(self, data: bytes) -> None:

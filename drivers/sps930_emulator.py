@@ -13,7 +13,7 @@ import threading
 import time
 from typing import Callable
 
-from .serial_pty import PtyPair
+from .pty_link import PtyLink
 from .sps930 import Sps930Settings, enh_to_polar, format_time_of_day
 
 PrismFn = Callable[[float], tuple]
@@ -59,7 +59,7 @@ class Sps930Emulator:
         # (epoch, position) of the latest records, for tests
         self.sent: collections.deque[tuple[float, tuple]] = collections.deque(maxlen=10000)
         self._next_s: float | None = None
-        self._pty: PtyPair | None = None
+        self._pty: PtyLink | None = None
         self._lock = threading.Lock()
 
     def record_at(self, t_epoch_s: float) -> bytes:
@@ -99,7 +99,8 @@ class Sps930Emulator:
             self._pty.write(record)
 
     def serve_pty(self) -> str:
-        self._pty = PtyPair(on_data=None, on_tick=self.tick, tick_s=0.005, name="sps930-emu").open()
+        self._pty = PtyLink(on_data=None, on_tick=self.tick, tick_s=0.005)
+        self._pty.start()
         return self._pty.slave_path
 
     def vanish(self) -> None:

@@ -21,7 +21,7 @@ from datetime import datetime, timezone
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import Horizontal, ScrollableContainer, Vertical, VerticalScroll
+from textual.containers import Horizontal, ScrollableContainer, VerticalScroll
 from textual.screen import ModalScreen, Screen
 from textual.widgets import (Button, Checkbox, DataTable, Footer, Input, Label, OptionList,
                              ProgressBar, Select, Static, TabbedContent, TabPane)
@@ -68,8 +68,8 @@ def edited_config(cfg, speeds_cm_s: str, p_values: str, repeats: str):
     ps = parse_numbers(p_values, "p values")
     if any(p >= 200 for p in ps):
         raise ValueError("p values: below 200 (p = 100 drives straight)")
-    if not [p for p in ps if p != 100]:
-        raise ValueError("p values: at least one other than 100")
+    if len({p for p in ps if p != 100}) < 2:  # a table needs two curvatures per speed
+        raise ValueError("p values: at least two other than 100")
     try:
         n = int(repeats)
     except ValueError:
@@ -86,32 +86,33 @@ def duration_text(seconds: float) -> str:
 
 
 def plan_text(cal_cfg, drives=None, kappa_range=None) -> str:
-    """The plan in a few lines: speeds, p values (with the extension), repeats, floor, drives."""
+    """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
+    extension to the library's curvatures), drive length, floor."""
     from core.calibration_run import SETTLE_S
 
     speeds = ", ".join(f"{v * 100:g}" for v in cal_cfg.speeds_mps)
     if drives is None:
-        ps = ", ".join(f"{p:g}" for p in cal_cfg.p_values)
-        n, driving_s = len(cal_cfg.speeds_mps) * len(cal_cfg.p_values) * cal_cfg.repeats, None
+        planned = sorted(cal_cfg.p_values)
+        n = len(cal_cfg.speeds_mps) * len(planned) * cal_cfg.repeats
+        head = f"[b]Plan[/b]  {n} drives"
     else:
         planned = sorted({d.p for d in drives})
-        added = [p for p in planned if p not in cal_cfg.p_values]
-        ps = ", ".join(f"{p:g}" for p in planned)
-        if added:
-            ps += f"\n  (+{', '.join(f'{p:g}' for p in added)} for the library's curvatures)"
         n = len(drives)
         driving_s = sum(d.duration_s + SETTLE_S for d in drives)
-    text = (f"[b]Plan[/b]  speeds {speeds} cm/s\n  p {ps}\n"
-            f"  {cal_cfg.repeats} repeats: {n} drives, "
-            f"each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
-            f"{cal_cfg.min_path_length_m:.1f} m\n  floor E {cal_cfg.floor_min_e_m:g}..."
-            f"{cal_cfg.floor_max_e_m:g} m, N {cal_cfg.floor_min_n_m:g}..."
-            f"{cal_cfg.floor_max_n_m:g} m")
+        head = f"[b]Plan[/b]  {n} drives, about {duration_text(driving_s)} of driving"
+    repeats = f"{cal_cfg.repeats} repeat{'s' if cal_cfg.repeats != 1 else ''}"
+    lines = [head, f" speeds {speeds} cm/s, {repeats}",
+             f" p {', '.join(f'{p:g}' for p in planned)}"]
+    added = [p for p in planned if p not in cal_cfg.p_values]
     if kappa_range is not None:
-        text += f"\n  library curvature {kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m"
-    if driving_s is not None:
-        text += f"\n  about {duration_text(driving_s)} of driving, plus repositioning"
-    return text
+        extra = f"+{', '.join(f'{p:g}' for p in added)}" if added else "nothing added"
+        lines.append(f"   ({extra} for the library's curvature "
+                     f"{kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m)")
+    lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
+              f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
+              f" floor E {cal_cfg.floor_min_e_m:g}..{cal_cfg.floor_max_e_m:g} m, "
+              f"N {cal_cfg.floor_min_n_m:g}..{cal_cfg.floor_max_n_m:g} m"]
+    return "\n".join(lines)
 
 
 def default_name(choices) -> str:
@@ -249,9 +250,9 @@ class RepositionDialog(ModalScreen[bool]):
 
 class CalibrationScreen(Screen):
     BINDINGS = [Binding("r", "run", "Run"), Binding("x", "abort", "Abort"),
-                Binding("s", "save", "Accept+save"), Binding("d", "discard", "Discard"),
-                Binding("a", "accept", "Use selected"), Binding("g", "reload", "Reload"),
-                Binding("v", "next_view", "View")]
+                Binding("s", "save", "Accept"), Binding("d", "discard", "Discard"),
+                Binding("a", "accept", "Use lib."), Binding("v", "next_view", "View"),
+                Binding("g", "reload", "Reload", show=False)]
 
     AUTO_FOCUS = "#run"
 
@@ -263,7 +264,8 @@ class CalibrationScreen(Screen):
     CalibrationScreen .row Input { width: 1fr; }
     CalibrationScreen .row Select { width: 1fr; }
     CalibrationScreen .row Button { width: 1fr; margin: 0 1 0 0; }
-    CalibrationScreen #plan-error { height: auto; padding: 0 1; color: $error; }
+    CalibrationScreen #plan-error { height: auto; padding: 0 1; color: $error; display: none; }
+    CalibrationScreen #plan-error.-shown { display: block; }
     CalibrationScreen #library { height: auto; max-height: 8; min-height: 3; }
     CalibrationScreen #note { height: auto; padding: 0 1; color: $text-muted; }
     CalibrationScreen #current { height: auto; padding: 0 1; }
@@ -271,8 +273,9 @@ class CalibrationScreen(Screen):
     CalibrationScreen #status { height: auto; max-height: 3; padding: 0 1; }
     CalibrationScreen .bar { height: 1; }
     CalibrationScreen .bar Label { width: 8; padding: 0 1; }
-    CalibrationScreen #live { height: 1fr; min-height: 6; }
-    CalibrationScreen #fits { height: 8; }
+    CalibrationScreen #views { width: 1fr; height: 1fr; }
+    CalibrationScreen #live { width: 1fr; height: 1fr; min-height: 6; }
+    CalibrationScreen #fits { width: 1fr; height: 8; }
     CalibrationScreen TabPane { padding: 0; }
     CalibrationScreen #report-box { height: 1fr; }
     """
@@ -289,7 +292,7 @@ class CalibrationScreen(Screen):
         self._abort = threading.Event()
         self._request: RepositionRequest | None = None
         self._dialog: RepositionDialog | None = None
-        self._live: list = []
+        self.live_xy: list = []
         self._live_drive = 0
         self._live_dirty = False
         self._live_result = None  # the running drive's fit, drawn as a circle
@@ -437,12 +440,14 @@ class CalibrationScreen(Screen):
         except Exception as exc:
             self._cfg = None
             error.update(str(exc))
+            error.add_class("-shown")
             return
         self._cfg, self._plan_kr = cfg, kr
         error.update("")
+        error.remove_class("-shown")
         plan.update(plan_text(cfg.calibration, drives, kr))
         floor = floor_series(cfg.calibration)
-        if not self.running and not self._live:
+        if not self.running and not self.live_xy:
             self.query_one("#live", PlotView).set_series([floor])
 
     @on(Input.Changed, "#speeds, #ps, #repeats")
@@ -481,7 +486,7 @@ class CalibrationScreen(Screen):
         ask = self.query_one("#ask", Checkbox).value or not ch.simulated
         self._set_running(True)
         self._abort.clear()
-        self._live, self._live_drive, self._live_dirty = [], 0, True
+        self.live_xy, self._live_drive, self._live_dirty = [], 0, True
         self.progress_messages = 0
         self.query_one("#fits", DataTable).clear()
         self.query_one("#drive-bar", ProgressBar).update(progress=0)
@@ -527,12 +532,19 @@ class CalibrationScreen(Screen):
             return abort.is_set() or worker.is_cancelled
 
         last_post = [-math.inf]
+        held: list[dict] = []  # the newest update the throttle held back
 
         def progress(info: dict) -> None:
             now = time.monotonic()
+            if "result" in info and held:
+                # the drive's last positions, so a drive shorter than the throttle is drawn too
+                self.post_message(CalibrationProgress(held.pop()))
             if "result" in info or now - last_post[0] >= PROGRESS_PERIOD_S:
                 last_post[0] = now
+                held.clear()
                 self.post_message(CalibrationProgress(info))
+            else:
+                held[:] = [info]
 
         try:
             rig = open_rig(self.app.choices, cfg, fast)
@@ -603,9 +615,9 @@ class CalibrationScreen(Screen):
             progress=100.0 * float(info.get("total_fraction", 0.0)))
         self.query_one("#status", Static).update(info.get("message", ""))
         if info.get("drive") != self._live_drive:
-            self._live_drive, self._live, self._live_result = info.get("drive"), [], None
+            self._live_drive, self.live_xy, self._live_result = info.get("drive"), [], None
         if "xy" in info:
-            self._live = info["xy"]
+            self.live_xy = info["xy"]
             self._live_dirty = True
         if "result" in info:
             r = info["result"]
@@ -620,8 +632,8 @@ class CalibrationScreen(Screen):
             return
         self._live_dirty = False
         series = [floor_series(self._cfg.calibration)]
-        if self._live:
-            series.append(Series([p[0] for p in self._live], [p[1] for p in self._live],
+        if self.live_xy:
+            series.append(Series([p[0] for p in self.live_xy], [p[1] for p in self.live_xy],
                                  f"drive {self._live_drive}", "cyan", "scatter"))
         circle = fitted_circle(self._live_result) if self._live_result is not None else None
         if circle is not None:
@@ -651,19 +663,19 @@ class CalibrationScreen(Screen):
         self.query_one("#total-bar", ProgressBar).update(progress=100)
         status.update(f"done: {len(cal.drives)} drives fitted; s accepts and saves, d discards")
         self.query_one("#name", Input).value = cal.name
-        self._show_calibration(cal, "new")
+        self._show_calibration(cal)
         self.query_one("#views", TabbedContent).active = "tab-curves"
         self.query_one("#save", Button).focus()  # enter or s accepts
         self.notify(f"calibration done: {len(cal.drives)} drives; s accepts, d discards")
 
-    def _show_calibration(self, cal, what: str) -> None:
+    def _show_calibration(self, cal) -> None:
         from core.calibration import format_calibration
 
         self.query_one("#plot", PlotView).set_series(
-            curve_series(cal), title=f"{what} '{cal.name}': p [%] over curvature [1/m]")
+            curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m]")
         self.query_one("#report", TextPanel).show(format_calibration(cal))
 
-    # ---- accept, discard, load ---------------------------------------------------------------------
+    # ---- accept, discard, load -------------------------------------------------------------------
 
     @on(Button.Pressed, "#save")
     def _save_pressed(self) -> None:
@@ -782,7 +794,7 @@ class CalibrationScreen(Screen):
             self.selected = None
             return
         self.selected, self.selected_ref = cal, str(path)
-        self._show_calibration(cal, "saved")
+        self._show_calibration(cal)
 
     def action_accept(self) -> None:
         lib = self.query_one("#library", OptionList)
