@@ -164,6 +164,11 @@ class DozerApp(App):
             return
         self._stopping = True
         deadline = time.monotonic() + SAFE_STOP_WAIT_S
+        cal = self.calibration_running()
+        if cal is not None:
+            cal.emergency_stop()
+            while cal.running and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)  # the worker stops the tracks and releases the ports
         while self._starting.is_set() and time.monotonic() < deadline:
             await asyncio.sleep(0.02)  # instruments still opening: let that finish first
         ctx = self.run_ctx
@@ -224,7 +229,21 @@ class DozerApp(App):
         if not isinstance(self.screen, HelpScreen):
             self.push_screen(HelpScreen())
 
+    def calibration_running(self):
+        """The calibration screen if its drives are running, else None."""
+        try:
+            screen = self.get_screen("calibration")
+        except Exception:  # not installed (tests with other first screens)
+            return None
+        return screen if getattr(screen, "running", False) else None
+
     def action_estop(self) -> None:
+        cal = self.calibration_running()
+        if cal is not None:
+            cal.emergency_stop()
+            self.last_status = "EMERGENCY STOP: tracks stopped, the calibration ends"
+            self.notify(self.last_status, severity="error", timeout=8)
+            return
         if not self.run_active:
             self.notify("E-STOP: no run is active", severity="warning")
             return
@@ -233,7 +252,7 @@ class DozerApp(App):
         self.notify("EMERGENCY STOP: tracks stopped, the run ends", severity="error", timeout=8)
 
     async def action_quit(self) -> None:
-        if self.run_active or self._starting.is_set():
+        if self.run_active or self._starting.is_set() or self.calibration_running():
             self.run_worker(self.safe_stop("quit by the operator"), group="safe-stop",
                             exit_on_error=False)
         else:
@@ -248,6 +267,10 @@ class DozerApp(App):
     def start_run(self) -> bool:
         """Build the setup from the choices and start the run (instruments open in a worker)."""
         if self._stopping:
+            return False
+        if self.calibration_running():
+            self.last_status = "a calibration is running: finish or abort it first (F3, x)"
+            self.notify(self.last_status, severity="warning")
             return False
         if self.run_active or self._starting.is_set():
             self.notify("a run is already active", severity="warning")

@@ -91,8 +91,10 @@ def test_gate_rejects_an_outlier():
 def test_lock_out_guard_recovers_from_model_mismatch():
     # the model believes it drives straight while the vehicle turns: after a few rejections the
     # filter must accept the data again instead of diverging for ever
+    # with an optimistic process noise, as in the lock-out seen in reference/control.md 6.4
     vl, vr, _ = track_speeds_from_p(0.1, 140.0)
-    f = _filter(max_consecutive_rejects=3)
+    f = _filter(max_consecutive_rejects=3, sigma_omega_base_radps=0.005, sigma_omega_rel=0.0,
+                sigma_speed_rel=0.005)
     f.command(0.0, 0.1, 0.1)  # wrong command history
     meas = _measurements(vl, vr, n=200, sigma=0.0005)
     f.initialise(meas[0], 0.0)

@@ -147,3 +147,21 @@ async def test_abort_during_a_run(tmp_path):
         assert screen.last_rig.sink.stopped
         assert screen.query_one("#total-bar", ProgressBar).percentage < 1.0
         assert not screen.query_one("#run").disabled
+
+
+async def test_emergency_stop_ends_a_calibration_from_any_screen(tmp_path):
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        screen = await open_calibration(app, pilot, speeds="6, 10",
+                                        ps="60, 70, 80, 90, 95, 105, 110, 120, 130, 140",
+                                        repeats="2", extend=True)
+        await pilot.press("r")
+        await wait_until(pilot, lambda: screen.progress_messages >= 1, timeout=10)
+        assert app.start_run() is False  # no laps while the calibration drives
+        assert "calibration is running" in app.last_status
+        await pilot.press("f5")  # another screen
+        await pilot.press("ctrl+e")
+        await wait_until(pilot, lambda: not screen.running, timeout=10)
+        assert screen.last_rig.sink.stopped
+        assert "EMERGENCY STOP" in app.last_status
+        assert screen.result is None

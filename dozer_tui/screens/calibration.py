@@ -494,7 +494,9 @@ class CalibrationScreen(Screen):
         self.query_one("#status", Static).update("opening the instruments ...")
         self.query_one("#views", TabbedContent).active = "tab-run"
         self.query_one("#abort", Button).focus()  # enter or x aborts
-        self._calibrate(self._cfg, self._plan_kr, fast, ask, default_name(ch))
+        # the worker gets its own copy of the choices: the screens may change them meanwhile
+        self._calibrate(dataclasses.replace(ch), self._cfg, self._plan_kr, fast, ask,
+                        default_name(ch))
 
     def _set_running(self, running: bool) -> None:
         self.running = running
@@ -510,6 +512,17 @@ class CalibrationScreen(Screen):
         self.query_one("#save", Button).disabled = not pending
         self.query_one("#discard", Button).disabled = not pending
 
+    def emergency_stop(self) -> None:
+        """ctrl+e during a calibration: the tracks stop now (not at the worker's next check),
+        then the calibration ends."""
+        rig = self.last_rig
+        if rig is not None:
+            try:
+                rig.sink.stop_tracks(rig.clock.now())
+            except Exception:  # the worker's own stop follows in its finally
+                pass
+        self.action_abort()
+
     def action_abort(self) -> None:
         if not self.running:
             self.notify("no calibration is running", severity="warning")
@@ -521,7 +534,7 @@ class CalibrationScreen(Screen):
 
     @work(thread=True, exclusive=True, exit_on_error=False, group="calibration",
           description="calibration drives")
-    def _calibrate(self, cfg, kappa_range, fast: bool, ask: bool, name: str) -> None:
+    def _calibrate(self, choices, cfg, kappa_range, fast: bool, ask: bool, name: str) -> None:
         from core.calibration_run import plan_calibration, run_calibration
         from core.interfaces import DozerError
 
@@ -546,13 +559,13 @@ class CalibrationScreen(Screen):
             else:
                 held[:] = [info]
 
+        plan = plan_calibration(cfg, kappa_range)  # the one run_calibration drives
         try:
-            rig = open_rig(self.app.choices, cfg, fast)
+            rig = open_rig(choices, cfg, fast)
         except Exception as exc:
             self.post_message(CalibrationFinished(None, f"cannot open the instruments: {exc}"))
             return
         self.last_rig = rig
-        plan = plan_calibration(cfg, kappa_range)
         reposition = rig.move
         if ask or reposition is None:
             calls = iter(plan)
@@ -693,14 +706,14 @@ class CalibrationScreen(Screen):
         cal = self.result if name == self.result.name else dataclasses.replace(self.result,
                                                                                name=name)
         self.query_one("#save", Button).disabled = True
-        self._save(cal)
+        self._save(cal, self.app.choices.sessions_dir)
 
     @work(thread=True, exclusive=True, exit_on_error=False, group="calibration-save")
-    def _save(self, cal) -> None:
+    def _save(self, cal, sessions_dir) -> None:
         from ..commands.calibration import save_with_figure
 
         try:
-            path = save_with_figure(cal, self.app.choices.sessions_dir)
+            path = save_with_figure(cal, sessions_dir)
         except Exception as exc:
             self.post_message(CalibrationSaved(None, None, str(exc)))
         else:

@@ -18,7 +18,8 @@ HELP_TEXT = """\
   tab / shift+tab   next / previous field;  enter presses a button
 
 [b]Connect[/b]    t test the instruments   n next (trajectory)
-[b]Calibration[/b]  enter show a saved calibration   a use it   g reload the library
+[b]Calibration[/b]  r run the drives   x abort   s accept and save   d discard   v next view
+            enter show a saved calibration   a use it   g reload the library
 [b]Trajectory[/b]  l load a point file   n next (live); laps, speed, pre-control, filter
 [b]Live[/b]       s start   x stop (at the next cycle)   ctrl+e emergency stop
 [b]Summary[/b]    e include / exclude lap 1   o sessions
