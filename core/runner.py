@@ -179,21 +179,23 @@ class Runner:
         t_start = self.clock.now()
         nominal_s = laps_total * self.traj.length_m / speed
         deadline_s = t_start + cfg.run.max_duration_factor * nominal_s + 10.0
-        cycles = 0
+        grace_s = cfg.run.max_measurement_age_s + 2.0  # the first fix takes lock + latency
         compute: list[float] = []
         lateness: list[float] = []
+        state = {"laps_done": 0, "cycles": 0}
         last_arrival = t_start
-        last_io_check = t_start
-        lap = 1
-        laps_done = 0
         first = True
+
+        def stop(status: str, reason: str, now: float) -> RunResult:
+            return self._finish(status, reason, state["laps_done"], state["cycles"], now, compute,
+                                lateness)
+
         self._phase = "running"
         self._event("run_start", t_start, laps=laps_total, speed_mps=speed)
         try:
             self.source.start(t_start)
             out = self.controller.straight_ahead(speed, self.traj.curvature_at(0.0))
             self._send(t_start, out.v_left_mps, out.v_right_mps)
-            grace_s = cfg.run.max_measurement_age_s + 2.0  # first fix takes lock + latency
             wake = t_start
             while True:
                 now = self.clock.now()
@@ -201,7 +203,7 @@ class Runner:
                 with self._lock:
                     req = self._stop_request
                 if req is not None:
-                    return self._finish(req[0], req[1], laps_done, cycles, now, compute, lateness)
+                    return stop(req[0], req[1], now)
                 meas = self.source.poll(now)
                 if meas:
                     last_arrival = meas[-1].t_arrival_s
@@ -209,45 +211,36 @@ class Runner:
                     # CPU time of this thread: what the cycle costs, not how long it waited for
                     # the GIL while the session writer ran
                     t0 = time.thread_time()
-                    cycle = self._cycle(now, meas, speed, first, laps_done)
-                    compute.append(time.thread_time() - t0 - cycle.pop("_io_s", 0.0))
+                    cycle = self._cycle(now, meas, speed, first, state["laps_done"])
+                    compute.append(time.thread_time() - t0 - cycle["_io_s"])
                     first = False
-                    cycles += 1
-                    if cycle["laps_done"] > laps_done:
-                        for done in range(laps_done + 1, cycle["laps_done"] + 1):
+                    state["cycles"] += 1
+                    if cycle["laps_done"] > state["laps_done"]:
+                        for done in range(state["laps_done"] + 1, cycle["laps_done"] + 1):
                             self._lap_end(done, now)
-                        laps_done = cycle["laps_done"]
-                        lap = laps_done + 1
-                        if laps_done >= laps_total:
-                            return self._finish("completed", f"{laps_total} laps driven",
-                                                laps_done, cycles, now, compute, lateness)
-                        self.progress(f"lap {laps_done} of {laps_total} done at t = {now:.1f} s")
+                        state["laps_done"] = cycle["laps_done"]
+                        if state["laps_done"] >= laps_total:
+                            return stop("completed", f"{laps_total} laps driven", now)
+                        self.progress(f"lap {state['laps_done']} of {laps_total} done at "
+                                      f"t = {now:.1f} s")
                 age = now - last_arrival
-                if not first and self.source.lock_state() == LockState.LOST:
-                    return self._finish("aborted", "the total station lost the prism; tracks "
-                                        "stopped. Check the line of sight to the prism, then "
-                                        "start again", laps_done, cycles, now, compute, lateness)
-                if self.writer is not None and self.writer.error and now - last_io_check >= 1.0:
-                    return self._finish("aborted", f"the session files cannot be written "
-                                        f"({self.writer.error}); tracks stopped. Free disk space "
-                                        "or choose another --sessions-dir", laps_done, cycles, now,
-                                        compute, lateness)
-                last_io_check = now if now - last_io_check >= 1.0 else last_io_check
                 limit = cfg.run.max_measurement_age_s + (grace_s if first else 0.0)
+                if not first and self.source.lock_state() == LockState.LOST:
+                    return stop("aborted", "the total station lost the prism; tracks stopped. "
+                                "Check the line of sight to the prism, then start again", now)
+                if self.writer is not None and self.writer.error:
+                    return stop("aborted", f"the session files cannot be written "
+                                f"({self.writer.error}); tracks stopped. Free disk space or "
+                                "choose another --sessions-dir", now)
                 if age > limit:
-                    lock = self.source.lock_state()
-                    what = ("the total station lost the prism" if lock == LockState.LOST
-                            else "no position arrived")
-                    return self._finish("aborted",
-                                        f"stale measurements: {what} for {age:.2f} s (limit "
-                                        f"{cfg.run.max_measurement_age_s:.2f} s); tracks stopped. "
-                                        "Check the prism's line of sight and the instrument link, "
-                                        "then start again", laps_done, cycles, now, compute, lateness)
+                    return stop("aborted", f"stale measurements: no position arrived for "
+                                f"{age:.2f} s (limit {cfg.run.max_measurement_age_s:.2f} s); tracks "
+                                "stopped. Check the prism's line of sight and the instrument "
+                                "link, then start again", now)
                 if now > deadline_s:
-                    return self._finish("aborted", f"the laps took longer than "
-                                        f"{cfg.run.max_duration_factor:.1f} x their nominal time",
-                                        laps_done, cycles, now, compute, lateness)
-                self._update_age(now, age, lap)
+                    return stop("aborted", f"the laps took longer than "
+                                f"{cfg.run.max_duration_factor:.1f} x their nominal time", now)
+                self._age = (now, age)
                 keepalive_at = self._last_send_t + cfg.run.command_keepalive_s
                 if now >= keepalive_at:
                     # no position for a while: keep the interface box's watchdog fed with the
@@ -258,12 +251,12 @@ class Runner:
                 wake = now + cfg.run.poll_period_s
                 if hint is not None:
                     wake = max(now, min(hint, now + limit - age + 1e-6))
-                self.clock.sleep_until(min(wake, max(now, keepalive_at)))
+                wake = min(wake, max(now, keepalive_at))
+                self.clock.sleep_until(wake)
         except Exception as exc:
             now = self.clock.now()
             detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
-            self._finish("aborted", f"error in the control loop: {detail}", laps_done, cycles, now,
-                         compute, lateness)
+            stop("aborted", f"error in the control loop: {detail}", now)
             raise
 
     def _cycle(self, now: float, meas: list[Measurement], speed: float, first: bool,
@@ -387,9 +380,6 @@ class Runner:
             live["lat_dev_mm"], live["p"], live["v_left_mps"], live["v_right_mps"], rate, age, lock,
             self.filter is not None, self.cfg.controller.precontrol, live["clipped"], lap_rms,
             tuple(warnings), self._reason, dozer_pose=live["dozer_pose"])
-
-    def _update_age(self, now: float, age: float, lap: int) -> None:
-        self._age = (now, age)
 
     def _lap_end(self, lap: int, now: float) -> None:
         self._event("lap_end", now, lap=lap)
