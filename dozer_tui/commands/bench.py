@@ -211,6 +211,16 @@ def bench_geocom() -> dict:
     return {str(baud): bench_geocom_rate(baud, 5.0) for baud in (19200, 115200)}
 
 
+def _sleep_baseline(n: int = 200, period_s: float = 0.05) -> dict:
+    """How late a bare time.sleep() wakes on this machine: the floor under any loop lateness."""
+    late = []
+    for _ in range(n):
+        target = time.monotonic() + period_s
+        time.sleep(period_s)
+        late.append(time.monotonic() - target)
+    return {"p50": _ms(late, 50), "p99": _ms(late, 99), "max": _ms(late, 100)}
+
+
 def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> dict:
     """Control-loop lateness at 10 Hz in real time (1x) with the Live screen drawing at its
     normal rates, against the same real-time run without a UI; lap-2 RMS of both against the
@@ -243,6 +253,7 @@ def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> 
             return None
 
     return {
+        "machine_sleep_lateness_ms": _sleep_baseline(),
         "period_s": 1.0 / cfg.total_station.rate_hz, "speed_mps": speed_mps,
         "with_live_screen": {"lateness_ms": {"p50": round(ui["p50_wall_ms"], 2),
                                              "p99": round(ui["p99_wall_ms"], 2),
