@@ -8,6 +8,7 @@ commands the tracks to stop first and then closes the session with its status an
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -173,6 +174,11 @@ class Runner:
                               False, {}, (), "")
 
     def run(self) -> RunResult:
+        # A full garbage collection scans every object of the process (numpy, scipy, a UI) with
+        # the GIL held: tens of ms in the middle of a lap (measured 38 ms in batch, 50-150 ms
+        # beside the TUI). Collect once now and freeze what exists; _finish unfreezes.
+        gc.collect()
+        gc.freeze()
         cfg = self.cfg
         speed = cfg.run.speed_mps
         laps_total = cfg.run.laps
@@ -417,6 +423,7 @@ class Runner:
             self._phase = status
             self._reason = reason
         self.result = RunResult(status, reason, laps_done, cycles, now, compute, lateness)
+        gc.unfreeze()
         self._finished.set()
         return self.result
 

@@ -9,7 +9,6 @@ run itself, so the control thread never calls into Textual.
 from __future__ import annotations
 
 import asyncio
-import gc
 import math
 import os
 import signal
@@ -284,10 +283,6 @@ class DozerApp(App):
         from core.interfaces import RealClock
 
         clock = RealClock(self.choices.speed_factor if setup.simulated else 1.0)
-        # A full garbage collection of the UI's objects holds the GIL for 50-150 ms and stalls
-        # the control thread (measured); frozen objects are never scanned again.
-        gc.collect()
-        gc.freeze()
         self.progress_lines.clear()
         self.last_status = "opening the session and the instruments ..."
         self._starting.set()
@@ -346,7 +341,6 @@ class DozerApp(App):
         ctx = self.run_ctx
         if ctx is not None:
             await self._close_instruments(ctx)
-        gc.unfreeze()
         self.last_status = f"run {message.status}: {message.reason}"
         self.notify(self.last_status, severity="information" if message.status == "completed"
                     else "error", timeout=8)
