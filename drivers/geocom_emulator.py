@@ -944,12 +944,26 @@ def scripted_path(name: str) -> Callable[[float], tuple]:
     raise ValueError(f"unknown path {name!r}; use circle or line")
 
 
+def hold_until_locked(emu: "GeoComEmulator", path: Callable[[float], tuple]) -> Callable[[float], tuple]:
+    """The scripted prism stands at its start until the instrument first locks on, as the dozer
+    does in the lab while the operator acquires it; then it moves along `path` from t = 0."""
+    started: list[float] = []
+
+    def prism_at(t_s: float) -> tuple:
+        if not started and emu.status == 1:
+            started.append(t_s)
+        return path(t_s - started[0] if started else 0.0)
+
+    return prism_at
+
+
 def main_emulate_geocom(args) -> int:
     """`emulate geocom`: print `port: <path>` and serve until SIGINT/SIGTERM or --seconds."""
     profile = getattr(args, "profile", "tcrp1201") or "tcrp1201"
     baud = int(getattr(args, "baud", 19200) or 19200)
     seconds = getattr(args, "seconds", None)
-    emu, path = serve_on_pty(profile, baud, scripted_path(getattr(args, "path", "circle") or "circle"))
+    emu, path = serve_on_pty(profile, baud, None)
+    emu.prism_at = hold_until_locked(emu, scripted_path(getattr(args, "path", "circle") or "circle"))
     stop = threading.Event()
     previous = {}
 
