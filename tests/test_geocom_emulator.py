@@ -406,3 +406,19 @@ def test_cli_track_bad_port_is_one_line_error(capsys):
     assert main(["instrument", "track", "--port", "/dev/does-not-exist", "--seconds", "0.1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "/dev/does-not-exist" in err[0]
+
+
+def test_scripted_prism_stands_until_the_first_lock():
+    from types import SimpleNamespace
+
+    from drivers.geocom_emulator import circle_path, hold_until_locked
+
+    emu = SimpleNamespace(status=0)
+    path = circle_path()
+    prism_at = hold_until_locked(emu, path)
+    assert prism_at(5.0) == path(0.0) == prism_at(9.0)  # unlocked: the dozer waits
+    emu.status = 1
+    assert prism_at(10.0) == path(0.0)  # locked now: the motion starts here
+    assert prism_at(12.0) == pytest.approx(path(2.0))
+    emu.status = 0  # a later lock loss does not reset the motion
+    assert prism_at(13.0) == pytest.approx(path(3.0))
