@@ -5,13 +5,12 @@ Shared by `--batch` and the TUI so that both drive exactly the same code path. I
 
 from __future__ import annotations
 
-import math
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from core.config import Config, to_dict
-from core.interfaces import Clock, ConfigError, DozerError
+from core.interfaces import Clock, ConfigError
 from core.plant import Plant
 from core.runner import Runner
 from core.trajectory import Trajectory
@@ -74,6 +73,9 @@ def build_instruments(setup: Setup, clock: Clock, session_path: Path | None = No
 
 def _real_instruments(setup: Setup, clock: Clock, session_path: Path | None) -> Instruments:
     kind, _, port = setup.total_station.partition(":")
+    if kind == "sim":
+        raise ConfigError("the simulator drives its own simulated interface box: leave out --rc, "
+                          "or give a real total station with --total-station geocom:PORT")
     if kind not in ("geocom", "sps930") or not port:
         raise ConfigError(f"--total-station must be 'sim', 'geocom:PORT' or 'sps930:PORT', "
                           f"got '{setup.total_station}'")
@@ -199,11 +201,6 @@ def resolve_trajectory(name_or_path: str) -> Trajectory:
 
     return load_trajectory(name_or_path)
 
-
-def check_finite(name: str, value: float) -> float:
-    if not math.isfinite(value):
-        raise DozerError(f"{name} is not a finite number: {value}")
-    return value
 
 
 def run_simulated(cfg: Config, sessions_dir: Path, calibration=None, calibration_ref: str = "",

@@ -2,7 +2,6 @@
 bad input, and the controller against no control."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -221,3 +220,17 @@ def test_a_failing_disk_stops_the_run(tmp_path, monkeypatch):
     result, _, path = run_simulated(cfg, tmp_path)
     assert result.status == "aborted" and "cannot be written" in result.reason
     assert "No space left" in result.reason
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--rc", "/dev/ttyUSB9"], ["simulator", "--rc"]),
+    (["--total-station", "geocom"], ["geocom:PORT"]),
+    (["--total-station", "geocom:/dev/no-such-tty"], ["--rc"]),
+    (["--total-station", "geocom:/dev/no-such-tty", "--rc", "/dev/no-such-box"], ["/dev/no-such"]),
+])
+def test_bad_instrument_arguments_are_one_line(tmp_path, args, words):
+    out = _cli("--batch", "--sessions-dir", str(tmp_path), *args)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    for w in words:
+        assert w in out.stderr
