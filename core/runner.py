@@ -109,6 +109,10 @@ class Runner:
         self._phase = "idle"
         self._reason = ""
         self._live: dict = {}
+        # the columns the summary needs, as written (repr floats read back exactly: the
+        # summary from these equals the one recomputed from samples.csv, which a test checks)
+        self._rows: dict[str, list] = {"lap": [], "segment": [], "lat_dev_mm": [],
+                                       "true_lat_dev_mm": []}
         self._last_cmd = (0.0, 0.0)
         self._last_send_t = -math.inf
         self._age = (0.0, math.inf)
@@ -328,6 +332,10 @@ class Runner:
             t0 = time.thread_time()
             self.writer.sample(row)
             io_s += time.thread_time() - t0
+            self._rows["lap"].append(lap)
+            self._rows["segment"].append(mp.segment)
+            self._rows["lat_dev_mm"].append(lat_dev_mm)
+            self._rows["true_lat_dev_mm"].append(row.get("true_lat_dev_mm", math.nan))
         self._record(now, m, mp, out, row, lap, filt_pose)
         return {"laps_done": laps_now, "_io_s": io_s}
 
@@ -387,6 +395,14 @@ class Runner:
             self.filter is not None, self.cfg.controller.precontrol, live["clipped"], lap_rms,
             tuple(warnings), self._reason, dozer_pose=live["dozer_pose"])
 
+    def _summary(self) -> dict:
+        from .analysis import summary_from_columns
+
+        cols = {k: np.asarray(v) for k, v in self._rows.items()}
+        if self.truth is None:
+            del cols["true_lat_dev_mm"]
+        return summary_from_columns(cols, self.cfg.run.excluded_laps)
+
     def _lap_end(self, lap: int, now: float) -> None:
         self._event("lap_end", now, lap=lap)
         if self.writer is not None:
@@ -416,7 +432,7 @@ class Runner:
         if self.writer is not None:
             try:
                 self.writer.update_manifest(laps_completed=laps_done, cycles=cycles)
-                self.writer.close(status, reason)
+                self.writer.close(status, reason, self._summary())
             except Exception as exc:  # the tracks are already stopped; say what was lost
                 reason = reason + f"; closing the session failed: {exc}"
         with self._lock:

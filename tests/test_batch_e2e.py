@@ -39,8 +39,11 @@ def test_batch_prints_the_table_and_the_session(tmp_path):
     assert set(s["segment"]) == {"straight", "clothoid", "circle"}
     assert int(s["lap"].min()) == 1 and int(s["lap"].max()) == 2
     assert {"true_lat_dev_mm", "filt_e_m", "p", "v_left_mps"} <= set(s)
-    # the summary recomputed from samples.csv alone matches summary.json
-    assert recompute_summary(path) == json.loads((path / "summary.json").read_text())
+    # the summary recomputed from samples.csv alone matches summary.json (but for the marker
+    # that says it was recomputed)
+    recomputed = recompute_summary(path)
+    assert recomputed.pop("recomputed_from") == "samples.csv"
+    assert recomputed == json.loads((path / "summary.json").read_text())
     total = session.summary["rms_mm"]["all"]["total"]
     assert 0.8 < total < 3.0  # measured RMS: never below the noise floor on this simulator
     assert session.summary["excluded_laps"] == [1]

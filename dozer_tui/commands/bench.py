@@ -144,6 +144,28 @@ def bench_rms(tmp: Path, seeds) -> dict:
     return out
 
 
+def calibration_accuracy(cal, cfg) -> dict:
+    """Worst error of the fitted table against the simulator plant's true steady-state
+    curvature at the driven p values, per speed, as a multiple of the tolerance
+    max(2 % of kappa, 0.01 1/m) (<= 1 meets it)."""
+    from core.calibration_run import true_curvature_response
+
+    out = {}
+    for curve in cal.curves:
+        worst = (0.0, None, None, None)
+        for point in curve.points:
+            for p in point.p_values:
+                truth = true_curvature_response(cfg.plant, curve.speed_mps, p,
+                                                cfg.vehicle.max_track_speed_mps)
+                ratio = abs(point.kappa - truth) / max(0.02 * abs(truth), 0.01)
+                if ratio > worst[0]:
+                    worst = (ratio, p, truth, point.kappa)
+        out[str(curve.speed_mps)] = {"worst_ratio": round(worst[0], 2), "at_p": worst[1],
+                                     "true_kappa": round(worst[2], 4) if worst[2] is not None else None,
+                                     "fitted_kappa": round(worst[3], 4) if worst[3] is not None else None}
+    return out
+
+
 def bench_calibration(tmp: Path, seeds) -> dict:
     """Laps through the fitted calibration vs the ideal eq. (9) with the geometric gauge."""
     out = {}
@@ -155,6 +177,7 @@ def bench_calibration(tmp: Path, seeds) -> dict:
         _progress(f"calibration {profile}: fitted {fitted.get('measured_total_mm')} mm, "
                   f"ideal eq. (9) with geometric gauge {geometric.get('measured_total_mm')} mm")
         out[profile] = {"calibration_wall_s": round(wall, 2), "drives": len(cal.drives),
+                        "accuracy_vs_truth": calibration_accuracy(cal, cfg),
                         "fitted_effective_gauge_m": {str(c.speed_mps): round(c.effective_gauge_m(), 4)
                                                      for c in cal.curves},
                         "fitted_calibration": fitted, "ideal_geometric_gauge": geometric}
