@@ -99,7 +99,3 @@ def kappa_of_p_ideal(effective_gauge_m: float):
     def kappa_of_p(p: float, speed_mps: float) -> float:
         return 2.0 * (p - 100.0) / (g * (100.0 + p))  # eq. (9), scalar fast path
     return kappa_of_p
-
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -184,7 +184,3 @@ class DozerFilter:
     def prism_of(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         x, y, th = pose
         return x + self.d * math.cos(th), y + self.d * math.sin(th)
-
-    def position_sigma_m(self) -> float:
-        P = self.ekf.P
-        return math.sqrt(max(P[0, 0], P[1, 1]))

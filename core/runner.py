@@ -290,21 +290,25 @@ class Runner:
                     "rc": m.rc, "source": m.source})
                 io_s += time.thread_time() - t0
         m = meas[-1]
-        mp = self.meas_projector.update(m.e_m, m.n_m)
-        laps_now = self.meas_projector.laps_completed
         guided_prism = self.traj.guided_point == "prism"
-        filt_pose = None
-        if flt is not None:
-            filt_pose = flt.predict_to(now)
-            pe, pn = flt.prism_of(filt_pose)
-            ce, cn = (pe, pn) if guided_prism else filt_pose[:2]
-            cp = self.ctrl_projector.update(ce, cn)
-        elif guided_prism:
-            cp = mp
+        d = cfg.vehicle.prism_offset_m
+        filt_pose = flt.predict_to(now) if flt is not None else None
+        if guided_prism:
+            me, mn = m.e_m, m.n_m
         else:
-            heading = mp.heading_rad  # no filter: the path heading stands in for the vehicle's
-            d = cfg.vehicle.prism_offset_m
-            cp = self.ctrl_projector.update(m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading))
+            # the measured prism back to the CG along the heading: the filter's at the epoch of
+            # the measurement, without a filter the path's at the last station
+            heading = (flt.predict_to(m.t_meas_s)[2] if flt is not None
+                       else self.traj.pose_at(self.meas_projector.station_m)[2])
+            me, mn = m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading)
+        # mp: the measured guided point (what the RMS tables report); cp: what the PID acts on
+        mp = self.meas_projector.update(me, mn)
+        laps_now = self.meas_projector.laps_completed
+        if filt_pose is not None:
+            ce, cn = flt.prism_of(filt_pose) if guided_prism else filt_pose[:2]
+            cp = self.ctrl_projector.update(ce, cn)
+        else:
+            cp = mp
         kappa_ahead = self._kappa_lookup(cp.station_m + speed * cfg.controller.lookahead_s)
         out = self.controller.step(now, cp.lat_dev_m, kappa_ahead, speed)
         t0 = time.thread_time()
@@ -325,7 +329,8 @@ class Runner:
                        filt_used=int(bool(used)))
         if self.truth is not None:
             tr = self.truth.truth(m.t_meas_s)
-            tp = self.truth_projector.update(tr.prism_e_m, tr.prism_n_m)
+            tp = (self.truth_projector.update(tr.prism_e_m, tr.prism_n_m) if guided_prism
+                  else self.truth_projector.update(tr.cg_e_m, tr.cg_n_m))
             row.update(true_e_m=tr.prism_e_m, true_n_m=tr.prism_n_m,
                        true_lat_dev_mm=tp.lat_dev_m * 1000.0)
         if self.writer is not None and laps_now < cfg.run.laps:

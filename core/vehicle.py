@@ -140,9 +140,3 @@ def arc_step(x, y, theta, v_x, omega, dt, v_y=0.0):
     x_new = x + dt * c * (v_x * cm - v_y * sm)
     y_new = y + dt * c * (v_x * sm + v_y * cm)
     return x_new, y_new, theta + h
-
-
-def check_gauge(gauge_m: float) -> float:
-    if not (0.01 <= gauge_m <= 2.0):
-        raise ConfigError(f"track gauge {gauge_m} m is outside 0.01-2 m")
-    return gauge_m
