@@ -441,6 +441,27 @@ class Trajectory:
         j = int(np.argmin((xs - e_m) ** 2 + (ys - n_m) ** 2))
         return int(idx[j]), int(idx[0]), int(idx[-1])
 
+    def _walk(self, e: float, n: float, i: int, lo: int, hi: int) -> Projection | None:
+        """`_refine` from sample i if the osculating-circle walk settles inside (lo, hi) within
+        a few steps; None if it does not (far off the path, or at the window's edge)."""
+        h, N = self._h, self._N
+        lx, ly, lth, lk = self._lx, self._ly, self._lth, self._lk
+        for _ in range(6):
+            m = i % N
+            c, sn = math.cos(lth[m]), math.sin(lth[m])
+            ex, ny = e - lx[m], n - ly[m]
+            dx = ex * c + ny * sn
+            dy = -ex * sn + ny * c
+            k = lk[m]
+            u = math.atan2(k * dx, 1.0 - k * dy) / k if abs(k) > _KAPPA_ZERO else dx
+            j = i + int(round(u / h))
+            if j == i:
+                return self._refine(e, n, i, lo, hi) if lo < i < hi else None
+            if not lo < j < hi:
+                return None
+            i = j
+        return None
+
     def _refine(self, e: float, n: float, i: int, lo: int | None = None, hi: int | None = None) -> Projection:
         # Project onto the osculating circle at the nearest sample, moving to the next sample while
         # the foot point lies more than half a spacing away from it; never outside [lo, hi].
@@ -510,7 +531,14 @@ class Projector:
 
     def update(self, e_m: float, n_m: float) -> Projection:
         t = self.traj
-        p = t._refine(e_m, n_m, *t._nearest_in_window(e_m, n_m, self._s, self._offsets))
+        # Between two control cycles the foot point moves a few samples: walk to it from the last
+        # station (osculating-circle steps, bounded by the window) instead of scanning the whole
+        # window. A walk that does not settle falls back to the nearest sample in the window.
+        c = int(round(self._s / t._h))
+        lo, hi = c + int(self._offsets[0]), c + int(self._offsets[-1])
+        p = t._walk(e_m, n_m, c, lo, hi)
+        if p is None:
+            p = t._refine(e_m, n_m, *t._nearest_in_window(e_m, n_m, self._s, self._offsets))
         if t.closed:
             ds = p.station_m - self._s
             if ds < -0.5 * t.length_m:
