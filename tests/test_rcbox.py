@@ -23,13 +23,7 @@ LAB = VoltageConfig()
 PTY_ACK_S = 0.5
 
 
-def wait_until(predicate, timeout_s: float = 2.0, step_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
+from waits import wait_until  # noqa: E402
 
 
 # -- codec ------------------------------------------------------------------------------------------

@@ -18,13 +18,7 @@ STATION = dict(station_e_m=-3.0, station_n_m=0.76, station_h_m=0.2, instrument_h
                reflector_height_m=0.0, orientation_rad=0.3)
 
 
-def wait_until(predicate, timeout_s: float = 2.0, step_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
+from waits import wait_until  # noqa: E402
 
 
 def check_against_sent(emu, got, pos_tol_m: float = 3e-4, median_tol_s: float = 0.05) -> None:

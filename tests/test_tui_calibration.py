@@ -13,7 +13,7 @@ from dozer_tui.screens.calibration import RepositionDialog
 from dozer_tui.screens.choices import Choices, build_setup
 from dozer_tui.widgets.plot import PlotView
 
-from test_tui_screens import wait_until
+from waits import wait_until_ui as wait_until
 
 
 async def open_calibration(app, pilot, speeds="10", ps="70, 130", repeats="1", extend=False,

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
+
+import functools
 
 import pytest
 
@@ -15,13 +16,9 @@ from dozer_tui.app import DozerApp, measure_live_jitter
 from dozer_tui.screens.choices import Choices
 
 
-async def wait_until(pilot, predicate, timeout: float = 10.0) -> None:
-    """Poll `predicate` between UI pauses; fail after `timeout` seconds (no fixed sleeps)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"condition not met within {timeout} s")
-        await pilot.pause(0.02)
+from waits import wait_until_ui  # noqa: E402
+
+wait_until = functools.partial(wait_until_ui, timeout=10.0)  # whole runs: longer waits
 
 
 def screen_name(app) -> str:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 from dozer_tui.app import DozerApp
@@ -10,13 +9,7 @@ from dozer_tui.screens.choices import Choices
 from dozer_tui.widgets.plot import PlotView
 
 
-async def wait_until(pilot, predicate, timeout: float = 5.0) -> None:
-    """Poll `predicate` between UI pauses; fail after `timeout` seconds (no fixed sleeps)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"condition not met within {timeout} s")
-        await pilot.pause(0.02)
+from waits import wait_until_ui as wait_until  # noqa: E402
 
 
 def static_text(app, selector: str) -> str:
