@@ -422,8 +422,13 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
                 runner.request_stop(f"bench: {seconds_sim:g} s simulated", status="completed")
             await asyncio.sleep(0.05)
         plot_updates = live.plot_updates
-        while not app.run_ctx.closed:
+        # the run ends with the instruments closed and then a switch to the Summary: leaving
+        # run_test in between tears the Summary down while it mounts
+        deadline = time.monotonic() + SAFE_STOP_WAIT_S
+        while ((not app.run_ctx.closed or app.screen is not app.get_screen("summary"))
+               and time.monotonic() < deadline):
             await asyncio.sleep(0.02)
+        await pilot.pause()
     res = runner.result
     path = app.run_ctx.session_path
     summary = None
