@@ -339,6 +339,9 @@ def resolve_sessions_dir(cli_value: str | os.PathLike | None = None) -> Path:
 
 # ------------------------------------------------------------------------------------------ writer
 
+_NEEDS_QUOTING = re.compile(r'["\r\n]')
+
+
 class _CsvAppender:
     """An append-only CSV file; each row is flushed to the OS as it is written."""
 
@@ -346,6 +349,7 @@ class _CsvAppender:
         self.path = path
         self.columns = list(columns)
         self._known = set(self.columns)
+        self._separators = len(self.columns) - 1
         self.fh = open(path, "a", encoding="utf-8", newline="")
         self._buf = io.StringIO()
         self._csv = csv.writer(self._buf, lineterminator="\n")
@@ -361,7 +365,15 @@ class _CsvAppender:
     def append(self, row: dict) -> set[str]:
         """Buffer one row (written to the OS by the next `flush`); returns the keys of `row`
         that are not columns, first sightings only."""
-        self._csv.writerow([format_value(row.get(c)) for c in self.columns])
+        # floats (nearly every cell) inline; csv.writer only for a line that needs quoting
+        cells = [(repr(v) if v == v else "") if type(v) is float else format_value(v)
+                 for v in map(row.get, self.columns)]
+        line = ",".join(cells)
+        if line.count(",") == self._separators and not _NEEDS_QUOTING.search(line):
+            self._buf.write(line)
+            self._buf.write("\n")
+        else:
+            self._csv.writerow(cells)
         self.rows += 1
         if len(row) > len(self._known) or not row.keys() <= self._known:
             new = set(row) - self._known - self.unknown_keys

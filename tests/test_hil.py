@@ -64,6 +64,13 @@ def test_hil_session_through_the_real_drivers(lab, tmp_path):
     p2 = lab.plant.pose_at(lab.clock())
     assert abs(p2[0] - p1[0]) + abs(p2[1] - p1[1]) < 1e-4
     assert json.loads((writer.path / "summary.json").read_text())["rms_mm"] is not None
+    # every cycle's SET frame follows its measurement epoch, by at least the position's age
+    from dozer_tui.commands.bench import epoch_to_command_s
+
+    lat = np.array(epoch_to_command_s(writer.path))
+    age = s["meas_age_s"][np.isfinite(s["meas_age_s"])]
+    assert len(lat) >= len(age) - 1 and len(lat) > 30
+    assert np.all(lat[:len(age)] >= age[:len(lat)] - 1e-6) and np.median(lat) < 0.5
 
 
 def test_box_watchdog_stops_the_dozer_when_the_pc_goes_silent(lab, tmp_path):

@@ -150,6 +150,29 @@ def test_csv_is_plain_utf8_with_full_precision(tmp_path):
     assert any("not_a_column" in e.get("message", "") for e in events)
 
 
+def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
+    import csv
+    import io
+
+    cols = ["t_s", "segment", "source", "rc", "filt_used"]
+    rows = [{"t_s": 0.1, "segment": "circle", "source": "sim", "rc": 0, "filt_used": True},
+            {"t_s": float("nan"), "segment": 'say "hi"', "source": "a,b", "rc": None},
+            {"t_s": -0.0, "segment": "two\nlines", "source": "tab\there", "rc": np.int64(7)},
+            {"t_s": 1e300, "segment": "", "source": " spaced ", "rc": 3}]
+    app = session_mod._CsvAppender(tmp_path / "x.csv", cols)
+    for r in rows:
+        app.append(r)
+    app.close()
+    ref = io.StringIO()
+    w = csv.writer(ref, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([session_mod.format_value(r.get(c)) for c in cols])
+    assert (tmp_path / "x.csv").read_bytes().decode("utf-8") == ref.getvalue()
+    back = list(csv.reader(io.StringIO(ref.getvalue())))
+    assert back[2][1:3] == ['say "hi"', "a,b"] and back[3][1] == "two\nlines"
+
+
 def test_summary_given_by_caller_is_written(tmp_path):
     w = SessionWriter(tmp_path, "given", {})
     w.sample({"t_s": 0.0, "lap": 2, "segment": "straight", "lat_dev_mm": 1.0})

@@ -52,23 +52,49 @@ def _cells(table: dict | None) -> dict | None:
             for k, v in table["all"].items()}
 
 
-def bench_realtime(tmp: Path) -> dict:
+def _machine_probe_us(steps: int = 20000) -> float:
+    """A fixed pure-Python workload (the plant stepping straight ahead), in us per step: how fast
+    this machine is right now, to read the realtime factor against (shared hosts vary 2x)."""
+    from core.config import PlantConfig
+    from core.plant import Plant
+
+    plant = Plant(PlantConfig(), (0.0, 0.0, 0.0), seed=1)
+    plant.command(0.0, 0.1, 0.1)
+    t0 = time.perf_counter()
+    plant.advance_to(steps * plant.cfg.step_s)
+    return round((time.perf_counter() - t0) / steps * 1e6, 3)
+
+
+def bench_realtime(tmp: Path, runs: int = 3) -> dict:
+    """The 4-lap batch run with its session files, `runs` times: the median run is the figure,
+    every run is listed, with the machine probe before each."""
     from ..compose import run_simulated
 
     cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 4}})
-    t0 = time.perf_counter()
-    cpu0 = time.process_time()
-    result, summary, path = run_simulated(cfg, tmp / "realtime")
-    wall = time.perf_counter() - t0
-    cpu = time.process_time() - cpu0
+    rows = []
+    for k in range(runs):
+        probe = _machine_probe_us()
+        t0 = time.perf_counter()
+        cpu0 = time.process_time()
+        result, summary, path = run_simulated(cfg, tmp / f"realtime-{k}")
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - cpu0
+        rows.append({"wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+                     "realtime_factor": round(result.sim_time_s / wall, 1),
+                     "cycle_compute_ms_p99": _ms(result.cycle_compute_s, 99),
+                     "machine_probe_us_per_plant_step": probe, "_result": result})
+    median = sorted(rows, key=lambda r: r["realtime_factor"])[len(rows) // 2]
+    result = median.pop("_result")
+    for r in rows:
+        r.pop("_result", None)
     return {
-        "laps": 4, "sim_time_s": round(result.sim_time_s, 2), "wall_s": round(wall, 3),
-        "cpu_s": round(cpu, 3),
-        "realtime_factor": round(result.sim_time_s / wall, 1),
-        "realtime_factor_cpu": round(result.sim_time_s / cpu, 1),
-        "cycles": result.cycles,
+        "laps": 4, "sim_time_s": round(result.sim_time_s, 2), "runs": runs,
+        "realtime_factor": median["realtime_factor"],
+        "realtime_factor_cpu": round(result.sim_time_s / median["cpu_s"], 1),
+        "wall_s": median["wall_s"], "cycles": result.cycles,
         "cycle_compute_ms": {"p50": _ms(result.cycle_compute_s, 50), "p99": _ms(result.cycle_compute_s, 99),
                              "max": _ms(result.cycle_compute_s, 100)},
+        "all_runs": rows,
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "session_files_included": True,
     }
@@ -184,54 +210,104 @@ def bench_calibration(tmp: Path, seeds) -> dict:
     return out
 
 
-def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
-    """The same lap session through the real drivers against the emulated lab, in real time,
-    beside the pure-simulator run on the same seed and profile."""
+def _run_hil(tmp: Path, cfg, baud: int, seconds: float | None = None):
+    """One lap session through the real drivers against the emulated lab (GeoCOM at `baud`),
+    in real time; stopped after `seconds` if given. Returns (result, session path)."""
+    import threading
+
     from core.interfaces import RealClock
     from core.plant import Plant
     from core.trajectory import load_trajectory
     from drivers.lab_emulator import EmulatedLab
 
-    from ..compose import Setup, prepare_run, run_simulated
+    from ..compose import Setup, prepare_run
 
-    cfg = build_config("nominal", overrides={"run": {"seed": seed, "laps": laps}})
-    _, sim_summary, _ = run_simulated(cfg, tmp / "hil-sim")
     traj = load_trajectory(cfg.run.trajectory)
     e, n, heading = traj.start_pose()
     lab = EmulatedLab(cfg, Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m),
-                      baud=115200)
+                      baud=baud)
     try:
-        setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp / "hil",
-                      total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port, baud=115200)
+        setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp, baud=baud,
+                      total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port)
         runner, writer, inst = prepare_run(setup, RealClock(), _progress)
+        timer = None
+        if seconds is not None:
+            timer = threading.Timer(seconds, runner.request_stop,
+                                    kwargs={"reason": f"bench: stopped after {seconds:.0f} s"})
+            timer.start()
         try:
             result = runner.run()
         finally:
+            if timer is not None:
+                timer.cancel()
             inst.close()
     finally:
         lab.close()
-    summary = json.loads((writer.path / "summary.json").read_text())
+    return result, writer.path
+
+
+def epoch_to_command_s(session_path: Path) -> list[float]:
+    """Per control cycle: measurement epoch (t_s - meas_age_s in samples.csv) to the moment the
+    cycle's SET frame was written to the interface box (its TX line in rc_box_raw.log; the log
+    and the samples share the run's clock)."""
+    import bisect
+
     from core.session import load_session
 
-    samples = load_session(writer.path).samples
-    age_s = [a for a in samples["meas_age_s"].tolist() if a == a]  # epoch -> command frame
+    samples = load_session(session_path).samples
+    tx = []
+    for line in (session_path / "rc_box_raw.log").read_text(encoding="ascii").splitlines():
+        cells = line.split("\t")
+        if len(cells) == 4 and cells[2] == "TX" and cells[3].startswith("$SET,"):
+            tx.append(float(cells[0]))
+    out = []
+    for t_s, age in zip(samples["t_s"].tolist(), samples["meas_age_s"].tolist()):
+        i = bisect.bisect_left(tx, t_s)
+        if age == age and i < len(tx):
+            out.append(tx[i] - (t_s - age))
+    return out
+
+
+def bench_closed_loop_latency(tmp: Path, baud: int, seconds: float = 20.0) -> dict:
+    """Epoch -> command frame through the GeoCOM and interface-box drivers in a live loop."""
+    cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 1}})
+    result, path = _run_hil(tmp / f"latency-{baud}", cfg, baud, seconds)
+    lat = epoch_to_command_s(path)
+    return {"baud": baud, "seconds": seconds, "status": result.status, "cycles": len(lat),
+            "epoch_to_command_ms": {"p50": _ms(lat, 50), "p99": _ms(lat, 99)}}
+
+
+def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
+    """The same lap session through the real drivers against the emulated lab, in real time,
+    beside the pure-simulator run on the same seed and profile."""
+    from ..compose import run_simulated
+
+    cfg = build_config("nominal", overrides={"run": {"seed": seed, "laps": laps}})
+    _, sim_summary, _ = run_simulated(cfg, tmp / "hil-sim")
+    result, path = _run_hil(tmp / "hil", cfg, 115200)
+    summary = json.loads((path / "summary.json").read_text())
+    lat = epoch_to_command_s(path)
     hil_total = summary["rms_mm"]["all"]["total"]
     sim_total = sim_summary["rms_mm"]["all"]["total"]
-    lat = [c for c in result.cycle_compute_s]
     return {"status": result.status, "reason": result.reason, "laps": result.laps_completed,
             "hil_measured_total_mm": hil_total, "sim_measured_total_mm": sim_total,
             "ratio": round(hil_total / sim_total, 3) if hil_total and sim_total else None,
             "hil_table": _cells(summary["rms_mm"]), "sim_table": _cells(sim_summary["rms_mm"]),
-            "epoch_to_command_ms": {"p50": _ms(age_s, 50), "p99": _ms(age_s, 99)},
-            "cycle_compute_ms_p99": _ms(lat, 99), "loop_lateness_ms_p99": _ms(result.lateness_s, 99)}
+            "epoch_to_command_ms": {"p50": _ms(lat, 50), "p99": _ms(lat, 99)},
+            "cycle_compute_ms_p99": _ms(result.cycle_compute_s, 99),
+            "loop_lateness_ms_p99": _ms(result.lateness_s, 99)}
 
 
-def bench_geocom() -> dict:
-    try:
-        from drivers.geocom_emulator import bench_geocom_rate
-    except ImportError as exc:
-        return {"status": "not available", "reason": str(exc)}
-    return {str(baud): bench_geocom_rate(baud, 5.0) for baud in (19200, 115200)}
+def bench_geocom(tmp: Path) -> dict:
+    """Per baud: the poll and position rate against the emulator as a fraction of the wire
+    limit, and epoch -> command frame in a 20 s closed loop through both drivers."""
+    from drivers.geocom_emulator import bench_geocom_rate
+
+    out = {}
+    for baud in (19200, 115200):
+        out[str(baud)] = bench_geocom_rate(baud, 5.0)
+        out[str(baud)]["closed_loop"] = bench_closed_loop_latency(tmp, baud)
+    return out
 
 
 def _sleep_baseline(n: int = 200, period_s: float = 0.05) -> dict:
@@ -311,7 +387,7 @@ def handler(args) -> int:
             elif section == "calibration":
                 report["calibration"] = bench_calibration(tmp, seeds)
             elif section == "geocom":
-                report["geocom"] = bench_geocom()
+                report["geocom"] = bench_geocom(tmp)
             elif section == "tui":
                 report["tui"] = bench_tui(tmp)
             elif section == "hil":

@@ -1,0 +1,28 @@
+"""`dozer-tui bench` helpers (the figures themselves are printed, never asserted)."""
+
+import pytest
+
+from core.session import SessionWriter
+from dozer_tui import cli
+from dozer_tui.commands.bench import epoch_to_command_s
+
+
+def test_epoch_to_command_pairs_each_cycle_with_its_set_frame(tmp_path):
+    w = SessionWriter(tmp_path, "lat", {})
+    for t_s, age in ((1.0, 0.030), (1.1, 0.045), (1.2, float("nan"))):
+        w.sample({"t_s": t_s, "lap": 1, "segment": "straight", "meas_age_s": age})
+    w.close("aborted", "test")
+    (w.path / "rc_box_raw.log").write_text(
+        "# t_clock_s\tutc\tdir\tline\n"
+        "1.002000\tx\tTX\t$SET,1,1.075,1.075*00\n"
+        "1.004000\tx\tRX\t$ACK,1,1.075,1.075,0*00\n"
+        "1.050000\tx\tTX\t$WDG,2,300*00\n"
+        "1.103000\tx\tTX\t$SET,3,1.070,1.080*00\n", encoding="ascii")
+    lat = epoch_to_command_s(w.path)
+    assert lat == pytest.approx([0.032, 0.048])  # the NaN-aged cycle has no epoch
+
+
+def test_unknown_bench_section_is_a_clear_error(capsys):
+    assert cli.main(["bench", "--only", "realtime,warp"]) == 2
+    err = capsys.readouterr().err
+    assert "warp" in err and "Traceback" not in err
