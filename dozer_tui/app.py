@@ -255,6 +255,7 @@ class DozerApp(App):
             self.run_worker(self.safe_stop("quit by the operator"), group="safe-stop",
                             exit_on_error=False)
         else:
+            self._stopping = True  # a RunFinished still queued must not switch screens now
             self.exit()
 
     def show_summary(self, path: Path) -> None:

@@ -219,3 +219,18 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
     finally:
         ts_emu.close()
         rc_emu.close()
+
+
+async def test_a_run_ending_while_quitting_does_not_switch_screens(tmp_path):
+    from dozer_tui.messages import RunFinished
+
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
+        exits = []
+        app.exit = lambda *a, **k: exits.append(a)  # hold the app open to deliver the late message
+        await app.action_quit()
+        assert exits
+        await app.on_run_finished(RunFinished("completed", "4 laps driven", tmp_path, 4))
+        await pilot.pause()
+        assert app.summary_path is None and type(app.screen).__name__ == "ConnectScreen"
