@@ -1,11 +1,14 @@
 """`dozer-tui bench`: speed, timing and accuracy figures as JSON (never asserted in tests).
 
-Sections: `realtime` (a 4-lap batch run with its session files: simulated s per wall s, per-cycle
-compute time of filter + projection + controller, peak memory), `rms` (the reference scenario,
-nominal and stress, with and without pre-control, on fixed seeds), `calibration` (laps through a
-fitted calibration vs the ideal eq. (9) with the geometric gauge), `geocom` (position rate against
-the emulator at 19200 and 115200 baud, and epoch-to-command latency), `tui` (control-loop
-lateness with the Live screen drawing vs batch). Progress goes to stderr, JSON to stdout.
+Sections: `realtime` (a 4-lap batch run with its session files, the median of 3, each beside a
+machine-speed probe: simulated s per wall s, per-cycle compute time of filter + projection +
+controller, peak memory), `rms` (the reference scenario, nominal and stress, with and without
+pre-control, on fixed seeds), `calibration` (laps through a fitted calibration vs the ideal
+eq. (9) with the geometric gauge), `geocom` (position rate against the emulator at 19200 and
+115200 baud, and measurement epoch -> command frame in a 20 s closed loop through the GeoCOM and
+interface-box drivers), `tui` (control-loop lateness with the Live screen drawing vs batch).
+`hil` (4 laps in real time through both drivers, beside the pure simulator) runs only when asked.
+Progress goes to stderr, JSON to stdout.
 """
 
 from __future__ import annotations
