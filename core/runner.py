@@ -140,6 +140,12 @@ class Runner:
             except Exception:  # the loop's safe stop tries again
                 pass
 
+    def seconds_since_cycle(self) -> float | None:
+        """Control-clock seconds since the last control cycle (None before the first). Cheap
+        and lock-free: a UI uses it to put its redraws in the quiet time right after a cycle."""
+        t_s = self._live.get("t_s")
+        return None if t_s is None else self.clock.now() - t_s
+
     def snapshot(self) -> RunnerSnapshot:
         with self._lock:
             snap = self._build_snapshot()

@@ -129,3 +129,29 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
     assert result["p99_wall_ms"] >= 0
     assert Path(result["session_path"]).is_dir()
     assert result["summary"] is not None
+
+
+async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_path):
+    from dozer_tui.screens import live as live_mod
+
+    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(100, 30)) as pilot:
+        await _start_slow_run(app, pilot, factor=1.0)  # real time: cycles 0.1 s apart
+        screen = app.screen
+        seen = []
+        for name in ("refresh_numbers", "refresh_plots"):
+            original = getattr(screen, name)
+
+            def recording(original=original, name=name):
+                if app.run_active:
+                    seen.append((name, app.runner.seconds_since_cycle()))
+                original()
+
+            setattr(screen, name, recording)
+        await wait_until(pilot, lambda: sum(n == "refresh_plots" for n, _ in seen) >= 3,
+                         timeout=15)
+        app.runner.request_stop("test: enough")
+        await wait_until(pilot, lambda: app.runner.wait(0))
+    slots = [s for _, s in seen if s is not None]
+    assert len(slots) >= 10
+    assert max(slots) < live_mod.AFTER_CYCLE_SLOT_S, sorted(slots)[-5:]

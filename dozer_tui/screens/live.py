@@ -1,11 +1,14 @@
 """Live: start / stop, the numbers of the running lap (5 Hz), the track map and the lateral
-deviation (redrawn about 1.5 times a second), and warnings that stand out.
+deviation (redrawn about 1.5 times a second), and warnings that stand out. During a run both
+wait for the quiet slot just after a control cycle (see TICK_S).
 
 Everything comes from `Runner.snapshot()`, polled with timers; the control thread never waits on
 this screen.
 """
 
 from __future__ import annotations
+
+import time
 
 from textual.app import ComposeResult
 from textual.binding import Binding
@@ -18,6 +21,13 @@ from ..widgets.plot import PlotView, Series
 
 NUMBERS_PERIOD_S = 0.2  # 5 Hz
 PLOT_PERIOD_S = 0.7  # about 1.5 Hz
+# While a run is active the redraws wait for the quiet time just after a control cycle (the
+# command is out, the next position is a period away), so a redraw holding the GIL never lands
+# on the control thread's wake-up. A tick shorter than the slot sees every slot; without cycles
+# (lost lock, stale data) the redraws go ahead after MAX_DEFER_S.
+TICK_S = 0.02
+AFTER_CYCLE_SLOT_S = 0.03
+MAX_DEFER_S = 0.3
 
 
 class LiveScreen(Screen):
@@ -50,9 +60,35 @@ class LiveScreen(Screen):
         yield Footer()
 
     def on_mount(self) -> None:
-        self.set_interval(NUMBERS_PERIOD_S, self.refresh_numbers)
-        self.set_interval(PLOT_PERIOD_S, self.refresh_plots)
+        self._numbers_due = self._plots_due = 0.0
+        self.set_interval(TICK_S, self._tick)
         self.refresh_numbers()
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        due = [k for k, t in (("numbers", self._numbers_due), ("plots", self._plots_due))
+               if now >= t]
+        if not due:
+            return
+        first_due = min(self._numbers_due, self._plots_due)
+        if now - first_due < MAX_DEFER_S and not self._in_quiet_slot():
+            return
+        if "numbers" in due:
+            self._numbers_due = now + NUMBERS_PERIOD_S
+            self.refresh_numbers()
+        if "plots" in due:
+            self._plots_due = now + PLOT_PERIOD_S
+            self.refresh_plots()
+
+    def _in_quiet_slot(self) -> bool:
+        """No run active, or the last control cycle ended less than a slot ago (wall time)."""
+        runner = self.app.runner
+        if runner is None or not self.app.run_active:
+            return True
+        since = runner.seconds_since_cycle()
+        if since is None:
+            return True
+        return since / getattr(runner.clock, "speed_factor", 1.0) < AFTER_CYCLE_SLOT_S
 
     def on_screen_resume(self) -> None:
         self.refresh_numbers()
