@@ -178,6 +178,9 @@ class DozerApp(App):
                 done = await asyncio.to_thread(ctx.runner.wait, SAFE_STOP_WAIT_S)
                 if not done:
                     self.last_status = "the control loop did not finish in time"
+            res = ctx.runner.result
+            if res is not None:  # what the terminal shows after exit
+                self.last_status = f"run {res.status}: {res.reason}; session {ctx.session_path}"
             await self._close_instruments(ctx)
         if exit_app:
             if self.hard_exit_after_s is not None:

@@ -105,6 +105,9 @@ async def test_quit_during_a_run_stops_safely_first(tmp_path):
     assert session.status == "aborted"
     assert "quit" in session.manifest["exit_reason"]
     assert app.run_ctx.inst.sink.stopped
+    # what run_app prints after exit: the outcome and where the session is, not "running"
+    assert app.last_status.startswith("run aborted: quit by the operator")
+    assert str(app.run_ctx.session_path) in app.last_status
 
 
 async def test_emergency_stop_works_on_another_screen(tmp_path):
