@@ -156,3 +156,29 @@ class PtyLink(FdLink):
         self.master_fd = self.slave_fd = -1
         self._close_fds((self._wake_r, self._wake_w))
         self._wake_r = self._wake_w = None
+
+
+class PtyServed:
+    """For an emulator served on one PtyLink: start it, unplug it, close it, name its port.
+    The emulator provides `tick()` (called every `tick_s` by the link's thread)."""
+
+    _pty: PtyLink | None = None
+
+    def _serve(self, on_data: Callable[[bytes], None] | None, tick_s: float) -> str:
+        self._pty = PtyLink(on_data=on_data, on_tick=self.tick, tick_s=tick_s)
+        self._pty.start()
+        return self._pty.slave_path
+
+    def vanish(self) -> None:
+        """Close the master: the driver sees its port fail, like a pulled USB adapter."""
+        if self._pty is not None:
+            self._pty.vanish()
+
+    def close(self) -> None:
+        if self._pty is not None:
+            self._pty.close()
+            self._pty = None
+
+    @property
+    def slave_path(self) -> str:
+        return self._pty.slave_path if self._pty is not None else ""

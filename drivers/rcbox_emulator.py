@@ -18,7 +18,7 @@ from .rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG, 
                     NAK_RANGE, NAK_SYNTAX, NAK_UNKNOWN, FrameError, build_frame, format_volts,
                     parse_frame, parse_seq, parse_volts, quantise_volts, speed_for_volts,
                     standstill_volts)
-from .pty_link import PtyLink
+from .pty_link import PtyServed
 
 ApplyFn = Callable[[float, float, float], None]
 
@@ -27,7 +27,7 @@ WATCHDOG_MIN_MS = 50
 WATCHDOG_MAX_MS = 5000
 
 
-class RcBoxEmulator:
+class RcBoxEmulator(PtyServed):
     """A stateful interface box.
 
     fault: None (normal), "silent" (read but never answer), "garble" (answers with a wrong
@@ -60,7 +60,6 @@ class RcBoxEmulator:
         self._last_valid_s = clock()
         self._buf = bytearray()
         self._lock = threading.RLock()
-        self._pty: PtyLink | None = None
 
     # -- the box -----------------------------------------------------------------------------------
 
@@ -201,9 +200,7 @@ class RcBoxEmulator:
 
     def serve_pty(self) -> str:
         """Start serving on a new pty; returns the slave path for the driver."""
-        self._pty = PtyLink(on_data=self._on_pty_data, on_tick=self.tick, tick_s=0.01)
-        self._pty.start()
-        return self._pty.slave_path
+        return self._serve(self._on_pty_data, tick_s=0.01)
 
     def _on_pty_data(self, data: bytes) -> None:
         reply = self.receive(data)
@@ -211,20 +208,6 @@ class RcBoxEmulator:
             if self.wire_s_per_byte > 0:
                 time.sleep(self.wire_s_per_byte * len(reply))
             self._pty.write(reply)
-
-    def vanish(self) -> None:
-        """Close the master: the driver sees its port fail, like a pulled USB adapter."""
-        if self._pty is not None:
-            self._pty.vanish()
-
-    def close(self) -> None:
-        if self._pty is not None:
-            self._pty.close()
-            self._pty = None
-
-    @property
-    def slave_path(self) -> str:
-        return self._pty.slave_path if self._pty is not None else ""
 
 
 def _field_text(text: str) -> str:

@@ -13,7 +13,7 @@ import threading
 import time
 from typing import Callable
 
-from .pty_link import PtyLink
+from .pty_link import PtyServed
 from .sps930 import Sps930Settings, enh_to_polar, format_time_of_day
 
 PrismFn = Callable[[float], tuple]
@@ -35,7 +35,7 @@ def format_record(e: float, n: float, h: float, s: Sps930Settings, t_inst_s: flo
     return "".join(line + "\r\n" for line in lines).encode("ascii")
 
 
-class Sps930Emulator:
+class Sps930Emulator(PtyServed):
     """Streams records from `prism_at`. `time_of_day_offset_s`: instrument clock = emulator clock
     + this (mod one day), so tests can cross midnight."""
 
@@ -59,7 +59,6 @@ class Sps930Emulator:
         # (epoch, position) of the latest records, for tests
         self.sent: collections.deque[tuple[float, tuple]] = collections.deque(maxlen=10000)
         self._next_s: float | None = None
-        self._pty: PtyLink | None = None
         self._lock = threading.Lock()
 
     def record_at(self, t_epoch_s: float) -> bytes:
@@ -99,18 +98,7 @@ class Sps930Emulator:
             self._pty.write(record)
 
     def serve_pty(self) -> str:
-        self._pty = PtyLink(on_data=None, on_tick=self.tick, tick_s=0.005)
-        self._pty.start()
-        return self._pty.slave_path
-
-    def vanish(self) -> None:
-        if self._pty is not None:
-            self._pty.vanish()
-
-    def close(self) -> None:
-        if self._pty is not None:
-            self._pty.close()
-            self._pty = None
+        return self._serve(None, tick_s=0.005)
 
 
 def serve_on_pty(prism_at: PrismFn, settings: Sps930Settings = Sps930Settings(),
