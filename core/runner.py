@@ -103,7 +103,9 @@ class Runner:
         self.meas_projector = Projector(trajectory)
         self.ctrl_projector = Projector(trajectory)
         self.truth_projector = Projector(trajectory)
-        self._lock = threading.Lock()
+        # reentrant: batch mode's signal handler calls request_stop() in this very thread,
+        # possibly while the loop holds the lock (in _record); a plain Lock deadlocks there
+        self._lock = threading.RLock()
         self._sink_lock = threading.Lock()
         self._stop_request: tuple[str, str] | None = None
         self._phase = "idle"

@@ -118,6 +118,41 @@ def test_sigterm_stops_the_tracks_and_closes_the_session(tmp_path):
     assert "SIGTERM" in manifest["exit_reason"]
 
 
+SIGNAL_INSIDE_THE_LOCK = """
+import collections, signal, sys
+from core.config import build_config
+from core.interfaces import VirtualClock
+from dozer_tui.commands.batch import _SignalStop
+from dozer_tui.compose import Setup, prepare_run, resolve_trajectory
+
+class SignalOnAppend(collections.deque):  # the runner appends to its path under its lock
+    def append(self, item):
+        super().append(item)
+        if len(self) == 50:
+            signal.raise_signal(signal.SIGTERM)
+
+cfg = build_config("nominal", overrides={"run": {"laps": 4}})
+setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=sys.argv[1])
+stopper = _SignalStop()
+runner, writer, inst = prepare_run(setup, VirtualClock())
+stopper.attach(runner)
+runner._path = SignalOnAppend(maxlen=runner.PATH_BUFFER)
+result = runner.run()
+inst.close()
+print(result.status, result.reason)
+"""
+
+
+def test_a_signal_while_the_loop_holds_its_lock_still_stops_the_run(tmp_path):
+    # the handler runs in the control thread itself, in the middle of whatever it was doing
+    out = subprocess.run([sys.executable, "-c", SIGNAL_INSIDE_THE_LOCK, str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "aborted stopped by signal SIGTERM"
+    (path,) = tmp_path.glob("*/manifest.json")
+    assert json.loads(path.read_text())["status"] == "aborted"
+
+
 @pytest.mark.parametrize("args, words", [
     (["--laps", "0"], ["run.laps"]),
     (["--speed", "0.5"], ["speed_mps", "maximum track speed"]),
