@@ -155,8 +155,12 @@ async def test_emergency_stop_ends_a_calibration_from_any_screen(tmp_path):
         screen = await open_calibration(app, pilot, speeds="6, 10",
                                         ps="60, 70, 80, 90, 95, 105, 110, 120, 130, 140",
                                         repeats="2", extend=True)
+        # real time x50: the drives take minutes, so the e-stop surely lands while they run
+        screen.query_one("#clock").value = 50.0
+        await pilot.pause()
         await pilot.press("r")
         await wait_until(pilot, lambda: screen.progress_messages >= 1, timeout=10)
+        assert screen.last_rig.clock.speed_factor == 50.0  # the clock chosen on this screen
         assert app.start_run() is False  # no laps while the calibration drives
         assert "calibration is running" in app.last_status
         await pilot.press("f5")  # another screen

@@ -482,7 +482,10 @@ class CalibrationScreen(Screen):
             self.notify("the unsaved calibration was discarded", severity="warning")
             self.result = None
         ch = self.app.choices
-        fast = ch.simulated and self.query_one("#clock", Select).value == FAST
+        clock_choice = self.query_one("#clock", Select).value
+        fast = ch.simulated and clock_choice == FAST
+        if ch.simulated and not fast:  # "real time xF" here, whatever the Connect screen says
+            ch = dataclasses.replace(ch, speed_factor=float(clock_choice))
         ask = self.query_one("#ask", Checkbox).value or not ch.simulated
         self._set_running(True)
         self._abort.clear()
