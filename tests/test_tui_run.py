@@ -155,6 +155,8 @@ async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_pa
                          timeout=15)
         app.runner.request_stop("test: enough")
         await wait_until(pilot, lambda: app.runner.wait(0))
+        # the run's end switches to the Summary: let that happen before the app is torn down
+        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen")
     slots = [s for _, s in seen if s is not None]
     assert len(slots) >= 10
     assert max(slots) < live_mod.AFTER_CYCLE_SLOT_S, sorted(slots)[-5:]
