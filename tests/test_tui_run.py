@@ -134,9 +134,12 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
     assert result["summary"] is not None
 
 
-async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_path):
+async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_path, monkeypatch):
     from dozer_tui.screens import live as live_mod
 
+    # no fallback within the test: on a loaded host a redraw that waited MAX_DEFER_S for a slot
+    # (as designed, for runs without cycles) would otherwise go ahead outside one
+    monkeypatch.setattr(live_mod, "MAX_DEFER_S", 60.0)
     app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
         await _start_slow_run(app, pilot, factor=1.0)  # real time: cycles 0.1 s apart
