@@ -25,6 +25,13 @@ def screen_name(app) -> str:
     return type(app.screen).__name__
 
 
+async def wait_for_summary(app, pilot, timeout: float = 10.0) -> None:
+    """A run's end switches to the Summary, which then loads the session: wait for both, so the
+    app is never torn down while the Summary mounts (NoMatches '#head')."""
+    await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen"
+                     and app.screen.summary is not None, timeout=timeout)
+
+
 @pytest.mark.slow
 async def test_full_simulated_session_through_the_ui(tmp_path):
     app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
@@ -52,8 +59,7 @@ async def test_full_simulated_session_through_the_ui(tmp_path):
         await wait_until(pilot, lambda: app.runner is not None)
         live = app.get_screen("live")
         await wait_until(pilot, lambda: app.runner.snapshot().lap >= 1)
-        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen", timeout=40)
-        await wait_until(pilot, lambda: app.screen.summary is not None)
+        await wait_for_summary(app, pilot, timeout=40)
         text = str(app.screen.query_one("#measured").render())
         assert "Lap 2" in text and "All Laps" in text
         assert "True RMS" in str(app.screen.query_one("#true").render())
@@ -119,7 +125,7 @@ async def test_emergency_stop_works_on_another_screen(tmp_path):
         app.screen.query_one("#seed").focus()
         await pilot.press("ctrl+e")
         assert app.run_ctx.inst.sink.stopped  # at once, not at the next cycle
-        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen")
+        await wait_for_summary(app, pilot)
     session = load_session(app.run_ctx.session_path)
     assert session.status == "aborted"
     assert "emergency stop" in session.manifest["exit_reason"]
@@ -158,8 +164,7 @@ async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_pa
                          timeout=15)
         app.runner.request_stop("test: enough")
         await wait_until(pilot, lambda: app.runner.wait(0))
-        # the run's end switches to the Summary: let that happen before the app is torn down
-        await wait_until(pilot, lambda: screen_name(app) == "SummaryScreen")
+        await wait_for_summary(app, pilot)
     slots = [s for _, s in seen if s is not None]
     assert len(slots) >= 10
     assert max(slots) < live_mod.AFTER_CYCLE_SLOT_S, sorted(slots)[-5:]
