@@ -1,0 +1,64 @@
+"""Golden sessions: short simulated runs whose `samples.csv` and `measurements.csv` must not change
+unless a commit changes behaviour on purpose.
+
+`python -m tests.golden` records them again into `tests/fixtures/golden/` (xz-compressed); the
+commit that does so says why the behaviour changed.
+"""
+
+from __future__ import annotations
+
+import lzma
+import sys
+import tempfile
+from pathlib import Path
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "golden"
+FILES = ("samples.csv", "measurements.csv")
+
+# name -> `dozer-tui --batch` arguments (one lap each: short, yet every segment kind is driven)
+SCENARIOS = {
+    "oval-nominal-s3": ["--laps", "1", "--seed", "3"],
+    "oval-stress-calibrated-s2": ["--laps", "1", "--seed", "2", "--sim-profile", "stress",
+                                  "--calibrate", "--speed", "0.15"],
+    "eight-nominal-raw-s7": ["--laps", "1", "--seed", "7", "--trajectory", "eight",
+                             "--no-precontrol", "--no-filter", "--speed", "0.15"],
+}
+
+
+def record(name: str, sessions_dir: Path) -> Path:
+    """Run one scenario through the CLI; returns its session folder."""
+    import contextlib
+    import io
+
+    from dozer_tui.cli import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        status = main(["--batch", *SCENARIOS[name], "--sessions-dir", str(sessions_dir)])
+    if status != 0:
+        raise RuntimeError(f"golden scenario {name} exited {status}")
+    line = [ln for ln in out.getvalue().splitlines() if ln.startswith("session: ")][-1]
+    return Path(line.removeprefix("session: "))
+
+
+def fixture_path(name: str, file: str) -> Path:
+    return FIXTURES / name / (file + ".xz")
+
+
+def read_fixture(name: str, file: str) -> bytes:
+    return lzma.decompress(fixture_path(name, file).read_bytes())
+
+
+def regenerate() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in SCENARIOS:
+            session = record(name, Path(tmp) / name)
+            for file in FILES:
+                target = fixture_path(name, file)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(lzma.compress((session / file).read_bytes(), preset=9))
+                print(f"{target}: {target.stat().st_size} bytes", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    regenerate()
