@@ -541,6 +541,12 @@ def _utc_now() -> str:
     return datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
+def default_calibration_name(source: str) -> str:
+    """The name a new calibration gets unless the operator gives one: source and UTC time, e.g.
+    `sim-nominal-20261215T203000Z` (source `sim-nominal`, `geocom`, `sps930`)."""
+    return f"{source}-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}"
+
+
 # --------------------------------------------------------------------------------------------
 # files
 
