@@ -36,7 +36,7 @@ _GL_W = _GL_W / 2.0
 _EVAL_CHUNK = 200_000  # points per vectorised evaluation (bounds the (n, 8) temporaries to 13 MB)
 
 _NODE_SPACING_M = 0.02  # default segmentation node spacing (bin means of the input points)
-_MAX_NODES = 6000  # coarser nodes beyond this, so the segmentation stays fast on long paths
+_MAX_NODES = 1500  # coarser nodes beyond this: the segmentation stays fast and bin means beat rounding
 _DP_FULL_MAX = 800  # exact DP over all segment lengths up to this many heading samples
 _DP_WINDOW = 400  # otherwise the longest segment the DP considers (longer ones are merged after)
 _MIN_SAMPLES = 3  # heading samples per segment at least (3 parameters for a clothoid)
@@ -205,11 +205,12 @@ class _Nodes:
 
 
 def _nodes(x: np.ndarray, y: np.ndarray, closed: bool, spacing_m: float | None) -> _Nodes:
-    step = np.hypot(np.diff(x), np.diff(y))
-    median = float(np.median(step)) if len(step) else 0.0
-    approx_len = float(step.sum())
+    # Mean spacing from a coarse polyline: dense rounded points repeat and zig-zag.
+    r = max(1, len(x) // 10_000)
+    approx_len = float(np.sum(np.hypot(np.diff(x[::r]), np.diff(y[::r]))))
+    mean_step = approx_len / max(len(x[::r]) - 1, 1) / r
     target = spacing_m if spacing_m else max(_NODE_SPACING_M, approx_len / _MAX_NODES)
-    b = max(1, int(round(target / median))) if median > 0.0 else 1
+    b = max(1, int(round(target / mean_step))) if mean_step > 0.0 else 1
     m = len(x) // b
     if m < 2 * _MIN_SAMPLES + 1:
         raise AlignmentError(f"{len(x)} points are too few for an alignment (nodes of {b} points)")
@@ -241,13 +242,14 @@ def _rcum(a: np.ndarray) -> np.ndarray:
     return np.cumsum(a[::-1])[::-1]
 
 
-def _segment_costs(s: np.ndarray, th: np.ndarray, lo: int, j: int):
-    """SSE of constant, linear and quadratic fits of th over s[i..j] for every i in lo..j."""
+def _segment_costs(s: np.ndarray, th: np.ndarray, w: np.ndarray, lo: int, j: int):
+    """Weighted SSE of constant, linear and quadratic fits of th over s[i..j] for every i in lo..j."""
     sp = s[lo:j + 1] - s[j]
     tp = th[lo:j + 1] - th[j]
-    S0 = np.arange(j + 1 - lo, 0, -1, dtype=float)
-    S1, S2, S3, S4 = (_rcum(sp ** p) for p in (1, 2, 3, 4))
-    T0, T1, T2, Q = _rcum(tp), _rcum(sp * tp), _rcum(sp * sp * tp), _rcum(tp * tp)
+    ww = w[lo:j + 1]
+    S0, S1, S2, S3, S4 = (_rcum(ww * sp ** p) for p in (0, 1, 2, 3, 4))
+    T0, T1, T2, Q = _rcum(ww * tp), _rcum(ww * sp * tp), _rcum(ww * sp * sp * tp), _rcum(ww * tp * tp)
+    count = np.arange(j + 1 - lo, 0, -1)
     sse0 = Q - T0 * T0 / S0
     with np.errstate(divide="ignore", invalid="ignore"):
         det = S0 * S2 - S1 * S1
@@ -256,36 +258,38 @@ def _segment_costs(s: np.ndarray, th: np.ndarray, lo: int, j: int):
         sse1 = Q - a * T0 - b * T1
         A = np.stack([np.stack([S0, S1, S2], -1), np.stack([S1, S2, S3], -1), np.stack([S2, S3, S4], -1)], -2)
         rhs = np.stack([T0, T1, T2], -1)
-        ok = S0 >= 3
+        ok = count >= 3
         sse2 = np.full_like(Q, np.inf)
         if ok.any():
             coef = np.linalg.solve(A[ok], rhs[ok][..., None])[..., 0]
             sse2[ok] = Q[ok] - np.einsum("ij,ij->i", coef, rhs[ok])
-    sse1 = np.where(S0 >= 2, sse1, np.inf)
+    sse1 = np.where(count >= 2, sse1, np.inf)
     return np.maximum(sse0, 0.0), np.maximum(sse1, 0.0), np.maximum(sse2, 0.0)
 
 
-def _poly_fit(s, th, kind):
-    """Heading polynomial of the kind's degree fitted to (s, th); returns (coefficients, SSE, centre)."""
+def _poly_fit(s, th, kind, w=None):
+    """Heading polynomial of the kind's degree fitted to (s, th) with weights w (1 / sigma^2);
+    returns (coefficients, weighted SSE, centre)."""
     c = 0.5 * (s[0] + s[-1])
-    coef = np.polyfit(s - c, th, _N_PARAMS[kind] - 1)
-    return coef, float(np.sum((np.polyval(coef, s - c) - th) ** 2)), c
+    w = np.ones_like(s) if w is None else w
+    coef = np.polyfit(s - c, th, _N_PARAMS[kind] - 1, w=np.sqrt(w))
+    return coef, float(np.sum(w * (np.polyval(coef, s - c) - th) ** 2)), c
 
 
-def _best_kind(s, th, sigma2, lam):
+def _best_kind(s, th, w, lam):
     best = None
     for kind in ("straight", "circle", "clothoid"):
         if len(s) < _N_PARAMS[kind]:
             continue
-        _, sse, _ = _poly_fit(s, th, kind)
-        cost = sse / sigma2 + lam * (1 + _N_PARAMS[kind])
+        _, sse, _ = _poly_fit(s, th, kind, w)
+        cost = sse + lam * (1 + _N_PARAMS[kind])
         if best is None or cost < best[1]:
             best = (kind, cost)
     return best
 
 
-def _segment(s: np.ndarray, th: np.ndarray, sigma2: float, lam: float) -> list[list]:
-    """[[i0, i1 (exclusive), kind], ...] covering all samples, minimising SSE / sigma2 + penalties."""
+def _segment(s: np.ndarray, th: np.ndarray, w: np.ndarray, lam: float) -> list[list]:
+    """[[i0, i1 (exclusive), kind], ...] covering all samples, minimising weighted SSE + penalties."""
     m = len(s)
     window = m if m <= _DP_FULL_MAX else _DP_WINDOW
     kinds = ("straight", "circle", "clothoid")
@@ -299,8 +303,8 @@ def _segment(s: np.ndarray, th: np.ndarray, sigma2: float, lam: float) -> list[l
         hi = j - _MIN_SAMPLES + 1  # last admissible start
         if hi < lo:
             continue
-        sse = _segment_costs(s, th, lo, j)
-        cost = np.stack(sse, -1)[: hi - lo + 1] / sigma2 + pen
+        sse = _segment_costs(s, th, w, lo, j)
+        cost = np.stack(sse, -1)[: hi - lo + 1] + pen
         kbest = np.argmin(cost, axis=1)
         total = F[lo:hi + 1] + cost[np.arange(hi - lo + 1), kbest]
         i = int(np.argmin(total))
@@ -314,19 +318,19 @@ def _segment(s: np.ndarray, th: np.ndarray, sigma2: float, lam: float) -> list[l
         segs.append([i, j, kinds[kind_at[j]]])
         j = i
     segs.reverse()
-    return _merge(s, th, segs, sigma2, lam)
+    return _merge(s, th, w, segs, lam)
 
 
-def _merge(s, th, segs, sigma2, lam):
+def _merge(s, th, w, segs, lam):
     """Join neighbours whose union is cheaper than the two (the windowed DP splits long elements)."""
     changed = True
     while changed and len(segs) > 1:
         changed = False
         for n in range(len(segs) - 1):
             (i0, i1, ka), (_, i2, kb) = segs[n], segs[n + 1]
-            ca = _best_kind(s[i0:i1], th[i0:i1], sigma2, lam)[1]
-            cb = _best_kind(s[i1:i2], th[i1:i2], sigma2, lam)[1]
-            kind, cu = _best_kind(s[i0:i2], th[i0:i2], sigma2, lam)
+            ca = _best_kind(s[i0:i1], th[i0:i1], w[i0:i1], lam)[1]
+            cb = _best_kind(s[i1:i2], th[i1:i2], w[i1:i2], lam)[1]
+            kind, cu = _best_kind(s[i0:i2], th[i0:i2], w[i0:i2], lam)
             if cu <= ca + cb:
                 segs[n: n + 2] = [[i0, i2, kind]]
                 changed = True
@@ -495,8 +499,9 @@ class _Fitter:
 
     Moves (each refitted, kept when SSE / sigma^2 + ln(n) per parameter drops): a circle whose
     curvature lies between its neighbours' becomes a clothoid (noise hides a short clothoid's
-    slope from the segmentation); two clothoids meeting at a curvature extremum get an arc
-    between them; an element the refinement shrank to nothing goes."""
+    slope from the segmentation); a clothoid through zero curvature gets a line at the zero; two
+    clothoids meeting at a curvature extremum get an arc between them; an element the refinement
+    shrank to nothing goes."""
 
     def __init__(self, nodes: _Nodes, closed: bool, s_start: float, turns: int, sigma_th: float, g2: bool):
         self.closed, self.turns, self.g2 = closed, turns, g2
@@ -522,13 +527,15 @@ class _Fitter:
             sigma2 = max(sse / max(len(self.px) - npar, 1), self.sigma ** 2)
             cost = sse / sigma2 + self.lam * npar
             tiny = any(sp[1] <= 2.0 * self.min_len for sp in specs)
-            for new in self._moves(specs):
+            best = None
+            for new in self._moves(specs):  # the best move, not the first that helps
                 st2, sp2, sse2, npar2 = self.fit(start, new)
-                if tiny or sse2 / sigma2 + self.lam * npar2 < cost:
-                    start, specs, sse, npar = st2, sp2, sse2, npar2
-                    break
-            else:
+                c2 = sse2 / sigma2 + self.lam * npar2
+                if (tiny or c2 < cost) and (best is None or c2 < best[0]):
+                    best = (c2, st2, sp2, sse2, npar2)
+            if best is None:
                 return start, specs
+            _, start, specs, sse, npar = best
         return start, specs
 
     def _moves(self, specs):
@@ -551,6 +558,25 @@ class _Fitter:
                     out = list(specs)
                     out[i] = ("clothoid", length, kp, kn)
                     yield out
+            if i < n - 1 and nxt[0] == kind:  # one element split in two
+                out = list(specs)
+                total = length + nxt[1]
+                k_mean = (k0 * length + nxt[2] * nxt[1]) / total
+                out[i] = (kind, total, k0 if kind == "clothoid" else k_mean, nxt[3] if kind == "clothoid" else k_mean)
+                del out[i + 1]
+                yield out
+            if kind == "clothoid" and n > 1:  # a short arc taken for a transition
+                out = list(specs)
+                out[i] = ("circle", length, 0.5 * (k0 + k1), 0.5 * (k0 + k1))
+                yield out
+            if kind == "clothoid" and k0 * k1 < 0.0:  # a reverse curve hiding a short line
+                u0 = length * k0 / (k0 - k1)
+                c = 0.1 * length
+                u0 = min(max(u0, 2.0 * c), length - 2.0 * c)
+                out = list(specs)
+                out[i: i + 1] = [(kind, u0 - c, k0, 0.0), ("straight", 2.0 * c, 0.0, 0.0),
+                                 (kind, length - u0 - c, 0.0, k1)]
+                yield out
             if kind == "clothoid" and has_next and nxt[0] == "clothoid" and n > 1:
                 if abs(k1) > max(abs(k0), abs(nxt[3])):
                     c = 0.25 * min(length, nxt[1])
@@ -580,11 +606,14 @@ def _params(model: _Model, nvar: int, start, specs) -> np.ndarray:
 # The fit
 
 
-def _noise_rad(ths: np.ndarray, spacing: float) -> float:
-    """Chord-heading noise from the median absolute third difference (robust to joints)."""
-    d3 = np.diff(ths, 3)
-    sigma = 1.4826 * float(np.median(np.abs(d3 - np.median(d3)))) / math.sqrt(20.0) if len(d3) else 0.0
-    return max(sigma, math.sqrt(2.0) * _POS_NOISE_FLOOR_M / spacing)
+def _noise_rad(nodes: _Nodes) -> float:
+    """Chord-heading noise [rad] from the median absolute third difference (robust to joints).
+
+    One level for the whole path: rounding along a nearly axis-parallel line is a slow sawtooth
+    that this underestimates, so such stretches may come out over-segmented."""
+    d3 = np.diff(nodes.ths, 3)
+    floor = math.sqrt(2.0) * _POS_NOISE_FLOOR_M / nodes.spacing
+    return max(1.4826 / math.sqrt(20.0) * float(np.median(np.abs(d3 - np.median(d3)))), floor)
 
 
 def _trim(start, specs, s_a: float, s_b: float):
@@ -641,10 +670,11 @@ def fit_alignment(e_m, n_m, *, closed: bool | None = None, max_residual_m: float
         x, y = x[:-1], y[:-1]  # the last point repeats the first
 
     nodes = _nodes(x, y, closed, node_spacing_m)
-    sigma_th = _noise_rad(nodes.ths, nodes.spacing)
+    sigma_th = _noise_rad(nodes)
     lam = penalty * math.log(len(nodes.ths))
     ths, s_mid = nodes.ths, nodes.s_mid
-    segs = _segment(s_mid, ths, sigma_th ** 2, lam)
+    w = np.full(len(ths), 1.0 / sigma_th ** 2)
+    segs = _segment(s_mid, ths, w, lam)
 
     turns = 0
     if closed:
@@ -654,10 +684,10 @@ def fit_alignment(e_m, n_m, *, closed: bool | None = None, max_residual_m: float
         if len(segs) > 1:  # the first point usually lies inside an element: join its two parts
             (i0, i1, k_first), (j0, j1, k_last) = segs[0], segs[-1]
             span = np.r_[j0:j1, len(ths) + i0:len(ths) + i1]
-            sig2 = sigma_th ** 2
-            kind, cu = _best_kind(s_ext[span], th_ext[span], sig2, lam)
-            ca = _best_kind(s_ext[i0:i1], th_ext[i0:i1], sig2, lam)[1]
-            cb = _best_kind(s_ext[j0:j1], th_ext[j0:j1], sig2, lam)[1]
+            w_ext = np.concatenate([w, w])
+            kind, cu = _best_kind(s_ext[span], th_ext[span], w_ext[span], lam)
+            ca = _best_kind(s_ext[i0:i1], th_ext[i0:i1], w[i0:i1], lam)[1]
+            cb = _best_kind(s_ext[j0:j1], th_ext[j0:j1], w[j0:j1], lam)[1]
             if cu <= ca + cb:
                 segs = segs[1:-1] + [[j0, len(ths) + i1, kind]]
         # Start at the joint after the first point: shift the segment indices by one lap where needed.
