@@ -41,6 +41,7 @@ _DP_FULL_MAX = 800  # exact DP over all segment lengths up to this many heading 
 _DP_WINDOW = 400  # otherwise the longest segment the DP considers (longer ones are merged after)
 _MIN_SAMPLES = 3  # heading samples per segment at least (3 parameters for a clothoid)
 _REFINE_MAX_POINTS = 3000
+_MOVE_POINTS = 400  # refinement points for scoring a change of the element sequence
 _POS_NOISE_FLOOR_M = 5e-5  # the noise level is never taken below this (exact data)
 _N_PARAMS = {"straight": 1, "circle": 2, "clothoid": 3}  # heading polynomial degree + 1
 
@@ -511,31 +512,42 @@ class _Fitter:
         self.sigma = max(sigma_th * nodes.spacing / math.sqrt(7.0), _POS_NOISE_FLOOR_M)
         self.lam = math.log(len(self.px))
 
-    def fit(self, start, specs):
+    def fit(self, start, specs, step: int = 1):
+        """Refined (start, specs, SSE [m^2], parameter count) on every step-th refinement point."""
+        px, py, ps = self.px[::step], self.py[::step], self.ps[::step]
         kinds = [sp[0] for sp in specs]
         model, nvar = _Model.make(kinds, self.closed, self.g2)
-        p = _refine(model, _params(model, nvar, start, specs), self.px, self.py, self.ps, self.turns,
+        p = _refine(model, _params(model, nvar, start, specs), px, py, ps, self.turns,
                     3.0 * self.sigma, self.min_len, self.k_max)
         start, specs = (float(p[0]), float(p[1]), float(p[2])), model.specs(p)
-        _, d = _project(_Table.build(start, specs), self.px, self.py, self.ps, self.closed, 4)
+        _, d = _project(_Table.build(start, specs), px, py, ps, self.closed, 4)
         return start, specs, float(np.sum(d * d)), len(p)
 
     def improve(self, start, specs):
         start, specs, sse, npar = self.fit(start, specs)
+        step = max(1, math.ceil(len(self.px) / _MOVE_POINTS))  # moves are scored on fewer points
+        n_small = len(self.px[::step])
+        lam = math.log(n_small)
         for _ in range(4 * len(specs)):
             # The noise level from the current fit's residuals, so both sides share one scale.
             sigma2 = max(sse / max(len(self.px) - npar, 1), self.sigma ** 2)
-            cost = sse / sigma2 + self.lam * npar
+            if step > 1:
+                _, d = _project(_Table.build(start, specs), self.px[::step], self.py[::step],
+                                self.ps[::step], self.closed, 4)
+                sse_small = float(np.sum(d * d))
+            else:
+                sse_small = sse
+            cost = sse_small / sigma2 + lam * npar
             tiny = any(sp[1] <= 2.0 * self.min_len for sp in specs)
             best = None
             for new in self._moves(specs):  # the best move, not the first that helps
-                st2, sp2, sse2, npar2 = self.fit(start, new)
-                c2 = sse2 / sigma2 + self.lam * npar2
+                st2, sp2, sse2, npar2 = self.fit(start, new, step)
+                c2 = sse2 / sigma2 + lam * npar2
                 if (tiny or c2 < cost) and (best is None or c2 < best[0]):
-                    best = (c2, st2, sp2, sse2, npar2)
+                    best = (c2, (st2, sp2, sse2, npar2))
             if best is None:
                 return start, specs
-            _, start, specs, sse, npar = best
+            start, specs, sse, npar = self.fit(*best[1][:2]) if step > 1 else best[1]
         return start, specs
 
     def _moves(self, specs):
@@ -669,6 +681,7 @@ def fit_alignment(e_m, n_m, *, closed: bool | None = None, max_residual_m: float
     if closed and gap <= 1e-6 * spacing:
         x, y = x[:-1], y[:-1]  # the last point repeats the first
 
+    _refuse_spikes(x, y, max_residual_m)
     nodes = _nodes(x, y, closed, node_spacing_m)
     sigma_th = _noise_rad(nodes)
     lam = penalty * math.log(len(nodes.ths))
@@ -717,6 +730,27 @@ def fit_alignment(e_m, n_m, *, closed: bool | None = None, max_residual_m: float
             f"elements (limit {max_residual_m * 1e3:g} mm, RMS {rms * 1e3:.2f} mm): an outlier, or the "
             f"path is not made of lines, clothoids and arcs", worst_index=worst, max_residual_m=mx)
     return Alignment(start, tuple(specs), bool(closed), oe, on, rms, mx, worst, m_all)
+
+
+def _refuse_spikes(x: np.ndarray, y: np.ndarray, max_residual_m: float) -> None:
+    """Refuse a point that sticks out of its neighbours before any fitting (an outlier would be
+    segmented into elements of its own). A point d off a smooth path changes the second difference
+    at it by 2 d against those two points further on either side; their own difference (a
+    curvature jump between them) is allowed on top."""
+    if len(x) < 7:
+        return
+    p = np.stack([x, y], -1)
+    d2 = p[:-2] - 2.0 * p[1:-1] + p[2:]  # d2[j] is centred on point j + 1
+    ref = 0.5 * (d2[:-4] + d2[4:])  # centred on points 3 .. n - 4, like d2[2:-2]
+    dev = np.hypot(*(d2[2:-2] - ref).T)
+    allow = 2.0 * max_residual_m + np.hypot(*(d2[4:] - d2[:-4]).T)
+    bad = dev - allow
+    j = int(np.argmax(bad))
+    if bad[j] > 0.0:
+        i = j + 3
+        raise AlignmentError(f"point {i} (0-based) sticks out of its neighbours by about {dev[j] / 2 * 1e3:.1f} mm "
+                             f"(limit {max_residual_m * 1e3:g} mm): an outlier", worst_index=i,
+                             max_residual_m=float(dev[j] / 2))
 
 
 def _wrap(a: float) -> float:
