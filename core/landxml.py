@@ -1,0 +1,464 @@
+"""LandXML 1.2 horizontal alignments (<Line>, <Spiral> clothoids, <Curve>): read one into a start pose
+plus element specs in SI units, and write one back with full float precision.
+
+Conventions of the format, as the LandXML 1.2 schema states them:
+- Points (<Start>, <End>, <Center>, <PI>) are "northing easting" text: N first.
+- Units come from <Units><Metric .../> or <Imperial .../>: linearUnit "meter" (also millimeter,
+  centimeter, kilometer), "USSurveyFoot" = 1200/3937 m exactly, "foot" (international) = 0.3048 m;
+  directionUnit (default radians) "radians", "decimal degrees", "grads" or "decimal dd.mm.ss".
+- Horizontal directions (dir, dirStart, dirEnd) are measured counter-clockwise from north per the
+  schema's Units annotation; software in the field also writes azimuths (clockwise from north) or
+  angles counter-clockwise from east. So headings are derived from the coordinates, which are
+  unambiguous (Start->End of a line, Start->PI of a spiral, the radius at a curve's Start), and a
+  declared direction is only a cross-check: it must match one of those three readings.
+- rot="ccw" turns left (curvature > 0 here), "cw" right; radiusStart/radiusEnd "INF" is a straight
+  end of a spiral.
+
+Parsing uses the standard library's expat (the parser under xml.etree.ElementTree), for the line
+number of each element; `defusedxml` is not a dependency, so any DOCTYPE or ENTITY declaration is
+refused before and during parsing (no entity expansion, no external entities).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.parsers import expat
+
+import numpy as np
+
+from .alignment import Alignment
+from .interfaces import ConfigError
+
+US_SURVEY_FOOT_M = 1200.0 / 3937.0
+INTERNATIONAL_FOOT_M = 0.3048
+LINEAR_UNITS_M = {"meter": 1.0, "millimeter": 1e-3, "centimeter": 1e-2, "kilometer": 1e3,
+                  "USSurveyFoot": US_SURVEY_FOOT_M, "foot": INTERNATIONAL_FOOT_M}
+DIRECTION_CONVENTIONS = ("ccw-from-north", "cw-from-north", "ccw-from-east")
+NAMESPACE = "http://www.landxml.org/schema/LandXML-1.2"
+
+_POS_TOL_M = 2e-3  # element end points must meet the chain this closely (files round coordinates)
+_DIR_TOL_RAD = 2e-3  # a declared direction must match the coordinates this closely
+_DTD = re.compile(r"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
+
+
+class LandXMLError(ConfigError):
+    """A LandXML file is unreadable or describes something else; the message names file and line."""
+
+
+@dataclass(frozen=True)
+class LandXMLAlignment:
+    """One alignment of a LandXML file in SI units.
+
+    alignment: start pose and specs in the local frame of `alignment.origin_e_m / origin_n_m`
+    (the first element's start point). sta_start_m: station of the start [m].
+    linear_unit, metres_per_unit, direction_unit: as the file declared them.
+    direction_convention: which reading of the declared directions matched the coordinates
+    (one of DIRECTION_CONVENTIONS), or None when the file declares none."""
+
+    name: str
+    alignment: Alignment
+    sta_start_m: float = 0.0
+    linear_unit: str = "meter"
+    metres_per_unit: float = 1.0
+    direction_unit: str = "radians"
+    direction_convention: str | None = None
+
+    @property
+    def start(self) -> tuple[float, float, float]:
+        return self.alignment.start
+
+    @property
+    def specs(self):
+        return self.alignment.specs
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        return self.alignment.origin_e_m, self.alignment.origin_n_m
+
+
+# --------------------------------------------------------------------------------------------------
+# A small tree with line numbers
+
+
+@dataclass
+class _Node:
+    tag: str
+    attrib: dict
+    line: int
+    children: list = field(default_factory=list)
+    text: str = ""
+
+    def find(self, tag: str):
+        return next((c for c in self.children if c.tag == tag), None)
+
+    def findall(self, tag: str):
+        return [c for c in self.children if c.tag == tag]
+
+
+def _parse(path: Path) -> _Node:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise LandXMLError(f"LandXML file {path} not found") from None
+    except OSError as exc:
+        raise LandXMLError(f"cannot read LandXML file {path}: {exc.strerror}") from None
+    head = data.decode("utf-8", errors="replace")
+    m = _DTD.search(head)
+    if m:
+        line = head.count("\n", 0, m.start()) + 1
+        raise LandXMLError(f"{path}:{line}: a {m.group(1).upper()} declaration is not accepted "
+                           f"(entity expansion); LandXML needs none")
+
+    parser = expat.ParserCreate()
+    root: list[_Node] = []
+    stack: list[_Node] = []
+
+    def refuse(*_args):
+        raise LandXMLError(f"{path}:{parser.CurrentLineNumber}: DOCTYPE / ENTITY declarations are not accepted")
+
+    def start(tag, attrib):
+        node = _Node(tag.rsplit(":", 1)[-1], dict(attrib), parser.CurrentLineNumber)
+        if stack:
+            stack[-1].children.append(node)
+        else:
+            root.append(node)
+        stack.append(node)
+
+    def end(_tag):
+        stack.pop()
+
+    def text(chunk):
+        if stack:
+            stack[-1].text += chunk
+
+    parser.StartDoctypeDeclHandler = refuse
+    parser.EntityDeclHandler = refuse
+    parser.ExternalEntityRefHandler = refuse
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    parser.CharacterDataHandler = text
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        raise LandXMLError(f"{path}:{exc.lineno}: not well-formed XML ({expat.ErrorString(exc.code)})") from None
+    return root[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading
+
+
+def _angle_factory(unit: str, path: Path, line: int):
+    if unit == "radians":
+        return float
+    if unit == "decimal degrees":
+        return lambda v: math.radians(float(v))
+    if unit == "grads":
+        return lambda v: float(v) * math.pi / 200.0
+    if unit == "decimal dd.mm.ss":
+        def dms(v: str) -> float:
+            x = abs(float(v))
+            d = math.floor(x)
+            mm = math.floor(round((x - d) * 100.0, 9))
+            ss = (x - d) * 10000.0 - mm * 100.0
+            return math.copysign(math.radians(d + mm / 60.0 + ss / 3600.0), float(v))
+        return dms
+    raise LandXMLError(f"{path}:{line}: unknown direction unit {unit!r}")
+
+
+class _Reader:
+    def __init__(self, path: Path, scale: float, to_rad) -> None:
+        self.path, self.scale, self.to_rad = path, scale, to_rad
+
+    def fail(self, node: _Node, why: str):
+        raise LandXMLError(f"{self.path}:{node.line}: <{node.tag}> {why}")
+
+    def number(self, node: _Node, key: str, required: bool = True, length: bool = True):
+        raw = node.attrib.get(key)
+        if raw is None:
+            if required:
+                self.fail(node, f"has no {key}")
+            return None
+        if raw.strip().upper() == "INF":
+            return math.inf
+        try:
+            v = float(raw)
+        except ValueError:
+            self.fail(node, f"{key}={raw!r} is not a number")
+        if not math.isfinite(v):
+            self.fail(node, f"{key}={raw!r} is not finite")
+        return v * self.scale if length else v
+
+    def point(self, node: _Node, tag: str, required: bool = True):
+        """(E, N) [m] of a child point; the text is "northing easting [elevation]"."""
+        child = node.find(tag)
+        if child is None:
+            if required:
+                self.fail(node, f"has no <{tag}>")
+            return None
+        toks = child.text.split()
+        try:
+            n, e = float(toks[0]), float(toks[1])
+        except (IndexError, ValueError):
+            self.fail(child, f"should hold 'northing easting', found {child.text.strip()!r}")
+        return e * self.scale, n * self.scale
+
+    def rot(self, node: _Node) -> float:
+        r = node.attrib.get("rot")
+        if r not in ("cw", "ccw"):
+            self.fail(node, f"needs rot='cw' or 'ccw', found {r!r}")
+        return 1.0 if r == "ccw" else -1.0
+
+    def direction(self, node: _Node, key: str):
+        raw = node.attrib.get(key)
+        if raw is None:
+            return None
+        try:
+            return self.to_rad(raw)
+        except ValueError:
+            self.fail(node, f"{key}={raw!r} is not a direction")
+
+
+def _heading_from_direction(d: float, convention: str) -> float:
+    if convention == "ccw-from-north":
+        return d + math.pi / 2.0
+    if convention == "cw-from-north":
+        return math.pi / 2.0 - d
+    return d
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _element(rd: _Reader, node: _Node):
+    """(kind, length, k0, k1, start (E, N), heading from coordinates or None, declared dirStart,
+    end (E, N))."""
+    if node.tag == "Line":
+        a, b = rd.point(node, "Start"), rd.point(node, "End")
+        chord = math.hypot(b[0] - a[0], b[1] - a[1])
+        length = rd.number(node, "length", required=False)
+        length = chord if length is None else length
+        if length <= 0.0 or chord <= 0.0:
+            rd.fail(node, "has zero length")
+        return ("straight", length, 0.0, 0.0, a, math.atan2(b[1] - a[1], b[0] - a[0]),
+                rd.direction(node, "dir"), b)
+    if node.tag == "Curve":
+        sign = rd.rot(node)
+        radius = rd.number(node, "radius", required=False)
+        if radius is None:
+            rd.fail(node, "has no radius")
+        if not (0.0 < radius < math.inf):
+            rd.fail(node, f"radius {radius} m is not a positive finite number")
+        a, c, b = rd.point(node, "Start"), rd.point(node, "Center"), rd.point(node, "End")
+        ra = (a[0] - c[0], a[1] - c[1])
+        if abs(math.hypot(*ra) - radius) > _POS_TOL_M:
+            rd.fail(node, f"Start is {math.hypot(*ra):.4f} m from Center, radius is {radius:.4f} m")
+        heading = math.atan2(sign * ra[0], -sign * ra[1])  # radius turned 90 deg towards travel
+        length = rd.number(node, "length", required=False)
+        if length is None:
+            rb = (b[0] - c[0], b[1] - c[1])
+            sweep = sign * (math.atan2(rb[1], rb[0]) - math.atan2(ra[1], ra[0]))
+            length = radius * (sweep % (2.0 * math.pi))
+        if length <= 0.0:
+            rd.fail(node, "has zero length")
+        k = sign / radius
+        return ("circle", length, k, k, a, heading, rd.direction(node, "dirStart"), b)
+    if node.tag == "Spiral":
+        spi = node.attrib.get("spiType", "clothoid")
+        if spi != "clothoid":
+            rd.fail(node, f"spiType {spi!r} is not supported (only clothoid)")
+        sign = rd.rot(node)
+        length = rd.number(node, "length")
+        r0, r1 = rd.number(node, "radiusStart"), rd.number(node, "radiusEnd")
+        if length <= 0.0 or r0 <= 0.0 or r1 <= 0.0:
+            rd.fail(node, "needs a positive length and radii")
+        k0 = 0.0 if math.isinf(r0) else sign / r0
+        k1 = 0.0 if math.isinf(r1) else sign / r1
+        if k0 == k1:
+            rd.fail(node, "has equal start and end radius: that is a Line or a Curve")
+        a, b = rd.point(node, "Start"), rd.point(node, "End")
+        pi = rd.point(node, "PI", required=False)
+        heading = None if pi is None else math.atan2(pi[1] - a[1], pi[0] - a[0])
+        return ("clothoid", length, k0, k1, a, heading, rd.direction(node, "dirStart"), b)
+    rd.fail(node, "is not supported in a horizontal alignment (Line, Spiral, Curve only)")
+
+
+def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
+    """The horizontal alignment `alignment` (by name; may be omitted when the file holds one)."""
+    path = Path(path)
+    root = _parse(path)
+    if root.tag != "LandXML":
+        raise LandXMLError(f"{path}:{root.line}: the root element is <{root.tag}>, not <LandXML>")
+    unit_name, scale, dir_unit = "meter", 1.0, "radians"
+    units = root.find("Units")
+    if units is not None and units.children:
+        u = units.children[0]
+        unit_name = u.attrib.get("linearUnit", "meter")
+        if unit_name not in LINEAR_UNITS_M:
+            raise LandXMLError(f"{path}:{u.line}: unknown linearUnit {unit_name!r} "
+                               f"(known: {', '.join(LINEAR_UNITS_M)})")
+        scale = LINEAR_UNITS_M[unit_name]
+        dir_unit = u.attrib.get("directionUnit", "radians")
+        to_rad = _angle_factory(dir_unit, path, u.line)
+    else:
+        to_rad = float
+    rd = _Reader(path, scale, to_rad)
+
+    found = [a for group in root.findall("Alignments") for a in group.findall("Alignment")]
+    names = [a.attrib.get("name", "") for a in found]
+    if not found:
+        raise LandXMLError(f"{path}: no <Alignments><Alignment> in the file")
+    if alignment is None:
+        if len(found) > 1:
+            raise LandXMLError(f"{path}: {len(found)} alignments ({', '.join(repr(n) for n in names)}); "
+                               f"choose one by name")
+        node = found[0]
+    else:
+        matches = [a for a, n in zip(found, names) if n == alignment]
+        if not matches:
+            raise LandXMLError(f"{path}: no alignment named {alignment!r} (found {', '.join(repr(n) for n in names)})")
+        node = matches[0]
+    name = node.attrib.get("name", "")
+    geom = node.find("CoordGeom")
+    if geom is None or not geom.children:
+        rd.fail(node, "has no <CoordGeom> elements")
+    sta0 = rd.number(node, "staStart", required=False) or 0.0
+
+    elements = [(child, _element(rd, child)) for child in geom.children]
+    candidates = list(DIRECTION_CONVENTIONS)  # the readings of the declared directions still possible
+    for child, (kind, length, k0, k1, a, heading, declared, _) in elements:
+        if declared is None or heading is None:
+            continue
+        ok = [c for c in candidates
+              if abs(_wrap(_heading_from_direction(declared, c) - heading)) <= _DIR_TOL_RAD]
+        if not ok:
+            raw = child.attrib.get("dir", child.attrib.get("dirStart"))
+            rd.fail(child, f"direction {raw!r} ({dir_unit}) does not match its coordinates under the "
+                           f"conventions the elements before allow ({', '.join(candidates)})")
+        candidates = ok
+    declares = any(el[6] is not None for _, el in elements)
+    convention = candidates[0] if declares else None
+
+    first, (kind, length, k0, k1, a0, h0, declared0, _) = elements[0]
+    if declared0 is not None and convention is not None:
+        h0 = _heading_from_direction(declared0, convention)  # the coordinates agreed; more digits
+    if h0 is None:
+        rd.fail(first, "gives no start direction (no PI, no dirStart)")
+    origin = a0
+    specs = tuple((kind, length, k0, k1) for _, (kind, length, k0, k1, *_r) in elements)
+    result = Alignment((0.0, 0.0, h0), specs, closed=False, origin_e_m=origin[0], origin_n_m=origin[1])
+
+    # Every element's start and end where the chain puts them, and tangent to it.
+    starts = result.element_starts_m()
+    x, y, th, _ = result.evaluate(starts)
+    s_total = 0.0
+    for i, (child, (kind, length, _k0, _k1, a, heading, _d, b)) in enumerate(elements):
+        for label, p, j in (("Start", a, i), ("End", b, i + 1)):
+            off = math.hypot(p[0] - origin[0] - x[j], p[1] - origin[1] - y[j])
+            if off > _POS_TOL_M:
+                rd.fail(child, f"{label} is {off * 1e3:.1f} mm from where the elements before put it "
+                               f"(point order is 'northing easting'; rot, radius and length must agree)")
+        if heading is not None and abs(_wrap(heading - th[i])) > _DIR_TOL_RAD:
+            rd.fail(child, f"is not tangent to the element before ({math.degrees(_wrap(heading - th[i])):.3f} deg)")
+        sta = rd.number(child, "staStart", required=False)
+        if sta is not None and abs(sta - (sta0 + s_total)) > _POS_TOL_M:
+            rd.fail(child, f"staStart {sta:.4f} m disagrees with the lengths before ({sta0 + s_total:.4f} m)")
+        s_total += length
+    end = (x[-1], y[-1], th[-1])
+    closed = math.hypot(end[0], end[1]) < 1e-6 and abs(_wrap(end[2] - h0)) < 1e-6
+    if closed:
+        result = Alignment(result.start, specs, closed=True, origin_e_m=origin[0], origin_n_m=origin[1])
+    return LandXMLAlignment(name, result, sta0, unit_name, scale, dir_unit, convention)
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing
+
+
+def _num(v: float) -> str:
+    return repr(float(v) + 0.0)
+
+
+def _pt(tag: str, e: float, n: float) -> str:
+    return f"<{tag}>{_num(n)} {_num(e)}</{tag}>"  # northing first
+
+
+def _split_reverse(specs):
+    """A clothoid through zero curvature as two LandXML spirals (one rot each)."""
+    out = []
+    for kind, length, k0, k1 in specs:
+        if kind == "clothoid" and k0 * k1 < 0.0:
+            u = length * k0 / (k0 - k1)
+            out += [(kind, u, k0, 0.0), (kind, length - u, 0.0, k1)]
+        else:
+            out.append((kind, length, k0, k1))
+    return out
+
+
+def write_landxml(path, name: str, start, specs, origin=(0.0, 0.0)) -> None:
+    """One alignment in metres and radians (directions counter-clockwise from north, as the
+    schema says), every number written with repr so a read gives back the same doubles.
+
+    start: (x, y, heading) [m, m, rad] relative to origin (E, N) [m]; specs: (kind, length_m,
+    k0_1pm, k1_1pm) with kind straight / clothoid / circle."""
+    specs = _split_reverse(specs)
+    oe, on = float(origin[0]), float(origin[1])
+    a = Alignment(tuple(start), tuple(specs))
+    starts = a.element_starts_m()
+    x, y, th, _ = a.evaluate(starts)
+    e, n = oe + x, on + y
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
+             f'<LandXML xmlns="{NAMESPACE}" version="1.2">',
+             '  <Units><Metric linearUnit="meter" areaUnit="squareMeter" volumeUnit="cubicMeter" '
+             'temperatureUnit="celsius" pressureUnit="HPA" angularUnit="radians" directionUnit="radians"/></Units>',
+             '  <Alignments>',
+             f'    <Alignment name="{_escape(name)}" length="{_num(a.length_m)}" staStart="0.0">',
+             '      <CoordGeom>']
+    for i, (kind, length, k0, k1) in enumerate(specs):
+        s0 = _pt("Start", e[i], n[i])
+        s1 = _pt("End", e[i + 1], n[i + 1])
+        d0, d1 = _num(th[i] - math.pi / 2.0), _num(th[i + 1] - math.pi / 2.0)
+        common = f'length="{_num(length)}" staStart="{_num(starts[i])}"'
+        if kind == "straight":
+            lines.append(f'        <Line dir="{d0}" {common}>{s0}{s1}</Line>')
+        elif kind == "circle":
+            r = 1.0 / abs(k0)
+            ce = e[i] - math.sin(th[i]) / k0
+            cn = n[i] + math.cos(th[i]) / k0
+            rot = "ccw" if k0 > 0.0 else "cw"
+            lines.append(f'        <Curve rot="{rot}" radius="{_num(r)}" dirStart="{d0}" dirEnd="{d1}" {common}>'
+                         f'{s0}{_pt("Center", ce, cn)}{s1}</Curve>')
+        elif kind == "clothoid":
+            rs = "INF" if k0 == 0.0 else _num(1.0 / abs(k0))
+            re_ = "INF" if k1 == 0.0 else _num(1.0 / abs(k1))
+            rot = "ccw" if (k0 + k1) > 0.0 else "cw"
+            pi = _tangent_intersection(e[i], n[i], th[i], e[i + 1], n[i + 1], th[i + 1])
+            ptag = "" if pi is None else _pt("PI", *pi)
+            lines.append(f'        <Spiral rot="{rot}" spiType="clothoid" radiusStart="{rs}" radiusEnd="{re_}" '
+                         f'dirStart="{d0}" dirEnd="{d1}" {common}>{s0}{ptag}{s1}</Spiral>')
+        else:
+            raise LandXMLError(f"cannot write element kind {kind!r}")
+    lines += ['      </CoordGeom>', '    </Alignment>', '  </Alignments>', '</LandXML>', '']
+    try:
+        Path(path).write_text("\n".join(lines), encoding="utf-8")
+    except OSError as exc:
+        raise LandXMLError(f"cannot write {path}: {exc.strerror}") from None
+
+
+def _tangent_intersection(e0, n0, h0, e1, n1, h1):
+    """Where the start and end tangents meet (None when they are parallel)."""
+    d0 = np.array([math.cos(h0), math.sin(h0)])
+    d1 = np.array([math.cos(h1), math.sin(h1)])
+    det = d0[0] * (-d1[1]) - d0[1] * (-d1[0])
+    if abs(det) < 1e-9:
+        return None
+    t = ((e1 - e0) * (-d1[1]) - (n1 - n0) * (-d1[0])) / det
+    return e0 + t * d0[0], n0 + t * d0[1]
+
+
+def _escape(s: str) -> str:
+    return s.replace("&", "&amp;").replace("<", "&lt;").replace('"', "&quot;")
