@@ -439,7 +439,7 @@ def _initial(nodes: _Nodes, segs, kinds, model: _Model, nvar: int, s_start: floa
     return np.concatenate([[xs, ys, th0], np.maximum(lengths, 1e-3), kv])
 
 
-def _refine(model: _Model, p0, px, py, ps, turns: int, f_scale: float, min_len: float, k_max: float):
+def _refine(model: _Model, p0, px, py, ps, turns: int, min_len: float, k_max: float):
     from scipy.optimize import least_squares
 
     n = len(model.kinds)
@@ -462,7 +462,7 @@ def _refine(model: _Model, p0, px, py, ps, turns: int, f_scale: float, min_len: 
 
     p = p0
     for _ in range(3):  # refresh the stations the Newton projection starts from
-        sol = least_squares(residual, p, bounds=(lower, upper), x_scale="jac", 
+        sol = least_squares(residual, p, bounds=(lower, upper), x_scale="jac",
                             xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=50 * len(p))
         step = np.max(np.abs(sol.x - p))
         p = sol.x
@@ -518,7 +518,7 @@ class _Fitter:
         kinds = [sp[0] for sp in specs]
         model, nvar = _Model.make(kinds, self.closed, self.g2)
         p = _refine(model, _params(model, nvar, start, specs), px, py, ps, self.turns,
-                    3.0 * self.sigma, self.min_len, self.k_max)
+                    self.min_len, self.k_max)
         start, specs = (float(p[0]), float(p[1]), float(p[2])), model.specs(p)
         _, d = _project(_Table.build(start, specs), px, py, ps, self.closed, 4)
         return start, specs, float(np.sum(d * d)), len(p)
