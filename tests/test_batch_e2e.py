@@ -242,7 +242,7 @@ def test_lost_lock_stops_the_tracks_at_once(tmp_path):
 
 
 def test_a_failing_disk_stops_the_run(tmp_path, monkeypatch):
-    from core import session as session_mod
+    from core.session import writer as session_mod
 
     cfg = build_config("nominal", overrides={"run": {"laps": 4}})
     real_append = session_mod._CsvAppender.append

@@ -15,12 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import core.session as session_mod
 from core.analysis import SEGMENT_TYPES, summary_from_columns
 from core.interfaces import DozerError, Measurement
-from core.session import (MEASUREMENT_COLUMNS, SAMPLE_COLUMNS, SessionError, SessionWriter,
-                          export_session, list_sessions, load_session, read_csv_columns,
-                          recompute_summary, recover_crashed, resolve_sessions_dir)
+from core.session import writer as writer_mod
+from core.session.catalog import export_session, list_sessions, resolve_sessions_dir
+from core.session.liveness import process_start_ticks
+from core.session.reader import load_session, read_csv_columns, recompute_summary
+from core.session.recovery import recover_crashed
+from core.session.schema import MEASUREMENT_COLUMNS, SAMPLE_COLUMNS, SessionError, format_value
+from core.session.writer import SessionWriter
 
 
 def wait_until(predicate, timeout_s=10.0, what="condition"):
@@ -159,7 +162,7 @@ def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
             {"t_s": float("nan"), "segment": 'say "hi"', "source": "a,b", "rc": None},
             {"t_s": -0.0, "segment": "two\nlines", "source": "tab\there", "rc": np.int64(7)},
             {"t_s": 1e300, "segment": "", "source": " spaced ", "rc": 3}]
-    app = session_mod._CsvAppender(tmp_path / "x.csv", cols)
+    app = writer_mod._CsvAppender(tmp_path / "x.csv", cols)
     for r in rows:
         app.append(r)
     app.close()
@@ -167,7 +170,7 @@ def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
     w = csv.writer(ref, lineterminator="\n")
     w.writerow(cols)
     for r in rows:
-        w.writerow([session_mod.format_value(r.get(c)) for c in cols])
+        w.writerow([format_value(r.get(c)) for c in cols])
     assert (tmp_path / "x.csv").read_bytes().decode("utf-8") == ref.getvalue()
     back = list(csv.reader(io.StringIO(ref.getvalue())))
     assert back[2][1:3] == ['say "hi"', "a,b"] and back[3][1] == "two\nlines"
@@ -202,13 +205,13 @@ def test_folder_name_collision_gets_suffix(tmp_path, monkeypatch):
 
 def test_control_thread_calls_do_not_wait_for_the_disk(tmp_path, monkeypatch):
     gate = threading.Event()
-    original = session_mod._CsvAppender.append
+    original = writer_mod._CsvAppender.append
 
     def stalled_append(self, row):
         gate.wait(5)
         return original(self, row)
 
-    monkeypatch.setattr(session_mod._CsvAppender, "append", stalled_append)
+    monkeypatch.setattr(writer_mod._CsvAppender, "append", stalled_append)
     w = SessionWriter(tmp_path, "stall", {})
     t0 = time.perf_counter()
     for i in range(200):
@@ -238,7 +241,7 @@ def _fsynced_paths(monkeypatch):
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
 def test_lap_end_forces_fsync(tmp_path, monkeypatch):
-    monkeypatch.setattr(session_mod, "FSYNC_PERIOD_S", 3600.0)
+    monkeypatch.setattr(writer_mod, "FSYNC_PERIOD_S", 3600.0)
     seen = _fsynced_paths(monkeypatch)
     w = SessionWriter(tmp_path, "lap", {})
     w.sample({"t_s": 0.0, "lap": 1, "segment": "straight", "lat_dev_mm": 0.0})
@@ -250,7 +253,7 @@ def test_lap_end_forces_fsync(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
 def test_periodic_fsync_without_lap_end(tmp_path, monkeypatch):
-    monkeypatch.setattr(session_mod, "FSYNC_PERIOD_S", 0.05)
+    monkeypatch.setattr(writer_mod, "FSYNC_PERIOD_S", 0.05)
     seen = _fsynced_paths(monkeypatch)
     w = SessionWriter(tmp_path, "tick", {})
     w.sample({"t_s": 0.0, "lap": 1, "segment": "straight", "lat_dev_mm": 0.0})
@@ -405,7 +408,7 @@ def test_recover_never_touches_a_live_session_of_this_process(tmp_path):
     assert manifest_of(w.path)["status"] == "completed"
 
 
-@pytest.mark.skipif(session_mod._process_start_ticks(os.getpid()) is None, reason="needs /proc")
+@pytest.mark.skipif(process_start_ticks(os.getpid()) is None, reason="needs /proc")
 def test_recover_sees_a_reused_pid(tmp_path):
     w = SessionWriter(tmp_path, "reused", {})
     w.close("completed", "ok")
@@ -470,8 +473,8 @@ def run_cli(argv, capsys):
     parser = argparse.ArgumentParser()
     sessions.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
-    rc = args.func(args)
-    return rc, capsys.readouterr().out
+    exit_code = args.func(args)
+    return exit_code, capsys.readouterr().out
 
 
 def test_sessions_command(tmp_path, capsys):
@@ -479,16 +482,16 @@ def test_sessions_command(tmp_path, capsys):
     for row in make_rows(40):
         w.sample(row)
     w.close("completed", "ok")
-    rc, out = run_cli(["sessions", "list", "--sessions-dir", str(tmp_path)], capsys)
-    assert rc == 0 and w.path.name in out and "completed" in out
-    rc, out = run_cli(["sessions", "show", w.path.name, "--sessions-dir", str(tmp_path)], capsys)
-    assert rc == 0 and "All Laps" in out and "True RMS" in out
+    exit_code, out = run_cli(["sessions", "list", "--sessions-dir", str(tmp_path)], capsys)
+    assert exit_code == 0 and w.path.name in out and "completed" in out
+    exit_code, out = run_cli(["sessions", "show", w.path.name, "--sessions-dir", str(tmp_path)], capsys)
+    assert exit_code == 0 and "All Laps" in out and "True RMS" in out
     assert "            straight  clothoid    circle     total" in out
-    rc, out = run_cli(["sessions", "recover", "--sessions-dir", str(tmp_path)], capsys)
-    assert rc == 0 and "no crashed sessions" in out
-    rc, out = run_cli(["sessions", "export", str(w.path), str(tmp_path / "x.zip"),
+    exit_code, out = run_cli(["sessions", "recover", "--sessions-dir", str(tmp_path)], capsys)
+    assert exit_code == 0 and "no crashed sessions" in out
+    exit_code, out = run_cli(["sessions", "export", str(w.path), str(tmp_path / "x.zip"),
                        "--sessions-dir", str(tmp_path)], capsys)
-    assert rc == 0 and (tmp_path / "x.zip").is_file()
+    assert exit_code == 0 and (tmp_path / "x.zip").is_file()
     with pytest.raises(DozerError, match="nothing_here"):
         run_cli(["sessions", "show", "nothing_here", "--sessions-dir", str(tmp_path)], capsys)
 

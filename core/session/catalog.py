@@ -1,0 +1,137 @@
+"""The sessions folder and what is in it: where it is (`resolve_sessions_dir`), one row per
+session for listings, and a session exported as a zip."""
+
+from __future__ import annotations
+
+import os
+import uuid
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from ..files import atomic_write
+from .reader import read_json, read_manifest, summary_total
+from .schema import MANIFEST, SUMMARY, SessionError
+
+ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"
+
+
+def resolve_sessions_dir(cli_value: str | os.PathLike | None = None) -> Path:
+    """The sessions folder: CLI value, else $DOZER_TUI_SESSIONS, else ./sessions. Created if needed;
+    SessionError naming the path if it cannot be created or written."""
+    if cli_value:
+        raw, origin = str(cli_value), "--sessions-dir"
+    elif os.environ.get(ENV_SESSIONS_DIR):
+        raw, origin = os.environ[ENV_SESSIONS_DIR], f"${ENV_SESSIONS_DIR}"
+    else:
+        raw, origin = "sessions", "default"
+    path = Path(raw).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise SessionError(f"sessions folder {path} ({origin}) exists but is not a folder") \
+            from None
+    except OSError as exc:
+        raise SessionError(f"cannot create sessions folder {path} ({origin}): "
+                           f"{exc.strerror or exc}") from None
+    if not path.is_dir():
+        raise SessionError(f"sessions folder {path} ({origin}) is not a folder")
+    probe = path / f".write-test-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SessionError(f"sessions folder {path} ({origin}) is not writable: "
+                           f"{exc.strerror or exc}") from None
+    return path.resolve()
+
+
+def session_folders(sessions_dir: Path) -> list[Path]:
+    """The folders in `sessions_dir` that hold a manifest, sorted by name (oldest first)."""
+    try:
+        return sorted(folder for folder in sessions_dir.iterdir()
+                      if folder.is_dir() and (folder / MANIFEST).is_file())
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise SessionError(f"cannot list sessions folder {sessions_dir}: "
+                           f"{exc.strerror or exc}") from None
+
+
+def _dig(d: Any, *keys, default=None):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def session_info(path: str | os.PathLike) -> dict:
+    """One row of the sessions list, from the manifest (and summary.json for the RMS)."""
+    path = Path(path)
+    m = read_manifest(path)
+    traj = m.get("trajectory")
+    if isinstance(traj, dict):
+        traj = traj.get("name") or traj.get("id") or traj.get("source")
+    traj = traj or _dig(m, "config", "run", "trajectory")
+    total = m.get("total_rms_mm")
+    true_total = m.get("true_total_rms_mm")
+    if total is None and (path / SUMMARY).exists():
+        try:
+            summary = read_json(path / SUMMARY)
+            total = summary_total(summary, "rms_mm")
+            true_total = summary_total(summary, "true_rms_mm")
+        except SessionError:
+            pass
+    precontrol = m.get("precontrol", _dig(m, "config", "controller", "precontrol"))
+    filt = m.get("filter") if isinstance(m.get("filter"), bool) else _dig(m, "config", "filter",
+                                                                          "enabled")
+    return {
+        "path": path,
+        "name": path.name,
+        "label": m.get("label", ""),
+        "created_utc": m.get("created_utc", ""),
+        "status": m.get("status", ""),
+        "exit_reason": m.get("exit_reason"),
+        "trajectory": traj,
+        "laps": m.get("laps_completed"),
+        "precontrol": precontrol,
+        "filter": filt,
+        "sim_profile": m.get("sim_profile", _dig(m, "config", "run", "sim_profile")),
+        "total_rms_mm": total,
+        "true_total_rms_mm": true_total,
+    }
+
+
+def list_sessions(sessions_dir: str | os.PathLike) -> list[dict]:
+    """Every session folder in `sessions_dir`, newest first; folders without a readable manifest
+    are skipped."""
+    rows = []
+    for path in session_folders(Path(sessions_dir)):
+        try:
+            rows.append(session_info(path))
+        except SessionError:
+            continue
+    rows.sort(key=lambda r: (str(r["created_utc"] or ""), r["name"]), reverse=True)
+    return rows
+
+
+def export_session(path: str | os.PathLike, out_path: str | os.PathLike) -> Path:
+    """A zip of the session folder (entries under the folder's name); returns the zip's path."""
+    path = Path(path)
+    read_manifest(path)
+    out = Path(out_path)
+    if out.suffix.lower() != ".zip":
+        out = out.with_name(out.name + ".zip")
+
+    def write_zip(fh) -> None:
+        with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for f in sorted(path.rglob("*")):
+                # dot files are temporaries (the zip's own among them when written in the folder)
+                if f.is_file() and not f.name.startswith(".") and f.resolve() != out.resolve():
+                    zf.write(f, Path(path.name) / f.relative_to(path))
+
+    try:
+        return atomic_write(out, write_zip)
+    except OSError as exc:
+        raise SessionError(f"cannot write {out}: {exc.strerror or exc}") from None

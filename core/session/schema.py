@@ -1,0 +1,113 @@
+"""What a session folder holds: file names, statuses, the CSV columns with their units and
+descriptions, and how a value becomes a CSV cell (what a reader without this program relies on).
+
+CSV: "," delimiter, "." decimals, UTF-8 without BOM, "\\n" line ends, one header row, no comments;
+floats at full precision (repr), empty cells for None/NaN, booleans as 1/0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..interfaces import DozerError
+
+SCHEMA_VERSION = 1
+STATUSES = ("running", "completed", "aborted", "crashed")
+FINAL_STATUSES = ("completed", "aborted", "crashed")
+
+MANIFEST = "manifest.json"
+SAMPLES = "samples.csv"
+MEASUREMENTS = "measurements.csv"
+EVENTS = "events.jsonl"
+SUMMARY = "summary.json"
+RESERVED_FILES = (MANIFEST, SAMPLES, MEASUREMENTS, EVENTS, SUMMARY)
+
+# name, unit, description. Units "1" = dimensionless, "-" = text / flag.
+SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
+    ("t_s", "s", "control-clock time of the tick (monotonic or simulated)"),
+    ("lap", "1", "lap number, 1 = first lap; 0 = before the first lap"),
+    ("segment", "-", "segment type at the station: straight, clothoid or circle"),
+    ("station_m", "m", "arc length of the projection onto the reference trajectory"),
+    ("meas_e_m", "m", "last measured prism Easting"),
+    ("meas_n_m", "m", "last measured prism Northing"),
+    ("lat_dev_mm", "mm", "lateral deviation of the measured prism, + = left of travel"),
+    ("p", "1", "steering parameter p = 100 v_right / v_left"),
+    ("v_left_mps", "m/s", "commanded left track speed"),
+    ("v_right_mps", "m/s", "commanded right track speed"),
+    ("u_left_v", "V", "left remote-control voltage"),
+    ("u_right_v", "V", "right remote-control voltage"),
+    ("filt_e_m", "m", "Kalman-filtered prism Easting"),
+    ("filt_n_m", "m", "Kalman-filtered prism Northing"),
+    ("filt_heading_rad", "rad", "filtered heading, counter-clockwise from +Easting"),
+    ("filt_used", "-", "1 if the filtered state drove the controller, 0 if the raw position"),
+    ("p_ff", "1", "pre-control (feed-forward) part of p"),
+    ("p_fb", "1", "PID (feedback) part of p"),
+    ("ctrl_lat_dev_mm", "mm", "lateral deviation of the guided point the controller acts on"),
+    ("meas_age_s", "s", "age of the newest measurement at the tick"),
+    ("clipped", "-", "1 if a track speed was clipped to the maximum"),
+    ("true_e_m", "m", "simulator truth: prism Easting"),
+    ("true_n_m", "m", "simulator truth: prism Northing"),
+    ("true_lat_dev_mm", "mm", "simulator truth: lateral deviation of the prism"),
+]
+SAMPLE_COLUMNS = [name for name, _, _ in SAMPLE_COLUMN_INFO]
+
+MEASUREMENT_COLUMN_INFO: list[tuple[str, str, str]] = [
+    ("t_meas_s", "s", "control-clock epoch the position refers to"),
+    ("t_arrival_s", "s", "control-clock time the position reached the PC"),
+    ("e_m", "m", "prism Easting"),
+    ("n_m", "m", "prism Northing"),
+    ("h_m", "m", "prism height"),
+    ("instrument_time_ms", "ms", "instrument's own time stamp, if it sends one"),
+    ("rc", "1", "instrument return code (GeoCOM RC), 0 = ok"),
+    ("source", "-", "which instrument produced the position"),
+]
+MEASUREMENT_COLUMNS = [name for name, _, _ in MEASUREMENT_COLUMN_INFO]
+
+# Columns kept as text when loading; every other column is read as float ("lap" as int).
+TEXT_COLUMNS = frozenset({"segment", "source", "t_utc", "type", "label"})
+
+_KNOWN_UNITS = {name: unit for name, unit, _ in SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
+_KNOWN_DESCRIPTIONS = {name: d for name, _, d in SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
+_SUFFIX_UNITS = (("_mps", "m/s"), ("_radps", "rad/s"), ("_mm", "mm"), ("_ms", "ms"), ("_m", "m"),
+                 ("_s", "s"), ("_rad", "rad"), ("_deg", "deg"), ("_v", "V"), ("_hz", "Hz"))
+
+
+class SessionError(DozerError):
+    """A session folder or file is missing, unreadable or not writable; the message names it."""
+
+
+def column_unit(name: str) -> str:
+    """Unit of a column: from the tables above, else from the name's unit suffix, else ""."""
+    if name in _KNOWN_UNITS:
+        return _KNOWN_UNITS[name]
+    for suffix, unit in _SUFFIX_UNITS:
+        if name.endswith(suffix):
+            return unit
+    return ""
+
+
+def describe_columns(names: list[str]) -> list[dict]:
+    return [{"name": n, "unit": column_unit(n),
+             "dtype": "text" if n in TEXT_COLUMNS else ("int" if n == "lap" else "float"),
+             "description": _KNOWN_DESCRIPTIONS.get(n, "")} for n in names]
+
+
+def format_value(value: Any) -> str:
+    """One CSV cell: full-precision float, "" for None/NaN, 1/0 for booleans."""
+    kind = type(value)
+    if kind is float:  # the common case, first
+        return repr(value) if value == value else ""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "1" if value else "0"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        x = float(value)
+        return "" if math.isnan(x) else repr(x)
+    return str(value)
+

@@ -1,0 +1,375 @@
+"""Writing a session: `SessionWriter` (the control thread enqueues, one writer thread does the
+I/O) and the append-only CSV file it writes rows to.
+
+Rows are flushed to the OS as written (a killed process keeps them) and fsynced at least once a
+second and at lap ends (a power cut keeps them). The control thread never waits on the disk.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import queue
+import re
+import sys
+import threading
+import time
+import uuid
+from datetime import datetime, timezone
+from pathlib import Path
+
+from ..files import atomic_write_text, dumps_json, utc_iso, utc_stamp
+from ..interfaces import DozerError
+from .liveness import process_identity
+from .provenance import git_revision, software_version
+from .reader import manifest_excluded_laps, recompute_summary, summary_total
+from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMNS, MEASUREMENTS,
+                     RESERVED_FILES, SAMPLE_COLUMNS, SAMPLES, SCHEMA_VERSION, SUMMARY, SessionError,
+                     describe_columns, format_value)
+
+FSYNC_PERIOD_S = 1.0
+WRITER_PERIOD_S = 0.05  # the writer thread looks for new rows this often
+
+
+def _safe_label(label: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9._-]+", "_", label.strip()).strip("._")
+    return s[:60] or "session"
+
+
+_NEEDS_QUOTING = re.compile(r'["\r\n]')
+
+
+class _CsvAppender:
+    """An append-only CSV file; each row is flushed to the OS as it is written."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path = path
+        self.columns = list(columns)
+        self._known = set(self.columns)
+        self._separators = len(self.columns) - 1
+        self.fh = open(path, "a", encoding="utf-8", newline="")
+        self._buf = io.StringIO()
+        self._csv = csv.writer(self._buf, lineterminator="\n")
+        self.rows = 0
+        self.unknown_keys: set[str] = set()
+        if self.fh.tell() == 0:
+            self._write_line(self.columns)
+
+    def _write_line(self, cells: list[str]) -> None:
+        self._csv.writerow(cells)
+        self.flush()
+
+    def append(self, row: dict) -> set[str]:
+        """Buffer one row (written to the OS by the next `flush`); returns the keys of `row`
+        that are not columns, first sightings only."""
+        # floats (nearly every cell) inline; csv.writer only for a line that needs quoting
+        cells = [(repr(v) if v == v else "") if type(v) is float else format_value(v)
+                 for v in map(row.get, self.columns)]
+        line = ",".join(cells)
+        if line.count(",") == self._separators and not _NEEDS_QUOTING.search(line):
+            self._buf.write(line)
+            self._buf.write("\n")
+        else:
+            self._csv.writerow(cells)
+        self.rows += 1
+        if len(row) > len(self._known) or not row.keys() <= self._known:
+            new = set(row) - self._known - self.unknown_keys
+            self.unknown_keys |= new
+            return new
+        return set()
+
+    def flush(self) -> None:
+        text = self._buf.getvalue()
+        if text:
+            self.fh.write(text)
+            self._buf.seek(0)
+            self._buf.truncate()
+        self.fh.flush()
+
+    def sync(self) -> None:
+        self.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        if not self.fh.closed:
+            try:
+                self.sync()
+            finally:
+                self.fh.close()
+
+
+class SessionWriter:
+    """Writes one session folder. `sample`, `measurement`, `event`, `lap_end`, `write_file` and
+    `update_manifest` only enqueue (safe from the control thread); one writer thread does the I/O.
+
+    The constructor creates the folder and writes the files' headers and the "running" manifest
+    synchronously, so it must be called before the control loop starts. `error` is the first I/O
+    error of the writer thread (None while all is well): the runner should check it and stop.
+    """
+
+    def __init__(self, sessions_dir: str | os.PathLike, label: str, manifest: dict | None = None,
+                 sample_columns: list[str] = SAMPLE_COLUMNS,
+                 measurement_columns: list[str] = MEASUREMENT_COLUMNS) -> None:
+        sessions_dir = Path(sessions_dir)
+        created = datetime.now(timezone.utc)
+        self.session_id = str(uuid.uuid4())
+        self.path = self._make_folder(sessions_dir, created, label)
+        proc = process_identity()
+        base = {
+            "schema_version": SCHEMA_VERSION,
+            "session_id": self.session_id,
+            "label": label,
+            "created_utc": utc_iso(created),
+            "software_version": software_version(),
+            "git_revision": git_revision(),
+            "python": sys.version.split()[0],
+            "pid": proc["pid"],
+            "host": proc["host"],
+            "process": proc,
+        }
+        self._manifest: dict = {**base, **(manifest or {})}
+        for key in ("schema_version", "session_id", "created_utc", "pid", "host", "process"):
+            self._manifest[key] = base[key]  # identity of the run: the caller cannot override it
+        self._manifest.update({
+            "status": "running",
+            "exit_reason": None,
+            "ended_utc": None,
+            "laps_completed": 0,
+            "files": {SAMPLES: "loop samples, one row per control tick",
+                      MEASUREMENTS: "raw total-station positions as received",
+                      EVENTS: "event log, one JSON object per line",
+                      SUMMARY: "per-segment RMS of the lateral deviation (written at the end)"},
+            "columns": {SAMPLES: describe_columns(list(sample_columns)),
+                        MEASUREMENTS: describe_columns(list(measurement_columns))},
+        })
+        try:
+            self._samples = _CsvAppender(self.path / SAMPLES, sample_columns)
+            self._measurements = _CsvAppender(self.path / MEASUREMENTS, measurement_columns)
+            self._events = open(self.path / EVENTS, "a", encoding="utf-8", newline="")
+            atomic_write_text(self.path / MANIFEST, dumps_json(self._manifest, indent=2) + "\n")
+        except OSError as exc:
+            raise SessionError(f"cannot write session folder {self.path}: "
+                               f"{exc.strerror or exc}") from None
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._wake = threading.Event()  # set by close() so the writer does not wait out its period
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self._error: str | None = None
+        self._error_count = 0
+        self._events_written = 0
+        self._last_sync = time.monotonic()
+        self._dirty = False
+        self._thread = threading.Thread(target=self._run, name=f"session-writer {self.path.name}",
+                                        daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _make_folder(sessions_dir: Path, created: datetime, label: str) -> Path:
+        stem = f"{utc_stamp(created)}_{_safe_label(label)}"
+        try:
+            sessions_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"cannot create sessions folder {sessions_dir}: "
+                               f"{exc.strerror or exc}") from None
+        for n in range(1, 1000):
+            path = sessions_dir / (stem if n == 1 else f"{stem}_{n}")
+            try:
+                path.mkdir()
+                return path
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise SessionError(f"cannot create session folder {path}: "
+                                   f"{exc.strerror or exc}") from None
+        raise SessionError(f"too many sessions named {stem} in {sessions_dir}")
+
+    # -------------------------------------------------------------- control-thread side (enqueue)
+
+    @property
+    def error(self) -> str | None:
+        return self._error
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def sample(self, row: dict) -> None:
+        """Append a row to samples.csv (keys = column names; missing keys are empty cells)."""
+        self._queue.put(("sample", dict(row)))
+
+    def measurement(self, row) -> None:
+        """Append a row to measurements.csv: a dict or a core.interfaces.Measurement."""
+        if not isinstance(row, dict):
+            row = {c: getattr(row, c, None) for c in self._measurements.columns}
+        self._queue.put(("measurement", dict(row)))
+
+    def event(self, kind: str, t_s: float | None, **fields) -> None:
+        """Append {"t_s", "t_utc", "type": kind, **fields} to events.jsonl."""
+        self._queue.put(("event", {"t_s": t_s, "t_utc": utc_iso(), "type": kind, **fields}))
+
+    def lap_end(self, lap: int, t_s: float) -> None:
+        """Record the end of lap `lap`, set laps_completed in the manifest, fsync every file."""
+        self._queue.put(("event", {"t_s": t_s, "t_utc": utc_iso(), "type": "lap_end",
+                                   "lap": int(lap)}))
+        self._queue.put(("lap_end", int(lap)))
+
+    def write_file(self, name: str, text: str) -> None:
+        """Write a companion file (trajectory.csv, calibration.json, config.toml) atomically."""
+        if Path(name).name != name or name in RESERVED_FILES or name.startswith("."):
+            raise ValueError(f"session file name {name!r} must be a plain file name other than "
+                             f"{', '.join(RESERVED_FILES)}")
+        self._queue.put(("file", name, text))
+
+    def update_manifest(self, **fields) -> None:
+        """Merge `fields` into the manifest and replace it atomically."""
+        self._queue.put(("manifest", fields))
+
+    def close(self, status: str, reason: str, summary: dict | None = None) -> None:
+        """Drain the queue, fsync and close the files, write summary.json (recomputed from
+        samples.csv if `summary` is None) and the final manifest. A second call does nothing."""
+        if status not in FINAL_STATUSES:
+            raise ValueError(f"session status must be one of {', '.join(FINAL_STATUSES)}, "
+                             f"got {status!r}")
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._queue.put(("close",))
+            self._wake.set()
+            self._thread.join()
+            if summary is None:
+                try:
+                    summary = recompute_summary(self.path,
+                                                manifest_excluded_laps(self._manifest))
+                except (DozerError, OSError, ValueError) as exc:
+                    summary = None
+                    self._note_error(f"summary not computed: {exc}")
+            final = {
+                "status": status,
+                "exit_reason": reason,
+                "ended_utc": utc_iso(),
+                "samples_written": self._samples.rows,
+                "measurements_written": self._measurements.rows,
+                "events_written": self._events_written,
+                "writer_error": self._error,
+                "writer_error_count": self._error_count,
+            }
+            if summary is not None:
+                final["total_rms_mm"] = summary_total(summary, "rms_mm")
+                final["true_total_rms_mm"] = summary_total(summary, "true_rms_mm")
+            self._manifest.update(final)
+            try:
+                if summary is not None:
+                    atomic_write_text(self.path / SUMMARY, dumps_json(summary, indent=2) + "\n")
+                atomic_write_text(self.path / MANIFEST, dumps_json(self._manifest, indent=2) + "\n")
+            except OSError as exc:
+                raise SessionError(f"cannot finish session {self.path}: "
+                                   f"{exc.strerror or exc}") from None
+
+    # ------------------------------------------------------------------------- writer thread side
+
+    def _note_error(self, message: str) -> None:
+        self._error_count += 1
+        if self._error is None:
+            self._error = message
+
+    def _run(self) -> None:
+        try:
+            while True:
+                # Drain in batches on a short sleep rather than blocking in get(): a blocked
+                # getter is woken by every put(), and that hand-over of the GIL costs the
+                # control thread about 0.3 ms per row. Rows reach the OS within WRITER_PERIOD_S
+                # (one write and flush per batch), fsync follows at least once a second.
+                closing = False
+                handled = 0
+                while True:
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item[0] == "close":
+                        closing = True
+                        break
+                    try:
+                        self._handle(item)
+                    except Exception as exc:  # noqa: BLE001 - outlive a bad row or a full disk
+                        self._note_error(f"{self.path}: {type(exc).__name__}: {exc}")
+                    handled += 1
+                if handled or closing:
+                    try:
+                        self._samples.flush()
+                        self._measurements.flush()
+                        self._events.flush()
+                    except Exception as exc:  # noqa: BLE001
+                        self._note_error(f"{self.path}: {type(exc).__name__}: {exc}")
+                if closing:
+                    break
+                if self._dirty and time.monotonic() - self._last_sync >= FSYNC_PERIOD_S:
+                    self._sync()
+                if not handled:
+                    self._wake.wait(WRITER_PERIOD_S)
+                    self._wake.clear()
+        finally:
+            for closer in (self._samples.close, self._measurements.close, self._close_events):
+                try:
+                    closer()
+                except Exception as exc:  # noqa: BLE001
+                    self._note_error(f"{self.path}: closing files: {exc}")
+
+    def _handle(self, item: tuple) -> None:
+        kind = item[0]
+        if kind == "sample":
+            new = self._samples.append(item[1])
+            self._dirty = True
+            if new:
+                self._write_event({"t_s": item[1].get("t_s"), "t_utc": utc_iso(),
+                                   "type": "writer_warning",
+                                   "message": f"{SAMPLES}: keys {sorted(new)} are not columns; "
+                                              f"not recorded"})
+        elif kind == "measurement":
+            new = self._measurements.append(item[1])
+            self._dirty = True
+            if new:
+                self._write_event({"t_s": None, "t_utc": utc_iso(), "type": "writer_warning",
+                                   "message": f"{MEASUREMENTS}: keys {sorted(new)} are not "
+                                              f"columns; not recorded"})
+        elif kind == "event":
+            self._write_event(item[1])
+        elif kind == "lap_end":
+            self._manifest["laps_completed"] = max(int(self._manifest.get("laps_completed") or 0),
+                                                   item[1])
+            self._sync()
+            self._write_manifest()
+        elif kind == "file":
+            atomic_write_text(self.path / item[1], item[2])
+        elif kind == "manifest":
+            self._manifest.update(item[1])
+            self._write_manifest()
+
+    def _write_event(self, record: dict) -> None:
+        self._events.write(dumps_json(record) + "\n")
+        self._events.flush()
+        self._events_written += 1
+        self._dirty = True
+
+    def _write_manifest(self) -> None:
+        self._manifest["last_flushed_utc"] = utc_iso()
+        atomic_write_text(self.path / MANIFEST, dumps_json(self._manifest, indent=2) + "\n")
+
+    def _sync(self) -> None:
+        self._samples.sync()
+        self._measurements.sync()
+        self._events.flush()
+        os.fsync(self._events.fileno())
+        self._last_sync = time.monotonic()
+        self._dirty = False
+
+    def _close_events(self) -> None:
+        if not self._events.closed:
+            try:
+                self._events.flush()
+                os.fsync(self._events.fileno())
+            finally:
+                self._events.close()
+
