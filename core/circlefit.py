@@ -1,4 +1,4 @@
-"""Circle and near-straight-line fits for the steering calibration (reference/control.md 5.1-5.3).
+"""Circle and near-straight-line fits for the steering calibration (paper, sec. 4).
 
 Points are an (n, 2) array of plane coordinates [m] (Easting, Northing) in time order. Circles:
 Taubin's algebraic fit starts a Levenberg-Marquardt adjustment of the radial residuals; outliers
@@ -194,7 +194,7 @@ def fit_circle_robust(xy, threshold_m: float = 0.005, rng: np.random.Generator |
     """
     pts = _as_points(xy, 5)
     mask = ransac_circle(pts, threshold_m, rng, ransac_iterations)
-    fit, mask = _three_sigma(lambda f, p: f.radial_residuals(p), fit_circle_geometric, pts, mask,
+    fit, mask = _three_sigma(lambda f, q: f.radial_residuals(q), fit_circle_geometric, pts, mask,
                              max_iterations, floor_m=1e-9)
     return CircleFit(xc=fit.xc, yc=fit.yc, r=fit.r, sigma_r=fit.sigma_r, sigma_xc=fit.sigma_xc,
                      sigma_yc=fit.sigma_yc, residual_rms_m=fit.residual_rms_m,
@@ -311,7 +311,7 @@ def fit_arc_curvature(xy, threshold_m: float = 0.005, max_iterations: int = 5) -
     mask = np.abs(_arc_distance(sol.x, uv)) <= 3.0 * max(threshold_m, 1e-9)
     if mask.sum() < 5:
         mask = np.ones(len(uv), dtype=bool)
-    fit, mask = _three_sigma(lambda f, p: _arc_distance(f.x, p), fit_fn, uv, mask,
+    fit, mask = _three_sigma(lambda f, q: _arc_distance(f.x, q), fit_fn, uv, mask,
                              max_iterations, floor_m=1e-9)
     a, phi, kappa = fit.x
     res = _arc_distance(fit.x, uv[mask])

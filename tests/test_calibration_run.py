@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.calibration import load_calibration, save_to_library
-from core.calibration_run import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_floor,
-                                  plan_calibration, true_curvature_response)
+from core.calibration import drives as drives_mod
+from core.calibration.drives import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_floor,
+                                     plan_calibration, true_curvature_response)
+from core.calibration.store import load_calibration, save_to_library
 from core.config import build_config
 from core.vehicle import curvature_from_p
 from dozer_tui.commands.calibration import calibrate_simulated
@@ -56,18 +57,16 @@ def test_plan_keeps_circles_on_the_floor_and_covers_the_library():
 
 def test_drives_stay_on_the_floor(monkeypatch):
     # record where the simulated dozer really went during a calibration
-    import core.calibration_run as cr
-
     cfg = build_config("nominal", overrides=QUIET)
     seen = []
-    real_drive = cr._drive
+    real_drive = drives_mod._drive
 
     def spy(cfg_, drive, source, *args, **kw):
         t, xy = real_drive(cfg_, drive, source, *args, **kw)
         seen.append(xy)
         return t, xy
 
-    monkeypatch.setattr(cr, "_drive", spy)
+    monkeypatch.setattr(drives_mod, "_drive", spy)
     calibrate_simulated(cfg, "t", None, progress=lambda info: None)
     pts = np.concatenate(seen)
     c = cfg.calibration
@@ -106,7 +105,7 @@ def test_calibration_that_does_not_cover_the_trajectory_is_refused(tmp_path):
     assert out.returncode != 0
     assert "Traceback" not in out.stderr
     assert "narrow" in out.stderr and "covers curvature" in out.stderr and "needs" in out.stderr
-    assert not [p for p in tmp_path.iterdir() if p.name != "calibrations"]
+    assert not [f for f in tmp_path.iterdir() if f.name != "calibrations"]
 
 
 def test_unknown_calibration_lists_what_there_is(tmp_path):

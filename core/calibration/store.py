@@ -1,0 +1,192 @@
+"""Calibrations on disk: the JSON format (to/from dict), save and load, and the library of named
+calibrations in `<sessions_dir>/calibrations/<name>.json`."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import MISSING
+from pathlib import Path
+from typing import Any
+
+from ..files import atomic_write_text, dumps_json, plain_json, utc_stamp
+from .model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
+
+SCHEMA = "dozer-tui/calibration"
+SCHEMA_VERSION = 1
+
+
+def default_calibration_name(source: str) -> str:
+    """The name a new calibration gets unless the operator gives one: source and UTC time, e.g.
+    `sim-nominal-20261215T203000Z` (source `sim-nominal`, `geocom`, `sps930`)."""
+    return f"{source}-{utc_stamp()}"
+
+
+def _drive_to_dict(d: DriveResult) -> dict:
+    return {name: getattr(d, name) for name in DriveResult.__dataclass_fields__}
+
+
+def _curve_to_dict(c: SpeedCurve) -> dict:
+    return {"speed_mps": c.speed_mps, "extrapolation": c.extrapolation,
+            "effective_gauge_m": c.effective_gauge_m(),
+            "points": [{"kappa": q.kappa, "p": q.p, "sigma_kappa": q.sigma_kappa,
+                        "n_repeats": q.n_repeats, "scatter": q.scatter,
+                        "p_values": list(q.p_values), "dead_zone": q.dead_zone}
+                       for q in c.points]}
+
+
+def calibration_to_dict(cal: Calibration) -> dict:
+    """Plain JSON data; an infinite sigma or gauge is stored as null (JSON has no inf)."""
+    return plain_json({"schema": SCHEMA, "version": SCHEMA_VERSION, "name": cal.name,
+            "created_utc": cal.created_utc, "instrument": cal.instrument, "vehicle": cal.vehicle,
+            "speeds_mps": list(cal.speeds), "curves": [_curve_to_dict(c) for c in cal.curves],
+            "drives": [_drive_to_dict(d) for d in cal.drives], "meta": cal.meta})
+
+
+def _opt_float(v) -> float | None:
+    return None if v is None else float(v)
+
+
+def _drive_from_dict(d: dict) -> DriveResult:
+    optional = {"radius_prism_m", "radius_cg_m", "sigma_r_m", "centre_e_m", "centre_n_m"}
+    kw: dict[str, Any] = {}
+    for name, f in DriveResult.__dataclass_fields__.items():
+        if name not in d:
+            if f.default is not MISSING:
+                kw[name] = f.default
+                continue
+            raise KeyError(name)
+        v = d[name]
+        if name in optional:
+            kw[name] = _opt_float(v)
+        elif name in ("repeat", "n_points", "outliers", "n_transient"):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise TypeError(f"{name} must be a whole number, got {v!r}")
+            kw[name] = v
+        elif name in ("kind", "notes"):
+            if not isinstance(v, str):
+                raise TypeError(f"{name} must be a string, got {v!r}")
+            kw[name] = v
+        else:
+            kw[name] = math.inf if v is None else float(v)
+    return DriveResult(**kw)
+
+
+def _curve_from_dict(d: dict) -> SpeedCurve:
+    pts = tuple(CurvePoint(kappa=float(q["kappa"]), p=float(q["p"]),
+                           sigma_kappa=math.inf if q["sigma_kappa"] is None
+                           else float(q["sigma_kappa"]),
+                           n_repeats=int(q["n_repeats"]), scatter=float(q["scatter"]),
+                           p_values=tuple(float(v) for v in q.get("p_values", ())),
+                           dead_zone=bool(q.get("dead_zone", False)))
+                for q in d["points"])
+    return SpeedCurve(speed_mps=float(d["speed_mps"]), points=pts,
+                      extrapolation=str(d.get("extrapolation", "linear")))
+
+
+def calibration_from_dict(data: dict) -> Calibration:
+    """Inverse of `calibration_to_dict`; raises KeyError/TypeError/ValueError/CalibrationError."""
+    if not isinstance(data, dict):
+        raise TypeError("the file does not hold a JSON object")
+    if data.get("schema") != SCHEMA:
+        raise ValueError(f"not a dozer-tui calibration (schema {data.get('schema')!r}, "
+                         f"expected {SCHEMA!r})")
+    version = data.get("version")
+    if not isinstance(version, int) or version > SCHEMA_VERSION or version < 1:
+        raise ValueError(f"schema version {version!r} is not supported (this program reads "
+                         f"1..{SCHEMA_VERSION})")
+    for key, kind in (("instrument", dict), ("vehicle", dict), ("meta", dict), ("curves", list),
+                      ("drives", list), ("speeds_mps", list), ("name", str),
+                      ("created_utc", str)):
+        if key not in data:
+            raise KeyError(key)
+        if not isinstance(data[key], kind):
+            raise TypeError(f"'{key}' must be a {kind.__name__}")
+    return Calibration(name=data["name"], created_utc=data["created_utc"],
+                       instrument=data["instrument"], vehicle=data["vehicle"],
+                       speeds=tuple(float(s) for s in data["speeds_mps"]),
+                       drives=tuple(_drive_from_dict(d) for d in data["drives"]),
+                       curves=tuple(_curve_from_dict(c) for c in data["curves"]),
+                       meta=data["meta"])
+
+
+def save_calibration(cal: Calibration, path: str | Path) -> Path:
+    """Write the calibration as JSON, replacing the file atomically (never half-written); the
+    folder is created if needed. Returns the path."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, dumps_json(calibration_to_dict(cal), indent=2) + "\n")
+    except OSError as exc:
+        raise CalibrationError(f"cannot write calibration file {path}: "
+                               f"{exc.strerror or exc}") from None
+    return path
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a calibration file; any problem is a CalibrationError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CalibrationError(f"calibration file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"calibration file {path} cannot be read: {exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"calibration file {path} is not valid JSON (line {exc.lineno}: "
+                               f"{exc.msg}); re-run the calibration or restore the file") from None
+    try:
+        return calibration_from_dict(data)
+    except KeyError as exc:
+        raise CalibrationError(f"calibration file {path}: missing entry {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(f"calibration file {path}: {exc}") from None
+    except CalibrationError as exc:
+        raise CalibrationError(f"calibration file {path}: {exc}") from None
+
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+def library_dir(sessions_dir: str | Path) -> Path:
+    return Path(sessions_dir) / "calibrations"
+
+
+def _check_name(name: str) -> str:
+    if not _NAME.match(name) or len(name) > 100:
+        raise CalibrationError(f"calibration name {name!r} must start with a letter or digit and "
+                               "use only letters, digits, '.', '_' and '-'")
+    return name
+
+
+def save_to_library(cal: Calibration, sessions_dir: str | Path) -> Path:
+    """Save as <sessions_dir>/calibrations/<name>.json (replacing one of the same name)."""
+    return save_calibration(cal, library_dir(sessions_dir) / f"{_check_name(cal.name)}.json")
+
+
+def list_library(sessions_dir: str | Path) -> list[str]:
+    """Names of the calibrations in the library, sorted."""
+    d = library_dir(sessions_dir)
+    if not d.is_dir():
+        return []
+    return sorted(f.stem for f in d.glob("*.json") if f.is_file() and not f.name.startswith("."))
+
+
+def resolve_calibration(name_or_path: str | Path, sessions_dir: str | Path) -> Path:
+    """A path if that file exists, else the library entry of that name (".json" optional)."""
+    given = Path(name_or_path)
+    if given.is_file():
+        return given
+    name = str(name_or_path)
+    stem = name[:-5] if name.endswith(".json") else name
+    if _NAME.match(stem):
+        candidate = library_dir(sessions_dir) / f"{stem}.json"
+        if candidate.is_file():
+            return candidate
+    names = list_library(sessions_dir)
+    have = f"available: {', '.join(names)}" if names else "the library is empty"
+    raise CalibrationError(f"no calibration '{name}': not a file, and not in the library "
+                           f"{library_dir(sessions_dir)} ({have})")
