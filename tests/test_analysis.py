@@ -125,9 +125,6 @@ def test_histogram_ignores_nan_and_is_symmetric():
 
 
 def test_format_with_every_lap_excluded_still_prints_the_header():
-    from core.analysis import format_rms_table, summary_from_columns
-    import numpy as np
-
     summary = summary_from_columns({"lap": np.array([1, 1]), "segment": np.array(["straight", "circle"]),
                                     "lat_dev_mm": np.array([1.0, 2.0])}, excluded_laps=(1,))
     text = format_rms_table(summary, title="one lap")

@@ -2,6 +2,8 @@
 atomic manifest, listing, export, and the `sessions` subcommand."""
 
 import argparse
+import csv
+import io
 import json
 import os
 import signal
@@ -24,15 +26,8 @@ from core.session.reader import load_session, read_csv_columns, recompute_summar
 from core.session.recovery import recover_crashed
 from core.session.schema import MEASUREMENT_COLUMNS, SAMPLE_COLUMNS, SessionError, format_value
 from core.session.writer import SessionWriter
-
-
-def wait_until(predicate, timeout_s=10.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
+from dozer_tui.commands import sessions as sessions_command
+from waits import wait_until
 
 
 def make_rows(n, seed=3):
@@ -154,9 +149,6 @@ def test_csv_is_plain_utf8_with_full_precision(tmp_path):
 
 
 def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
-    import csv
-    import io
-
     cols = ["t_s", "segment", "source", "rc", "filt_used"]
     rows = [{"t_s": 0.1, "segment": "circle", "source": "sim", "rc": 0, "filt_used": True},
             {"t_s": float("nan"), "segment": 'say "hi"', "source": "a,b", "rc": None},
@@ -246,7 +238,8 @@ def test_lap_end_forces_fsync(tmp_path, monkeypatch):
     w = SessionWriter(tmp_path, "lap", {})
     w.sample({"t_s": 0.0, "lap": 1, "segment": "straight", "lat_dev_mm": 0.0})
     w.lap_end(1, 0.0)
-    wait_until(lambda: manifest_of(w.path)["laps_completed"] == 1, what="lap end processed")
+    assert wait_until(lambda: manifest_of(w.path)["laps_completed"] == 1, timeout_s=10.0), \
+        "lap end not processed"
     assert "samples.csv" in seen and "events.jsonl" in seen
     w.close("completed", "ok")
 
@@ -257,7 +250,7 @@ def test_periodic_fsync_without_lap_end(tmp_path, monkeypatch):
     seen = _fsynced_paths(monkeypatch)
     w = SessionWriter(tmp_path, "tick", {})
     w.sample({"t_s": 0.0, "lap": 1, "segment": "straight", "lat_dev_mm": 0.0})
-    wait_until(lambda: "samples.csv" in seen, timeout_s=2.0, what="periodic fsync")
+    assert wait_until(lambda: "samples.csv" in seen, timeout_s=2.0), "no periodic fsync"
     w.close("completed", "ok")
 
 
@@ -295,7 +288,7 @@ def test_manifest_is_replaced_atomically(tmp_path, monkeypatch):
     manifest_writes = [src for src, dst in replaced if dst == "manifest.json"]
     assert len(manifest_writes) >= 62 and all(src.startswith(".manifest.json.tmp") for src in
                                                manifest_writes)
-    assert [p.name for p in w.path.iterdir() if p.name.startswith(".")] == []
+    assert [f.name for f in w.path.iterdir() if f.name.startswith(".")] == []
 
 
 # -------------------------------------------------------------------------------- partial lines
@@ -366,8 +359,8 @@ def test_recover_after_sigkill_keeps_every_row(tmp_path):
     try:
         path = Path(proc.stdout.readline().strip())
         samples = path / "samples.csv"
-        wait_until(lambda: samples.exists() and samples.read_bytes().count(b"\n") > 350,
-                   what="rows on disk")
+        assert wait_until(lambda: samples.exists() and samples.read_bytes().count(b"\n") > 350,
+                          timeout_s=10.0), "rows not on disk"
         assert recover_crashed(tmp_path) == []  # the writer is still alive: not touched
         assert manifest_of(path)["status"] == "running"
         seen_before_kill = samples.read_bytes().count(b"\n") - 1
@@ -468,10 +461,8 @@ def test_export_zip(tmp_path):
 # ------------------------------------------------------------------------- `sessions` subcommand
 
 def run_cli(argv, capsys):
-    from dozer_tui.commands import sessions
-
     parser = argparse.ArgumentParser()
-    sessions.register(parser.add_subparsers(dest="command"))
+    sessions_command.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
     exit_code = args.func(args)
     return exit_code, capsys.readouterr().out
