@@ -18,6 +18,7 @@ import time
 import uuid
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..files import atomic_write_text, dumps_json, utc_iso, utc_stamp
 from ..interfaces import DozerError
@@ -27,6 +28,9 @@ from .reader import manifest_excluded_laps, recompute_summary, summary_total
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMNS, MEASUREMENTS,
                      RESERVED_FILES, SAMPLE_COLUMNS, SAMPLES, SCHEMA_VERSION, SUMMARY, SessionError,
                      describe_columns, format_value)
+
+if TYPE_CHECKING:
+    from ..interfaces import Measurement
 
 FSYNC_PERIOD_S = 1.0
 WRITER_PERIOD_S = 0.05  # the writer thread looks for new rows this often
@@ -198,8 +202,8 @@ class SessionWriter:
         """Append a row to samples.csv (keys = column names; missing keys are empty cells)."""
         self._queue.put(("sample", dict(row)))
 
-    def measurement(self, row) -> None:
-        """Append a row to measurements.csv: a dict or a core.interfaces.Measurement."""
+    def measurement(self, row: dict | Measurement) -> None:
+        """Append a row to measurements.csv: a dict, or a Measurement (its fields by column)."""
         if not isinstance(row, dict):
             row = {c: getattr(row, c, None) for c in self._measurements.columns}
         self._queue.put(("measurement", dict(row)))
