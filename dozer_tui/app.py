@@ -3,35 +3,47 @@ and the one safe stop that keys, quitting and signals (SIGINT, SIGTERM, SIGHUP) 
 
 Threads: the runner owns its control thread (`Runner.start_thread`); opening instruments and the
 session happens in a thread worker; the UI polls `Runner.snapshot()` and notices the end of the
-run itself, so the control thread never calls into Textual.
+run itself, so the control thread never calls into Textual. A calibration is a
+`services.CalibrationJob` in a thread of its own, held here so that every stop reaches it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from textual import work
 from textual.app import App
 from textual.binding import Binding
 
+from core.interfaces import Clock, RealClock
+from core.session import SessionWriter, resolve_sessions_dir
+from core.trajectory import load_trajectory
+
 from .messages import RunFailedToStart, RunFinished, RunStarted
+from .options import RunOptions
 from .screens.calibration import CalibrationScreen
-from .screens.choices import Choices, build_setup, choices_from_args
 from .screens.connect import ConnectScreen
 from .screens.help import HelpScreen
 from .screens.live import LiveScreen
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
 from .screens.trajectory import TrajectoryScreen
+from .services import CalibrationJob, Instruments, Setup, prepare_run, setup_for_screens
+
+if TYPE_CHECKING:
+    from core.runner import Runner
 
 SCREEN_KEYS = Binding.Group("screens", compact=True)
 SAFE_STOP_WAIT_S = 15.0
@@ -40,10 +52,10 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 @dataclass
 class RunContext:
-    runner: object  # core.runner.Runner
-    writer: object  # core.session.SessionWriter
-    inst: object  # dozer_tui.compose.Instruments
-    setup: object  # dozer_tui.compose.Setup
+    runner: Runner
+    writer: SessionWriter
+    inst: Instruments
+    setup: Setup
     end_posted: bool = False
     closed: bool = False
 
@@ -85,13 +97,14 @@ class DozerApp(App):
         Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
     ]
 
-    def __init__(self, choices: Choices | None = None, *, install_signals: bool = True,
+    def __init__(self, options: RunOptions | None = None, *, install_signals: bool = True,
                  first_screen: str = "connect") -> None:
         super().__init__()
-        self.choices = choices or Choices()
+        self.options = options or RunOptions()
         self.install_signals = install_signals
         self.first_screen = first_screen
         self.run_ctx: RunContext | None = None
+        self.calibration_job: CalibrationJob | None = None  # the newest, running or ended
         self.summary_path: Path | None = None
         self.compare_paths: list[Path] = []
         self.progress_lines: deque[str] = deque(maxlen=50)  # appended by the control thread
@@ -107,7 +120,7 @@ class DozerApp(App):
     # ---- state the screens read -------------------------------------------------------------
 
     @property
-    def runner(self):
+    def runner(self) -> Runner | None:
         return self.run_ctx.runner if self.run_ctx is not None else None
 
     @property
@@ -133,8 +146,8 @@ class DozerApp(App):
 
     @work(thread=True, group="warm-up", exit_on_error=False)
     def _warm_up(self) -> None:
-        """Import the engine (filterpy, scipy: over a second) before the operator presses start."""
-        import dozer_tui.compose  # noqa: F401
+        """Import the engine (filterpy: over a second) before the operator presses start."""
+        import core.runner  # noqa: F401
         import plotext  # noqa: F401
 
     def on_unmount(self) -> None:
@@ -163,11 +176,10 @@ class DozerApp(App):
             return
         self._stopping = True
         deadline = time.monotonic() + SAFE_STOP_WAIT_S
-        cal = self.calibration_running()
-        if cal is not None:
-            cal.emergency_stop()
-            while cal.running and time.monotonic() < deadline:
-                await asyncio.sleep(0.02)  # the worker stops the tracks and releases the ports
+        job = self.calibration_running()
+        if job is not None:
+            job.emergency_stop()
+            await asyncio.to_thread(job.wait, SAFE_STOP_WAIT_S)  # tracks stopped, ports released
         while self._starting.is_set() and time.monotonic() < deadline:
             await asyncio.sleep(0.02)  # instruments still opening: let that finish first
         ctx = self.run_ctx
@@ -201,6 +213,10 @@ class DozerApp(App):
 
     def ensure_stopped(self, reason: str = "the app ended") -> None:
         """After `run()` returned (even by an exception): a still-running loop is stopped."""
+        job = self.calibration_running()
+        if job is not None:
+            job.emergency_stop()
+            job.wait(SAFE_STOP_WAIT_S)
         ctx = self.run_ctx
         if ctx is None:
             return
@@ -231,18 +247,26 @@ class DozerApp(App):
         if not isinstance(self.screen, HelpScreen):
             self.push_screen(HelpScreen())
 
-    def calibration_running(self):
-        """The calibration screen if its drives are running, else None."""
-        try:
-            screen = self.get_screen("calibration")
-        except Exception:  # not installed (tests with other first screens)
-            return None
-        return screen if getattr(screen, "running", False) else None
+    def calibration_running(self) -> CalibrationJob | None:
+        """The calibration job if its drives are running, else None."""
+        job = self.calibration_job
+        return job if job is not None and job.running else None
+
+    def start_calibration(self, job: CalibrationJob) -> bool:
+        """Start the calibration drives, unless a lap run is active or the app is closing."""
+        if self._stopping or self.calibration_running() is not None:
+            return False
+        if self.run_active or self._starting.is_set():
+            self.notify("a lap run is active: stop it first (F5, x)", severity="warning")
+            return False
+        self.calibration_job = job
+        job.start()
+        return True
 
     def action_estop(self) -> None:
-        cal = self.calibration_running()
-        if cal is not None:
-            cal.emergency_stop()
+        job = self.calibration_running()
+        if job is not None:
+            job.emergency_stop()
             self.last_status = "EMERGENCY STOP: tracks stopped, the calibration ends"
             self.notify(self.last_status, severity="error", timeout=8)
             return
@@ -268,7 +292,7 @@ class DozerApp(App):
     # ---- the run --------------------------------------------------------------------------------
 
     def start_run(self) -> bool:
-        """Build the setup from the choices and start the run (instruments open in a worker)."""
+        """Build the setup from the options and start the run (instruments open in a worker)."""
         if self._stopping:
             return False
         if self.calibration_running():
@@ -279,14 +303,12 @@ class DozerApp(App):
             self.notify("a run is already active", severity="warning")
             return False
         try:
-            setup = build_setup(self.choices)
+            setup = setup_for_screens(self.options)
         except Exception as exc:
             self.last_status = f"cannot start: {exc}"
             self.notify(self.last_status, severity="error", timeout=10)
             return False
-        from core.interfaces import RealClock
-
-        clock = RealClock(self.choices.speed_factor if setup.simulated else 1.0)
+        clock = RealClock(self.options.speed_factor if setup.simulated else 1.0)
         self.progress_lines.clear()
         self.last_status = "opening the session and the instruments ..."
         self._starting.set()
@@ -294,9 +316,7 @@ class DozerApp(App):
         return True
 
     @work(thread=True, exclusive=True, group="run-start", exit_on_error=False)
-    def _prepare_and_start(self, setup, clock) -> None:
-        from .compose import prepare_run
-
+    def _prepare_and_start(self, setup: Setup, clock: Clock) -> None:
         try:
             try:
                 runner, writer, inst = prepare_run(setup, clock,
@@ -362,18 +382,17 @@ def _locale_is_utf8() -> bool:
     return False
 
 
-def run_app(args) -> int:
+def run_app(options: RunOptions) -> int:
     """`dozer-tui` without --batch. Returns the exit status (128 + signal after a signal stop)."""
-    choices = choices_from_args(args)
     if outside_multiplexer():
         print(f"dozer-tui: warning: {MULTIPLEXER_WARNING}", file=sys.stderr, flush=True)
-    if not choices.ascii and not _locale_is_utf8():
+    if not options.ascii and not _locale_is_utf8():
         print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
               "start with --ascii", file=sys.stderr, flush=True)
-    app = DozerApp(choices)
+    app = DozerApp(options)
     app.hard_exit_after_s = 2.0
     try:
-        app.run(mouse=not getattr(args, "no_mouse", False))
+        app.run(mouse=options.mouse)
     finally:
         app.ensure_stopped()
     if app.last_status:
@@ -392,21 +411,15 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
     "reason", "session_path", "summary", "sim_time_s", "cycles", "plot_updates",
     "p50_wall_ms", "p99_wall_ms", "max_wall_ms" (lateness / speed_factor, in wall ms)}.
     """
-    import tempfile
-
-    from core.session import resolve_sessions_dir
-
     tmp = None
     if sessions_dir is None:
         tmp = tempfile.mkdtemp(prefix="dozer-bench-")
         sessions_dir = tmp
-    ch = Choices(trajectory=trajectory, speed_mps=speed_mps, speed_factor=speed_factor,
-                 sessions_dir=resolve_sessions_dir(sessions_dir))
-    from .compose import resolve_trajectory
-
-    length = resolve_trajectory(trajectory).length_m
-    ch.laps = max(1, math.ceil(seconds_sim * speed_mps / length) + 1)
-    app = DozerApp(ch, install_signals=False, first_screen="live")
+    options = RunOptions(trajectory=trajectory, speed_mps=speed_mps, speed_factor=speed_factor,
+                         sessions_dir=resolve_sessions_dir(sessions_dir))
+    length = load_trajectory(trajectory).length_m
+    options.laps = max(1, math.ceil(seconds_sim * speed_mps / length) + 1)
+    app = DozerApp(options, install_signals=False, first_screen="live")
     async with app.run_test(size=size) as pilot:
         await pilot.pause()
         if not app.start_run():
@@ -437,8 +450,6 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
     path = app.run_ctx.session_path
     summary = None
     try:
-        import json
-
         summary = json.loads((path / "summary.json").read_text())
     except (OSError, ValueError):
         pass

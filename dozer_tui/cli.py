@@ -1,50 +1,35 @@
 """`dozer-tui`: the TUI by default, `--batch` for headless runs, and subcommands.
 
-Errors a user can act on (DozerError) become one line on stderr and exit status 2 (bad input) or 1
-(the run failed); tracebacks are never shown for them.
+The run arguments are parsed once into `options.RunOptions`, which goes to the batch command or
+to the app. Errors a user can act on (DozerError) become one line on stderr and exit status 2
+(bad input) or 1 (the run failed); tracebacks are never shown for them.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 
 from core.interfaces import ConfigError, DozerError
+from core.session import software_version
 
-from .commands import MODULES
+from .commands import batch, bench, calibration, emulate, instrument, sessions, trajectory
+from .options import RunOptions, add_run_arguments
+
+SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .commands import batch
-
     parser = argparse.ArgumentParser(
         prog="dozer-tui",
         description="Lateral control of a tracked model dozer: TUI, batch runs, instruments, sessions.")
     parser.add_argument("--version", action="version", version=f"dozer-tui {software_version()}")
-    batch.add_run_arguments(parser)
+    add_run_arguments(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in MODULES:
-        if name == "batch":
-            continue
-        try:
-            module = importlib.import_module(f"dozer_tui.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"dozer_tui.commands.{name}":
-                continue  # not built yet
-            raise
+    for module in SUBCOMMANDS:
         module.register(sub)
     return parser
-
-
-def software_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("dozer-tui")
-    except PackageNotFoundError:
-        return "0+unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,11 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if getattr(args, "func", None) is not None:
             return int(args.func(args) or 0)
-        from .commands import batch
-
+        options = RunOptions.from_args(args)
         if args.batch:
-            return batch.run_batch(args)
-        return batch.run_tui(args)
+            return batch.run_batch(options)
+        from .app import run_app  # textual: never loaded for --batch and the subcommands
+
+        return run_app(options)
     except ConfigError as exc:
         print(f"dozer-tui: error: {exc}", file=sys.stderr)
         return 2

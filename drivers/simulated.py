@@ -4,7 +4,7 @@
 (radial along the line of sight, tangential across it), outliers, dropouts, optional lock-loss
 episodes, and a latency with jitter between the measurement epoch and its arrival at the PC.
 `SimulatedRemoteControl` maps track speeds to voltages like the real interface box and hands
-the speeds those voltages stand for to the plant.
+the speeds those voltages stand for to the plant. `simulated_rig` builds a plant with both.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from core.config import TotalStationConfig, VoltageConfig
+from core.config import Config, TotalStationConfig, VoltageConfig
 from core.interfaces import Identity, LockState, Measurement, TrackCommand
 from core.plant import Plant
 
@@ -155,3 +155,13 @@ class SimulatedRemoteControl:
 
     def close(self) -> None:
         pass
+
+
+def simulated_rig(cfg: Config, start_pose: tuple[float, float, float], seed: int,
+                  t0_s: float = 0.0) -> tuple[Plant, SimulatedTotalStation, SimulatedRemoteControl]:
+    """A fresh plant at `start_pose` (CG E [m], N [m], heading [rad]) from time `t0_s` [s], with
+    its simulated total station and interface box; plant and station share `seed`."""
+    plant = Plant(cfg.plant, start_pose, seed=seed, t0_s=t0_s)
+    source = SimulatedTotalStation(plant, cfg.total_station, seed=seed)
+    sink = SimulatedRemoteControl(plant, cfg.voltage, cfg.vehicle.max_track_speed_mps)
+    return plant, source, sink

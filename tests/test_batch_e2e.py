@@ -10,10 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waits import wait_until
 
 from core.config import build_config
 from core.session import load_session, recompute_summary
-from dozer_tui.compose import run_simulated
+from dozer_tui.services import run_simulated
 
 CLI = [sys.executable, "-m", "dozer_tui"]
 
@@ -105,10 +106,12 @@ def test_killed_run_is_recovered_as_crashed_on_next_start(tmp_path):
 def test_sigterm_stops_the_tracks_and_closes_the_session(tmp_path):
     proc = subprocess.Popen([*CLI, "--batch", "--laps", "40", "--sessions-dir", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not list(tmp_path.glob("*/samples.csv")):
-        time.sleep(0.05)
-    time.sleep(0.5)
+
+    def driving() -> bool:  # the control loop runs: samples.csv has rows beyond its header
+        found = list(tmp_path.glob("*/samples.csv"))
+        return bool(found) and found[0].read_text().count("\n") > 20
+
+    assert wait_until(driving, timeout_s=60, step_s=0.05), "the batch run wrote no samples"
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
@@ -122,8 +125,9 @@ SIGNAL_INSIDE_THE_LOCK = """
 import collections, signal, sys
 from core.config import build_config
 from core.interfaces import VirtualClock
-from dozer_tui.commands.batch import _SignalStop
-from dozer_tui.compose import Setup, prepare_run, resolve_trajectory
+from core.trajectory import load_trajectory
+from dozer_tui.commands.batch import SignalStop
+from dozer_tui.services import Setup, prepare_run
 
 class SignalOnAppend(collections.deque):  # the runner appends to its path under its lock
     def append(self, item):
@@ -132,8 +136,8 @@ class SignalOnAppend(collections.deque):  # the runner appends to its path under
             signal.raise_signal(signal.SIGTERM)
 
 cfg = build_config("nominal", overrides={"run": {"laps": 4}})
-setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=sys.argv[1])
-stopper = _SignalStop()
+setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=sys.argv[1])
+stopper = SignalStop()
 runner, writer, inst = prepare_run(setup, VirtualClock())
 stopper.attach(runner)
 runner._path = SignalOnAppend(maxlen=runner.PATH_BUFFER)
@@ -209,11 +213,12 @@ def test_config_file_values_reach_the_session(tmp_path):
 def test_commands_keep_flowing_through_a_measurement_gap(tmp_path):
     # a dropout-heavy total station: the box must still get a command at least every keepalive
     from core.interfaces import VirtualClock
-    from dozer_tui.compose import Setup, prepare_run, resolve_trajectory
+    from core.trajectory import load_trajectory
+    from dozer_tui.services import Setup, prepare_run
 
     cfg = build_config("nominal", overrides={"run": {"laps": 1},
                                              "total_station": {"dropout_prob": 0.3}})
-    setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=tmp_path)
+    setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp_path)
     runner, writer, inst = prepare_run(setup, VirtualClock())
     sent = []
     real_send = inst.sink.send
@@ -261,10 +266,11 @@ def test_a_failing_disk_stops_the_run(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--rc", "/dev/ttyUSB9"], ["simulator", "--rc"]),
+    (["--box", "/dev/ttyUSB9"], ["simulator", "--box"]),
+    (["--rc", "/dev/ttyUSB9"], ["simulator", "--box"]),  # the old name of --box
     (["--total-station", "geocom"], ["geocom:PORT"]),
-    (["--total-station", "geocom:/dev/no-such-tty"], ["--rc"]),
-    (["--total-station", "geocom:/dev/no-such-tty", "--rc", "/dev/no-such-box"], ["/dev/no-such"]),
+    (["--total-station", "geocom:/dev/no-such-tty"], ["--box"]),
+    (["--total-station", "geocom:/dev/no-such-tty", "--box", "/dev/no-such-box"], ["/dev/no-such"]),
 ])
 def test_bad_instrument_arguments_are_one_line(tmp_path, args, words):
     out = _cli("--batch", "--sessions-dir", str(tmp_path), *args)

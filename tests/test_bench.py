@@ -1,10 +1,10 @@
-"""`dozer-tui bench` helpers (the figures themselves are printed, never asserted)."""
+"""`dozer-tui bench` and its helpers (the figures themselves are printed, never asserted)."""
 
 import pytest
 
 from core.session import SessionWriter
 from dozer_tui import cli
-from dozer_tui.commands.bench import epoch_to_command_s
+from dozer_tui.latency import epoch_to_command_s
 
 
 def test_epoch_to_command_pairs_each_cycle_with_its_set_frame(tmp_path):

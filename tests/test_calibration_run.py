@@ -13,7 +13,7 @@ from core.calibration_run import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_
                                   plan_calibration, true_curvature_response)
 from core.config import build_config
 from core.vehicle import curvature_from_p
-from dozer_tui.commands.calibration import calibrate_simulated
+from dozer_tui.services import calibrate_simulated
 
 CLI = [sys.executable, "-m", "dozer_tui"]
 QUIET = {"calibration": {"speeds_mps": [0.1], "repeats": 1, "min_heading_change_rad": 6.6}}

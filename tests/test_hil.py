@@ -13,7 +13,8 @@ from core.plant import Plant
 from core.session import load_session
 from core.trajectory import load_trajectory
 from drivers.lab_emulator import EmulatedLab
-from dozer_tui.compose import Setup, prepare_run
+from dozer_tui.latency import epoch_to_command_s
+from dozer_tui.services import Setup, prepare_run
 
 
 @pytest.fixture
@@ -30,7 +31,7 @@ def lab():
 def test_hil_session_through_the_real_drivers(lab, tmp_path):
     cfg, traj, lab = lab
     setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp_path,
-                  total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port, baud=115200)
+                  total_station=f"geocom:{lab.geocom_port}", box_port=lab.rc_port, baud=115200)
     runner, writer, inst = prepare_run(setup, RealClock())
     runner.start_thread()
     try:
@@ -65,8 +66,6 @@ def test_hil_session_through_the_real_drivers(lab, tmp_path):
     assert abs(p2[0] - p1[0]) + abs(p2[1] - p1[1]) < 1e-4
     assert json.loads((writer.path / "summary.json").read_text())["rms_mm"] is not None
     # every cycle's SET frame follows its measurement epoch, by at least the position's age
-    from dozer_tui.commands.bench import epoch_to_command_s
-
     lat = np.array(epoch_to_command_s(writer.path))
     age = s["meas_age_s"][np.isfinite(s["meas_age_s"])]
     assert len(lat) >= len(age) - 1 and len(lat) > 30

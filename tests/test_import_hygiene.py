@@ -12,7 +12,10 @@ HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "co
             "core.plant", "core.runner", "core.session", "core.analysis", "core.calibration",
             "core.calibration_run", "core.circlefit", "drivers.simulated", "drivers.geocom",
             "drivers.geocom_emulator", "drivers.rcbox", "drivers.rcbox_emulator", "drivers.sps930",
-            "dozer_tui.cli", "dozer_tui.compose", "dozer_tui.commands.batch"]
+            "dozer_tui.cli", "dozer_tui.options", "dozer_tui.services", "dozer_tui.latency",
+            "dozer_tui.commands.batch", "dozer_tui.commands.calibration", "dozer_tui.commands.bench",
+            "dozer_tui.commands.sessions", "dozer_tui.commands.trajectory",
+            "dozer_tui.commands.instrument"]
 
 
 @pytest.mark.parametrize("module", HEADLESS)
@@ -147,3 +150,26 @@ def test_no_import_cycles():
     package or across packages, at module level or inside a function."""
     cycles = _cycles(_module_imports(ROOT))
     assert cycles == [], "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+# who may import an entry point: cli builds the parser from the commands and starts the app;
+# the bench's `tui` section measures the app itself (a function-level import)
+ENTRY_IMPORTERS = {"dozer_tui.cli": {"dozer_tui.__main__"},
+                   "dozer_tui.app": {"dozer_tui.cli", "dozer_tui.commands.bench"}}
+
+
+def test_only_the_cli_imports_the_entry_points():
+    """Screens, services and commands never reach back into cli, app or the commands."""
+    graph = _module_imports(ROOT)
+    wrong = []
+    for module, targets in graph.items():
+        for target in targets:
+            if target.startswith("dozer_tui.commands"):
+                allowed = module == "dozer_tui.cli"
+            elif target in ENTRY_IMPORTERS:
+                allowed = module in ENTRY_IMPORTERS[target]
+            else:
+                continue
+            if not allowed:
+                wrong.append(f"{module} -> {target}")
+    assert wrong == []

@@ -369,15 +369,15 @@ def test_lap_session_setup_takes_the_sps930_settings_from_the_config(tmp_path):
     from core.config import build_config
     from core.interfaces import RealClock
     from core.trajectory import load_trajectory
-    from dozer_tui.compose import Setup, build_instruments
+    from dozer_tui.services import Setup, open_instruments
 
     cfg_file = tmp_path / "lab.toml"
     cfg_file.write_text('[sps930]\nrecord_format = "havasd"\nangle_unit = "gon"\nlatency_s = 0.08\n'
                         '[total_station]\nstation_e_m = 1.5\n')
     cfg = build_config(config_file=cfg_file)
     setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp_path,
-                  total_station="sps930:/dev/null-does-not-exist", rc_port="/dev/null-neither")
-    inst = build_instruments(setup, RealClock(), tmp_path)
+                  total_station="sps930:/dev/null-does-not-exist", box_port="/dev/null-neither")
+    inst = open_instruments(setup, RealClock(), tmp_path)
     try:
         s = inst.source.settings
         assert (s.record_format, s.angle_unit, s.latency_s, s.station_e_m) == ("havasd", "gon", 0.08, 1.5)

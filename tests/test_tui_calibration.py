@@ -10,7 +10,8 @@ from textual.widgets import DataTable, ProgressBar
 from dozer_tui.app import DozerApp
 from dozer_tui.messages import CalibrationFinished, CalibrationProgress
 from dozer_tui.screens.calibration import RepositionDialog
-from dozer_tui.screens.choices import Choices, build_setup
+from dozer_tui.options import RunOptions
+from dozer_tui.services import setup_for_screens
 from dozer_tui.widgets.plot import PlotView
 
 from waits import wait_until_ui as wait_until
@@ -32,7 +33,7 @@ async def open_calibration(app, pilot, speeds="10", ps="70, 130", repeats="1", e
 
 async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
     messages = []
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24), message_hook=messages.append) as pilot:
         screen = await open_calibration(app, pilot)
         plan = str(screen.query_one("#plan").render())
@@ -58,26 +59,26 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert len(progress) - len(fitted) <= 5 * wall_s + 2 + len(fitted)
         assert len(screen.live_xy) > 50  # the last drive's prism positions, drawn live
         assert any(isinstance(m, CalibrationFinished) for m in messages)
-        assert screen.last_rig.sink.stopped
+        assert app.calibration_job.rig.sink.stopped
         await wait_until(pilot, lambda: screen.query_one("#plot", PlotView).builds >= 1)
         assert "speed 0.100 m/s" in str(screen.query_one("#report").render())
         assert screen.query_one("#name").value.startswith("sim-nominal-")
         screen.query_one("#name").value = "lab-short"
         await pilot.press("s")
         lib = tmp_path / "calibrations"
-        await wait_until(pilot, lambda: app.choices.calibration is not None, timeout=15)
+        await wait_until(pilot, lambda: app.options.calibration is not None, timeout=15)
         assert (lib / "lab-short.json").is_file() and (lib / "lab-short.png").is_file()
-        assert app.choices.calibration.name == "lab-short"
-        assert app.choices.calibration_ref == str(lib / "lab-short.json")
-        setup = build_setup(app.choices)  # what the next lap session gets
-        assert setup.calibration is app.choices.calibration
+        assert app.options.calibration.name == "lab-short"
+        assert app.options.calibration_ref == str(lib / "lab-short.json")
+        setup = setup_for_screens(app.options)  # what the next lap session gets
+        assert setup.calibration is app.options.calibration
         assert setup.calibration_ref.endswith("lab-short.json")
         assert screen.result is None and screen.query_one("#save").disabled
         assert "lab-short" in [str(o.prompt) for o in screen.query_one("#library").options]
 
 
 async def test_bad_plan_is_refused_then_a_result_discarded(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         screen = await open_calibration(app, pilot, speeds="fast", ps="70")
         assert "speeds" in str(screen.query_one("#plan-error").render())
@@ -93,11 +94,11 @@ async def test_bad_plan_is_refused_then_a_result_discarded(tmp_path):
         await wait_until(pilot, lambda: not screen.running, timeout=20)
         assert screen.result is not None, screen.last_error
         await pilot.press("d")
-        assert screen.result is None and app.choices.calibration is None
+        assert screen.result is None and app.options.calibration is None
         assert screen.query_one("#save").disabled
         assert not (tmp_path / "calibrations").exists()
         # real instruments without ports: refused with what to do, nothing is left running
-        app.choices.source = "geocom"
+        app.options.source = "geocom"
         await pilot.press("r")
         await wait_until(pilot, lambda: not screen.running, timeout=10)
         assert "cannot open the instruments" in screen.last_error
@@ -105,7 +106,7 @@ async def test_bad_plan_is_refused_then_a_result_discarded(tmp_path):
 
 
 async def test_reposition_dialog_enter_continues_escape_aborts(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         screen = await open_calibration(app, pilot, ask=True)
         await pilot.press("r")
@@ -125,12 +126,12 @@ async def test_reposition_dialog_enter_continues_escape_aborts(tmp_path):
         assert "aborted before drive 2 of 2" in screen.last_error
         assert "tracks stopped" in screen.last_error
         assert "aborted" in str(screen.query_one("#status").render())
-        assert screen.last_rig.sink.stopped
+        assert app.calibration_job.rig.sink.stopped
         assert not isinstance(app.screen, RepositionDialog)
 
 
 async def test_abort_during_a_run(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         # the full default plan (44 drives): far longer than it takes to press x
         screen = await open_calibration(app, pilot, speeds="6, 10",
@@ -144,13 +145,13 @@ async def test_abort_during_a_run(tmp_path):
         await wait_until(pilot, lambda: not screen.running, timeout=10)
         assert screen.result is None
         assert "stopped by the operator" in screen.last_error
-        assert screen.last_rig.sink.stopped
+        assert app.calibration_job.rig.sink.stopped
         assert screen.query_one("#total-bar", ProgressBar).percentage < 1.0
         assert not screen.query_one("#run").disabled
 
 
 async def test_emergency_stop_ends_a_calibration_from_any_screen(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         screen = await open_calibration(app, pilot, speeds="6, 10",
                                         ps="60, 70, 80, 90, 95, 105, 110, 120, 130, 140",
@@ -160,12 +161,12 @@ async def test_emergency_stop_ends_a_calibration_from_any_screen(tmp_path):
         await pilot.pause()
         await pilot.press("r")
         await wait_until(pilot, lambda: screen.progress_messages >= 1, timeout=10)
-        assert screen.last_rig.clock.speed_factor == 50.0  # the clock chosen on this screen
+        assert app.calibration_job.rig.clock.speed_factor == 50.0  # the clock chosen on this screen
         assert app.start_run() is False  # no laps while the calibration drives
         assert "calibration is running" in app.last_status
         await pilot.press("f5")  # another screen
         await pilot.press("ctrl+e")
         await wait_until(pilot, lambda: not screen.running, timeout=10)
-        assert screen.last_rig.sink.stopped
+        assert app.calibration_job.rig.sink.stopped
         assert "EMERGENCY STOP" in app.last_status
         assert screen.result is None

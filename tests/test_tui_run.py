@@ -13,7 +13,7 @@ import pytest
 
 from core.session import load_session
 from dozer_tui.app import DozerApp, measure_live_jitter
-from dozer_tui.screens.choices import Choices
+from dozer_tui.options import RunOptions
 
 
 from waits import wait_until_ui  # noqa: E402
@@ -34,7 +34,7 @@ async def wait_for_summary(app, pilot, timeout: float = 10.0) -> None:
 
 @pytest.mark.slow
 async def test_full_simulated_session_through_the_ui(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
         # Connect: the simulator at 10x (2 laps of 11 m at 0.2 m/s = 110 s simulated, 11 s wall).
         # The control loop costs about 2 ms of CPU (and GIL) per 10 Hz cycle: at 50x it needs a
@@ -42,15 +42,15 @@ async def test_full_simulated_session_through_the_ui(tmp_path):
         # does not reliably give; then the loop lags and the dozer leaves the path.
         await wait_until(pilot, lambda: screen_name(app) == "ConnectScreen")
         app.screen.query_one("#factor").value = 10.0
-        await wait_until(pilot, lambda: app.choices.speed_factor == 10.0)
+        await wait_until(pilot, lambda: app.options.speed_factor == 10.0)
         await pilot.press("n")
         # Trajectory: the oval, 2 laps at 0.2 m/s, typed in
         await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
-        await wait_until(pilot, lambda: app.choices.trajectory_obj is not None)
+        await wait_until(pilot, lambda: app.options.trajectory_obj is not None)
         for field, text in (("#laps", "2"), ("#speed", "0.2")):
             app.screen.query_one(field).focus()
             await pilot.press("ctrl+a", "ctrl+k", *text)
-        await wait_until(pilot, lambda: app.choices.laps == 2 and app.choices.speed_mps == 0.2)
+        await wait_until(pilot, lambda: app.options.laps == 2 and app.options.speed_mps == 0.2)
         app.screen.query_one("#shape").focus()
         await pilot.press("n")
         # Live: start, watch it run, end on the Summary
@@ -72,7 +72,7 @@ async def test_full_simulated_session_through_the_ui(tmp_path):
 
 
 async def _start_slow_run(app, pilot, factor: float = 5.0) -> None:
-    app.choices.speed_factor = factor
+    app.options.speed_factor = factor
     app.goto("live")
     await wait_until(pilot, lambda: screen_name(app) == "LiveScreen")
     await pilot.press("s")
@@ -82,7 +82,7 @@ async def _start_slow_run(app, pilot, factor: float = 5.0) -> None:
 
 
 async def test_sighup_during_a_run_stops_the_tracks_and_aborts_the_session(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=True)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=True)
     async with app.run_test(size=(80, 24)) as pilot:
         await _start_slow_run(app, pilot)
         sink = app.run_ctx.inst.sink
@@ -102,7 +102,7 @@ async def test_sighup_during_a_run_stops_the_tracks_and_aborts_the_session(tmp_p
 
 
 async def test_quit_during_a_run_stops_safely_first(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await _start_slow_run(app, pilot)
         await pilot.press("q")
@@ -117,7 +117,7 @@ async def test_quit_during_a_run_stops_safely_first(tmp_path):
 
 
 async def test_emergency_stop_works_on_another_screen(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await _start_slow_run(app, pilot)
         await pilot.press("f2")  # a screen with inputs: ctrl+e must still be the e-stop
@@ -135,7 +135,11 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
     result = await measure_live_jitter(4.0, 10.0, sessions_dir=tmp_path, speed_mps=0.2)
     assert result["status"] == "completed"
     assert len(result["lateness_s"]) > 20
-    assert result["p99_wall_ms"] >= 0
+    # the percentiles are those of the lateness list, in wall ms (control-clock s / 10x)
+    late_ms = sorted(x * 1000.0 / 10.0 for x in result["lateness_s"])
+    assert result["max_wall_ms"] == late_ms[-1]
+    assert late_ms[0] <= result["p50_wall_ms"] <= result["p99_wall_ms"] <= late_ms[-1]
+    assert result["p99_wall_ms"] == late_ms[round(0.99 * (len(late_ms) - 1))]
     assert Path(result["session_path"]).is_dir()
     assert result["summary"] is not None
 
@@ -146,7 +150,7 @@ async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_pa
     # no fallback within the test: on a loaded host a redraw that waited MAX_DEFER_S for a slot
     # (as designed, for runs without cycles) would otherwise go ahead outside one
     monkeypatch.setattr(live_mod, "MAX_DEFER_S", 60.0)
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
         await _start_slow_run(app, pilot, factor=1.0)  # real time: cycles 0.1 s apart
         screen = app.screen

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dozer_tui.app import DozerApp
-from dozer_tui.screens.choices import Choices
+from dozer_tui.options import RunOptions
 from dozer_tui.widgets.plot import PlotView
 
 
@@ -17,7 +17,7 @@ def static_text(app, selector: str) -> str:
 
 
 async def test_connect_screen(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
         assert app.screen.query_one("#sim-box").display
@@ -27,11 +27,11 @@ async def test_connect_screen(tmp_path):
         # switch to GeoCOM with the keyboard: the port fields appear
         app.screen.query_one("#source").focus()
         await pilot.press("down", "enter")
-        await wait_until(pilot, lambda: app.choices.source == "geocom")
+        await wait_until(pilot, lambda: app.options.source == "geocom")
         assert app.screen.query_one("#real-box").display
         app.screen.query_one("#ts-url").focus()
         await pilot.press(*"/dev/does-not-exist")
-        await wait_until(pilot, lambda: app.choices.ts_port == "/dev/does-not-exist")
+        await wait_until(pilot, lambda: app.options.ts_port == "/dev/does-not-exist")
         app.screen.query_one("#source").focus()
         await pilot.press("t")
         await wait_until(pilot, lambda: "NOT OK" in static_text(app, "#result"), timeout=10)
@@ -39,7 +39,7 @@ async def test_connect_screen(tmp_path):
 
 
 async def test_trajectory_screen(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
         await pilot.press("f4")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
@@ -50,14 +50,14 @@ async def test_trajectory_screen(tmp_path):
         await wait_until(pilot, lambda: app.screen.query_one("#preview", PlotView).builds >= 1)
         # choose the figure eight, then a file that does not exist
         app.screen.query_one("#shape").value = "eight"
-        await wait_until(pilot, lambda: app.choices.trajectory == "eight")
+        await wait_until(pilot, lambda: app.options.trajectory == "eight")
         await wait_until(pilot, lambda: "eight" in info())
         app.screen.query_one("#path").focus()
         await pilot.press(*"nope.csv", "enter")
         await wait_until(pilot, lambda: "cannot load" in info())
-        assert app.choices.trajectory == "eight"  # the bad file did not replace the choice
+        assert app.options.trajectory == "eight"  # the bad file did not replace the choice
         app.screen.query_one("#laps").value = "2"
-        await wait_until(pilot, lambda: app.choices.laps == 2)
+        await wait_until(pilot, lambda: app.options.laps == 2)
 
 
 async def test_calibration_screen(tmp_path):
@@ -68,12 +68,12 @@ async def test_calibration_screen(tmp_path):
     cal = Calibration("lab2", "2026-01-01T00:00:00Z", {}, {"track_gauge_m": 0.16}, (0.1,), (),
                       (curve,))
     save_to_library(cal, tmp_path)
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("f3")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CalibrationScreen")
         assert "repeats" in static_text(app, "#plan")
-        assert app.screen.query_one("#run").disabled != _calibration_run_exists()
+        assert not app.screen.query_one("#run").disabled  # the simulator can always drive
         lib = app.screen.query_one("#library")
         assert lib.option_count == 2
         lib.focus()
@@ -81,14 +81,11 @@ async def test_calibration_screen(tmp_path):
         await wait_until(pilot, lambda: app.screen.selected is not None)
         await wait_until(pilot, lambda: app.screen.query_one("#plot", PlotView).builds >= 1)
         await pilot.press("a")
-        assert app.choices.calibration is cal or app.choices.calibration.name == "lab2"
-        assert app.choices.calibration_ref.endswith("lab2.json")
-
-
-def _calibration_run_exists() -> bool:
-    from dozer_tui.screens.calibration import calibration_run_available
-
-    return calibration_run_available()
+        used = app.options.calibration  # read back from the library file
+        assert used is not cal and used.name == "lab2"
+        assert used.curves[0].kappas.tolist() == [-1.0, 0.0, 1.2]
+        assert used.curves[0].ps.tolist() == [60.0, 100.0, 150.0]
+        assert app.options.calibration_ref.endswith("lab2.json")
 
 
 def _fake_session(tmp_path: Path, label: str, status: str = "completed", rms_scale: float = 1.0):
@@ -116,7 +113,7 @@ def _fake_session(tmp_path: Path, label: str, status: str = "completed", rms_sca
 
 async def test_summary_screen(tmp_path):
     w = _fake_session(tmp_path, "one")
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         app.show_summary(Path(w.path))
         await wait_until(pilot, lambda: getattr(app.screen, "summary", None) is not None)
@@ -134,7 +131,7 @@ async def test_summary_screen(tmp_path):
 async def test_sessions_screen(tmp_path):
     a = _fake_session(tmp_path, "first")
     b = _fake_session(tmp_path, "second", rms_scale=2.0)
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(120, 30)) as pilot:
         await pilot.press("f7")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SessionsScreen")
@@ -166,7 +163,7 @@ async def test_sessions_recover(tmp_path):
     m.update(status="running", process={"pid": 999999999, "host": m.get("process", {}).get("host")
                                         or __import__("socket").gethostname()})
     (Path(w.path) / "manifest.json").write_text(json.dumps(m))
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 24)) as pilot:
         await pilot.press("f7")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SessionsScreen")
@@ -176,7 +173,7 @@ async def test_sessions_recover(tmp_path):
 
 
 async def test_live_screen_idle_and_help(tmp_path):
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await pilot.press("f5")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "LiveScreen")
@@ -200,14 +197,14 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
     ts_emu, ts_path = geocom_on_pty(prism_at=static_point())
     rc_emu, rc_path = rcbox_on_pty()
     try:
-        app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+        app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
         async with app.run_test(size=(80, 24)) as pilot:
             await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
             app.screen.query_one("#src-geocom").value = True
-            await wait_until(pilot, lambda: app.choices.source == "geocom")
+            await wait_until(pilot, lambda: app.options.source == "geocom")
             app.screen.query_one("#ts-url").value = ts_path
-            app.screen.query_one("#rc-url").value = rc_path
-            await wait_until(pilot, lambda: app.choices.rc_port == rc_path)
+            app.screen.query_one("#box-url").value = rc_path
+            await wait_until(pilot, lambda: app.options.box_port == rc_path)
             app.screen.query_one("#source").focus()
             await pilot.press("t")
             await wait_until(pilot, lambda: "OK" in static_text(app, "#result")
@@ -224,7 +221,7 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
 async def test_a_run_ending_while_quitting_does_not_switch_screens(tmp_path):
     from dozer_tui.messages import RunFinished
 
-    app = DozerApp(Choices(sessions_dir=tmp_path), install_signals=False)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
         exits = []

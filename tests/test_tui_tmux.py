@@ -71,8 +71,8 @@ def test_a_lap_started_and_quit_in_a_real_terminal(tmp_path):
         tmux.keys("F5")
         tmux.wait_for("press s to start")
         tmux.keys("s")
-        screen = tmux.wait_for("phase       running")
-        assert "lap         1 of 1" in screen
+        tmux.wait_for("phase       running")
+        tmux.wait_for("lap         1 of 1")  # lap 0 until the loop has crossed the start
         tmux.wait_for("reference")  # the track map was drawn (plot legend)
         tmux.keys("q")  # quit with a run active: safe stop first
         screen = tmux.wait_for("EXIT=", timeout=20)

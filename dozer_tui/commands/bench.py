@@ -18,10 +18,20 @@ import math
 import resource
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
-from core.config import build_config
+from core.calibration_run import trajectory_kappa_range, true_curvature_response
+from core.config import PlantConfig, build_config
+from core.interfaces import ConfigError, RealClock
+from core.plant import Plant
+from core.trajectory import load_trajectory
+from drivers.geocom_emulator import bench_geocom_rate
+from drivers.lab_emulator import EmulatedLab
+
+from ..latency import epoch_to_command_s
+from ..services import Setup, calibrate_simulated, prepare_run, run_simulated
 
 SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
 SLOW_SECTIONS = ("hil",)  # real time: 4 laps take 7.5 minutes; only with --only hil
@@ -43,6 +53,7 @@ def _progress(msg: str) -> None:
 
 
 def _ms(values_s, q) -> float:
+    # core.runner loads the Kalman filter (filterpy, over a second): not at every CLI start
     from core.runner import percentile_ms
 
     return round(percentile_ms(values_s, q), 4)
@@ -58,9 +69,6 @@ def _cells(table: dict | None) -> dict | None:
 def _machine_probe_us(steps: int = 20000) -> float:
     """A fixed pure-Python workload (the plant stepping straight ahead), in us per step: how fast
     this machine is right now, to read the realtime factor against (shared hosts vary 2x)."""
-    from core.config import PlantConfig
-    from core.plant import Plant
-
     plant = Plant(PlantConfig(), (0.0, 0.0, 0.0), seed=1)
     plant.command(0.0, 0.1, 0.1)
     t0 = time.perf_counter()
@@ -71,8 +79,6 @@ def _machine_probe_us(steps: int = 20000) -> float:
 def bench_realtime(tmp: Path, runs: int = 3) -> dict:
     """The 4-lap batch run with its session files, `runs` times: the median run is the figure,
     every run is listed, with the machine probe before each."""
-    from ..compose import run_simulated
-
     cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 4}})
     rows = []
     for k in range(runs):
@@ -105,8 +111,6 @@ def bench_realtime(tmp: Path, runs: int = 3) -> dict:
 
 def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None, gauge=None,
               filter_on: bool = True) -> dict:
-    from ..compose import run_simulated
-
     totals, tables, trues = [], [], []
     for seed in seeds:
         over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol},
@@ -131,11 +135,6 @@ _CALIBRATIONS: dict = {}
 def fitted_calibration(profile: str):
     """A calibration driven and fitted on the simulator (seed 99), once per profile and run."""
     if profile not in _CALIBRATIONS:
-        from core.calibration_run import trajectory_kappa_range
-        from core.trajectory import load_trajectory
-
-        from .calibration import calibrate_simulated
-
         cfg = build_config(profile, overrides={"run": {"seed": 99}})
         t0 = time.perf_counter()
         cal = calibrate_simulated(cfg, "bench-" + profile,
@@ -177,8 +176,6 @@ def calibration_accuracy(cal, cfg) -> dict:
     """Worst error of the fitted table against the simulator plant's true steady-state
     curvature at the driven p values, per speed, as a multiple of the tolerance
     max(2 % of kappa, 0.01 1/m) (<= 1 meets it)."""
-    from core.calibration_run import true_curvature_response
-
     out = {}
     for curve in cal.curves:
         worst = (0.0, None, None, None)
@@ -216,22 +213,13 @@ def bench_calibration(tmp: Path, seeds) -> dict:
 def _run_hil(tmp: Path, cfg, baud: int, seconds: float | None = None):
     """One lap session through the real drivers against the emulated lab (GeoCOM at `baud`),
     in real time; stopped after `seconds` if given. Returns (result, session path)."""
-    import threading
-
-    from core.interfaces import RealClock
-    from core.plant import Plant
-    from core.trajectory import load_trajectory
-    from drivers.lab_emulator import EmulatedLab
-
-    from ..compose import Setup, prepare_run
-
     traj = load_trajectory(cfg.run.trajectory)
     e, n, heading = traj.start_pose()
     lab = EmulatedLab(cfg, Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m),
                       baud=baud)
     try:
         setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp, baud=baud,
-                      total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port)
+                      total_station=f"geocom:{lab.geocom_port}", box_port=lab.rc_port)
         runner, writer, inst = prepare_run(setup, RealClock(), _progress)
         timer = None
         if seconds is not None:
@@ -249,28 +237,6 @@ def _run_hil(tmp: Path, cfg, baud: int, seconds: float | None = None):
     return result, writer.path
 
 
-def epoch_to_command_s(session_path: Path) -> list[float]:
-    """Per control cycle: measurement epoch (t_s - meas_age_s in samples.csv) to the moment the
-    cycle's SET frame was written to the interface box (its TX line in rc_box_raw.log; the log
-    and the samples share the run's clock)."""
-    import bisect
-
-    from core.session import load_session
-
-    samples = load_session(session_path).samples
-    tx = []
-    for line in (session_path / "rc_box_raw.log").read_text(encoding="ascii").splitlines():
-        cells = line.split("\t")
-        if len(cells) == 4 and cells[2] == "TX" and cells[3].startswith("$SET,"):
-            tx.append(float(cells[0]))
-    out = []
-    for t_s, age in zip(samples["t_s"].tolist(), samples["meas_age_s"].tolist()):
-        i = bisect.bisect_left(tx, t_s)
-        if age == age and i < len(tx):
-            out.append(tx[i] - (t_s - age))
-    return out
-
-
 def bench_closed_loop_latency(tmp: Path, baud: int, seconds: float = 20.0) -> dict:
     """Epoch -> command frame through the GeoCOM and interface-box drivers in a live loop."""
     cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 1}})
@@ -283,8 +249,6 @@ def bench_closed_loop_latency(tmp: Path, baud: int, seconds: float = 20.0) -> di
 def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
     """The same lap session through the real drivers against the emulated lab, in real time,
     beside the pure-simulator run on the same seed and profile."""
-    from ..compose import run_simulated
-
     cfg = build_config("nominal", overrides={"run": {"seed": seed, "laps": laps}})
     _, sim_summary, _ = run_simulated(cfg, tmp / "hil-sim")
     result, path = _run_hil(tmp / "hil", cfg, 115200)
@@ -304,8 +268,6 @@ def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
 def bench_geocom(tmp: Path) -> dict:
     """Per baud: the poll and position rate against the emulator as a fraction of the wire
     limit, and epoch -> command frame in a 20 s closed loop through both drivers."""
-    from drivers.geocom_emulator import bench_geocom_rate
-
     out = {}
     for baud in (19200, 115200):
         out[str(baud)] = bench_geocom_rate(baud, 5.0)
@@ -327,19 +289,14 @@ def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> 
     """Control-loop lateness at 10 Hz in real time (1x) with the Live screen drawing at its
     normal rates, against the same real-time run without a UI; lap-2 RMS of both against the
     virtual-clock batch run on the same seed (2 laps at `speed_mps` take about 110 s)."""
-    try:
-        from ..app import measure_live_jitter_sync
-    except ImportError as exc:
-        return {"status": "not available", "reason": str(exc)}
-    from core.interfaces import RealClock
-
-    from ..compose import Setup, prepare_run, resolve_trajectory, run_simulated
+    # the one command that measures the TUI itself: textual loads only for this section
+    from ..app import measure_live_jitter_sync
 
     cfg = build_config("nominal", overrides={"run": {"laps": 2, "speed_mps": speed_mps}})
     _progress(f"tui: real-time run with the Live screen ({seconds_sim:g} s)")
     ui = measure_live_jitter_sync(seconds_sim, 1.0, sessions_dir=tmp / "tui", speed_mps=speed_mps)
     _progress("tui: the same run in real time without a UI")
-    setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=tmp / "tui-rt")
+    setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp / "tui-rt")
     runner, writer, inst = prepare_run(setup, RealClock())
     try:
         rt = runner.run()
@@ -373,8 +330,6 @@ def handler(args) -> int:
     wanted = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in wanted if s not in SECTIONS + SLOW_SECTIONS]
     if unknown:
-        from core.interfaces import ConfigError
-
         raise ConfigError(f"unknown bench section(s) {', '.join(unknown)} (known: {', '.join(SECTIONS)})")
     seeds = tuple(int(s) for s in args.seeds.split(","))
     report: dict = {"seeds": list(seeds)}

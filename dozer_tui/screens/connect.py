@@ -1,10 +1,11 @@
 """Connect: the simulator (profile, seed, speed factor) or real instruments (ports, baud), and a
-test that opens the drivers in a thread worker and reports identity, lock state and rate."""
+connection check (`services.check_connection`, in a thread worker): identity, lock state, rate."""
 
 from __future__ import annotations
 
-import time
+import dataclasses
 
+from serial.tools.list_ports import comports
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding
@@ -13,7 +14,8 @@ from textual.screen import Screen
 from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet, Select, Static
 
 from ..messages import ConnectionTested
-from .choices import SPEED_FACTORS
+from ..options import SPEED_FACTORS, RunOptions
+from ..services import check_connection
 
 OTHER_PORT = "__other__"
 
@@ -21,8 +23,6 @@ OTHER_PORT = "__other__"
 def list_serial_ports() -> list[tuple[str, str]]:
     """(label, device) for the serial ports pyserial sees; ptys are not listed (type them)."""
     try:
-        from serial.tools.list_ports import comports
-
         ports = sorted(comports(), key=lambda p: p.device)
     except Exception:
         return []
@@ -31,75 +31,6 @@ def list_serial_ports() -> list[tuple[str, str]]:
         desc = p.description if p.description and p.description != "n/a" else ""
         out.append((f"{p.device}  {desc}".strip(), p.device))
     return out
-
-
-def test_instruments(source: str, ts_port: str, rc_port: str, baud: int | None,
-                     listen_s: float = 2.0) -> tuple[bool, list[str]]:
-    """Open the chosen drivers, report what they say, close them. Runs in a worker thread."""
-    lines: list[str] = []
-    ok = True
-    if not ts_port:
-        return False, ["no total-station port chosen: pick one from the list or type a path "
-                       "or URL (e.g. /dev/ttyUSB0, socket://host:port)"]
-    try:
-        if source == "geocom":
-            from drivers.geocom import GeoComTotalStation as Driver
-        else:
-            from drivers.sps930 import Sps930Stream as Driver
-    except ImportError as exc:
-        return False, [f"the {source} driver is not available yet ({exc.name})"]
-    kwargs = {"baud": baud} if baud else {}
-    ts = None
-    try:
-        ts = Driver(ts_port, **kwargs)
-        ident = ts.identity()
-        lines.append("total station: " + ", ".join(f"{k} {v}" for k, v in ident.items()
-                                                   if v not in ("", None)))
-        ts.start(time.monotonic())  # blocks until the prism is locked
-        t0 = time.monotonic()
-        n = 0
-        t_end = time.monotonic() + listen_s
-        while time.monotonic() < t_end:
-            n += len(ts.poll(time.monotonic()))
-            time.sleep(0.02)
-        span = time.monotonic() - t0
-        lines.append(f"lock: {ts.lock_state()}; {n} positions in {span:.1f} s after the lock = "
-                     f"{n / span:.1f} Hz")
-    except Exception as exc:
-        ok = False
-        lines.append(f"total station on {ts_port}: {exc}")
-        lines.append("check: cable and port name, baud rate (GeoCOM default 19200), the "
-                     "instrument is on and in GeoCOM/online mode, the prism is in view")
-    finally:
-        if ts is not None:
-            try:
-                ts.stop()
-            except Exception:
-                pass
-    if not rc_port:
-        lines.append("interface box: no port chosen")
-        return False, lines
-    try:
-        from drivers.rcbox import RcBox
-    except ImportError as exc:
-        return False, lines + [f"the interface-box driver is not available yet ({exc.name})"]
-    box = None
-    try:
-        box = RcBox(rc_port).open()
-        ident = box.identity()
-        lines.append("interface box: " + ", ".join(f"{k} {v}" for k, v in ident.items()
-                                                   if v not in ("", None)))
-    except Exception as exc:
-        ok = False
-        lines.append(f"interface box on {rc_port}: {exc}")
-        lines.append("check: the box is powered, its USB cable, and the port name")
-    finally:
-        if box is not None:
-            try:
-                box.close()
-            except Exception:
-                pass
-    return ok, lines
 
 
 class ConnectScreen(Screen):
@@ -121,7 +52,7 @@ class ConnectScreen(Screen):
     """
 
     def compose(self) -> ComposeResult:
-        ch = self.app.choices
+        ch = self.app.options
         ports = list_serial_ports()
         port_opts = ports + [("other (type below)", OTHER_PORT)]
         known = {d for _, d in ports}
@@ -166,12 +97,12 @@ class ConnectScreen(Screen):
                                 id="baud", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Box port")
-                    yield Select(port_opts, value=ch.rc_port if ch.rc_port in known else OTHER_PORT,
-                                 allow_blank=False, id="rc-port", compact=True)
+                    yield Select(port_opts, value=ch.box_port if ch.box_port in known else OTHER_PORT,
+                                 allow_blank=False, id="box-port", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("  or path/URL")
-                    yield Input(ch.rc_port if ch.rc_port not in known else "",
-                                placeholder="/dev/ttyACM0", id="rc-url", compact=True)
+                    yield Input(ch.box_port if ch.box_port not in known else "",
+                                placeholder="/dev/ttyACM0", id="box-url", compact=True)
             with Horizontal(id="buttons"):
                 yield Button("Test connection (t)", id="test", variant="primary", compact=True)
                 yield Button("Next: trajectory (n)", id="next", compact=True)
@@ -184,35 +115,35 @@ class ConnectScreen(Screen):
         self._show_result()
 
     def _show_source(self) -> None:
-        sim = self.app.choices.simulated
+        sim = self.app.options.simulated
         self.query_one("#sim-box").display = sim
         self.query_one("#real-box").display = not sim
 
     def _show_result(self, lines: list[str] | None = None) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         text = "\n".join(lines) if lines else ("simulator: nothing to test; press n" if ch.simulated
                                                else "press t to test the instruments")
         self.query_one("#result", Static).update(text)
 
     @on(RadioSet.Changed, "#source")
     def _source(self, event: RadioSet.Changed) -> None:
-        self.app.choices.source = (event.pressed.id or "src-sim").removeprefix("src-")
+        self.app.options.source = (event.pressed.id or "src-sim").removeprefix("src-")
         self._show_source()
         self._show_result()
 
     @on(Select.Changed)
     def _select(self, event: Select.Changed) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         if event.select.id == "profile":
             ch.sim_profile = str(event.value)
         elif event.select.id == "factor":
             ch.speed_factor = float(event.value)
-        elif event.select.id in ("ts-port", "rc-port"):
+        elif event.select.id in ("ts-port", "box-port"):
             self._ports()
 
     @on(Input.Changed)
     def _input(self, event: Input.Changed) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         if event.input.id == "seed":
             try:
                 ch.seed = int(event.value)
@@ -224,28 +155,28 @@ class ConnectScreen(Screen):
             self._ports()
 
     def _ports(self) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         for sel, url, attr in (("#ts-port", "#ts-url", "ts_port"),
-                               ("#rc-port", "#rc-url", "rc_port")):
+                               ("#box-port", "#box-url", "box_port")):
             value = self.query_one(sel, Select).value
             typed = self.query_one(url, Input).value.strip()
             setattr(ch, attr, typed if (value == OTHER_PORT or typed) else str(value))
 
     @on(Button.Pressed, "#test")
     def action_test(self) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         if ch.simulated:
             self._show_result([f"simulator ready: profile {ch.sim_profile}, seed {ch.seed}, "
                                f"speed factor {ch.speed_factor:g}x"])
             return
         self._show_result([f"testing {ch.source} on {ch.ts_port or '?'} and the box on "
-                           f"{ch.rc_port or '?'} ..."])
-        self._run_test(ch.source, ch.ts_port, ch.rc_port, ch.baud)
+                           f"{ch.box_port or '?'} ..."])
+        self._check(dataclasses.replace(ch))  # a copy: the form may change meanwhile
 
     @work(thread=True, exclusive=True, group="connect-test", exit_on_error=False)
-    def _run_test(self, source: str, ts_port: str, rc_port: str, baud: int | None) -> None:
+    def _check(self, options: RunOptions) -> None:
         try:
-            ok, lines = test_instruments(source, ts_port, rc_port, baud, self.LISTEN_S)
+            ok, lines = check_connection(options, self.LISTEN_S)
         except Exception as exc:  # a driver bug must not take the app down
             ok, lines = False, [f"test failed: {exc}"]
         self.post_message(ConnectionTested(ok, lines))

@@ -48,7 +48,7 @@ class LiveScreen(Screen):
         self.plot_updates = 0
 
     def compose(self) -> ComposeResult:
-        ascii = self.app.choices.ascii
+        ascii = self.app.options.ascii
         yield WarningLine("", id="warn")
         with Horizontal(id="body"):
             with Vertical(id="left"):
@@ -108,7 +108,7 @@ class LiveScreen(Screen):
         app = self.app
         runner = app.runner
         warn = self.query_one("#warn", WarningLine)
-        self.query_one("#settings", Static).update(app.choices.describe()
+        self.query_one("#settings", Static).update(app.options.describe()
                                                    if runner is None or not app.run_active else "")
         if runner is None:
             self.query_one("#numbers", LiveNumbers).show(None)
@@ -119,7 +119,7 @@ class LiveScreen(Screen):
         self.query_one("#numbers", LiveNumbers).show(snap)
         warnings = list(snap.warnings)
         if snap.phase == "running" and self._behind(runner, snap):
-            warnings.append(f"the simulation cannot keep up at {app.choices.speed_factor:g}x: "
+            warnings.append(f"the simulation cannot keep up at {app.options.speed_factor:g}x: "
                             "choose a lower speed factor (F2)")
         if warnings:
             warn.show(" | ".join(warnings), alarm=True)
@@ -131,7 +131,7 @@ class LiveScreen(Screen):
 
     def _behind(self, runner, snap) -> bool:
         """Simulator faster than real time, and positions are handled at well under their rate."""
-        factor = self.app.choices.speed_factor
+        factor = self.app.options.speed_factor
         rate = runner.cfg.total_station.rate_hz
         return factor > 1 and snap.t_s > 5.0 and 0 < snap.meas_rate_hz < 0.6 * rate
 

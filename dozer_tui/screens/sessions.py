@@ -11,6 +11,7 @@ from textual.screen import Screen
 from textual.widgets import DataTable, Footer, Static
 
 from core.analysis import format_cell as _fmt
+from core.session import export_session, list_sessions, recover_crashed
 
 
 
@@ -47,9 +48,7 @@ class SessionsScreen(Screen):
         self.action_reload()
 
     def action_reload(self) -> None:
-        from core.session import list_sessions
-
-        directory = self.app.choices.sessions_dir
+        directory = self.app.options.sessions_dir
         try:
             self.rows = list_sessions(directory)
         except Exception as exc:
@@ -106,10 +105,8 @@ class SessionsScreen(Screen):
         self.app.goto("summary")
 
     def action_recover(self) -> None:
-        from core.session import recover_crashed
-
         try:
-            done = recover_crashed(self.app.choices.sessions_dir)
+            done = recover_crashed(self.app.options.sessions_dir)
         except Exception as exc:
             self.notify(f"recovery failed: {exc}", severity="error")
             return
@@ -118,8 +115,6 @@ class SessionsScreen(Screen):
         self.action_reload()
 
     def action_export(self) -> None:
-        from core.session import export_session
-
         row = self._current()
         if row is None:
             return

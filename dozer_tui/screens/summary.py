@@ -9,12 +9,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from textual import work
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Footer, Static
+
+from core.analysis import format_comparison, format_rms_table, histogram, summary_from_columns
+from core.session import load_session, manifest_excluded_laps, recompute_summary
 
 from ..messages import ComparisonLoaded, SessionLoaded
 from ..widgets.panels import TextPanel
@@ -23,8 +27,6 @@ from ..widgets.plot import PlotView, Series
 
 def table_text(summary: dict, title: str, which: str) -> str:
     """core.analysis.format_rms_table, or a plain note when no lap is left to show."""
-    from core.analysis import format_rms_table
-
     table = summary.get(which) or {}
     if not table.get("laps"):
         return (f"{title} [mm]\n  no laps to show: the run ended before a lap that counts "
@@ -67,7 +69,7 @@ class SummaryScreen(Screen):
                 yield TextPanel("", id="measured")
                 yield TextPanel("", id="true")
                 yield TextPanel("", id="compare")
-            yield PlotView(ascii=self.app.choices.ascii, title="lateral deviation histogram [mm]",
+            yield PlotView(ascii=self.app.options.ascii, title="lateral deviation histogram [mm]",
                            id="hist")
         yield Footer()
 
@@ -97,16 +99,12 @@ class SummaryScreen(Screen):
     @work(thread=True, exclusive=True, group="summary-load", exit_on_error=False)
     def _load(self, path: Path) -> None:
         try:
-            from core.session import load_session
-
             self.post_message(SessionLoaded(path, load_session(path)))
         except Exception as exc:
             self.post_message(SessionLoaded(path, None, str(exc)))
 
     @work(thread=True, exclusive=True, group="compare-load", exit_on_error=False)
     def _load_comparison(self, paths: list[Path]) -> None:
-        from core.session import load_session, recompute_summary
-
         summaries, errors = {}, []
         for p in paths:
             try:
@@ -127,8 +125,6 @@ class SummaryScreen(Screen):
         self._show()
 
     def on_comparison_loaded(self, message: ComparisonLoaded) -> None:
-        from core.analysis import format_comparison
-
         parts = []
         if message.summaries:
             parts.append(format_comparison(message.summaries, "rms_mm",
@@ -142,16 +138,10 @@ class SummaryScreen(Screen):
     def excluded_laps(self) -> list[int]:
         if self.include_excluded or self.session is None:
             return []
-        try:  # core's one place for the rule (manifest, then config, then lap 1)
-            from core.session import manifest_excluded_laps as excluded_of
-        except ImportError:
-            def excluded_of(manifest: dict):
-                return manifest.get("excluded_laps", (1,))
-        return [int(x) for x in excluded_of(self.session.manifest)]
+        # core's one place for the rule (manifest, then config, then lap 1)
+        return [int(x) for x in manifest_excluded_laps(self.session.manifest)]
 
     def _show(self) -> None:
-        from core.analysis import histogram, summary_from_columns
-
         s = self.session
         m = s.manifest
         excluded = self.excluded_laps()
@@ -194,6 +184,4 @@ class SummaryScreen(Screen):
 
 
 def _isin(lap, excluded):
-    import numpy as np
-
     return np.isin(lap, excluded)

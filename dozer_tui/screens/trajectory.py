@@ -4,6 +4,8 @@ filter)."""
 
 from __future__ import annotations
 
+import math
+
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding
@@ -11,19 +13,12 @@ from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, Select, Static
 
+from core.trajectory import builtin_names, load_trajectory
+
 from ..widgets.plot import PlotView, Series
 
 SEGMENT_COLOURS = {"straight": "blue", "clothoid": "green", "circle": "red"}
 FILE = "__file__"
-
-
-def builtin_names() -> list[str]:
-    try:
-        from core.trajectory import builtin_names as names
-
-        return list(names())
-    except ImportError:
-        return []
 
 
 def segment_series(points: dict) -> list[Series]:
@@ -55,8 +50,8 @@ class TrajectoryScreen(Screen):
     """
 
     def compose(self) -> ComposeResult:
-        ch = self.app.choices
-        names = builtin_names()
+        ch = self.app.options
+        names = list(builtin_names())
         opts = [(n, n) for n in names] + [("point file ...", FILE)]
         is_builtin = ch.trajectory in names
         with Horizontal():
@@ -91,7 +86,7 @@ class TrajectoryScreen(Screen):
     def on_mount(self) -> None:
         table = self.query_one("#segments", DataTable)
         table.add_columns("#", "kind", "start m", "length m", "kappa start", "kappa end")
-        self._load(self.app.choices.trajectory)
+        self._load(self.app.options.trajectory)
 
     def _load(self, name_or_path: str) -> None:
         info = self.query_one("#info", Static)
@@ -99,16 +94,11 @@ class TrajectoryScreen(Screen):
             info.update("choose a shape or type a point-file path and press l")
             return
         try:
-            from core.trajectory import load_trajectory
-        except ImportError:
-            info.update("trajectories are not available yet (core.trajectory missing)")
-            return
-        try:
             traj = load_trajectory(name_or_path)
         except Exception as exc:
             info.update(f"[red]cannot load {name_or_path}: {exc}[/red]")
             return
-        ch = self.app.choices
+        ch = self.app.options
         ch.trajectory = name_or_path
         ch.trajectory_obj = traj
         pts = traj.points(0.05)
@@ -116,8 +106,6 @@ class TrajectoryScreen(Screen):
             segment_series(pts), title="straight blue, clothoid green, circle red")
         e0, n0, h0 = traj.start_pose()
         bb = traj.bounding_box()
-        import math
-
         info.update(f"{traj.name}  length {traj.length_m:.2f} m  min radius "
                     f"{traj.min_radius_m():.2f} m  {'closed' if traj.closed else 'open'}\n"
                     f"start E {e0:.2f} N {n0:.2f} m heading {math.degrees(h0):.1f} deg  "
@@ -143,7 +131,7 @@ class TrajectoryScreen(Screen):
 
     @on(Input.Changed)
     def _settings(self, event: Input.Changed) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         try:
             if event.input.id == "laps":
                 ch.laps = max(1, int(event.value))
@@ -154,7 +142,7 @@ class TrajectoryScreen(Screen):
 
     @on(Checkbox.Changed)
     def _switch(self, event: Checkbox.Changed) -> None:
-        setattr(self.app.choices, event.checkbox.id, event.value)
+        setattr(self.app.options, event.checkbox.id, event.value)
 
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:

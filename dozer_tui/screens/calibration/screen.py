@@ -1,252 +1,70 @@
-"""Calibration: the plan of the circle drives (editable), driving it with progress, the drive
-running drawn live, the fitted circles, the p(kappa) plot, and accept / save / load.
+"""The Calibration screen: the plan of the circle drives (editable), a `services.CalibrationJob`
+driving it with progress, the running drive drawn live, the fitted circles, the p(kappa) plot,
+and accept / save / load.
 
-Threads: the drives run in a thread worker that calls `core.calibration_run.run_calibration` and
-only ever `post_message`s (progress throttled to about 5 a second of wall time, every fitted drive,
-the end). With real instruments the worker blocks on a `threading.Event` while the operator
-carries the dozer to the next start pose; a modal dialog answers it.
+Threads: the job runs in its own thread and reaches the screen only through `post_message`
+(progress throttled to about 5 a second of wall time, every fitted drive, the end). With real
+instruments the job waits while the operator carries the dozer to the next start pose; a modal
+dialog answers its `RepositionRequest`. The app holds the job, so its stops reach it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from datetime import datetime, timezone
 
 from textual import on, work
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, ScrollableContainer, VerticalScroll
-from textual.screen import ModalScreen, Screen
+from textual.screen import Screen
 from textual.widgets import (Button, Checkbox, DataTable, Footer, Input, Label, OptionList,
                              ProgressBar, Select, Static, TabbedContent, TabPane)
-from textual.widgets.option_list import Option
-from textual.worker import get_current_worker
 
-from ..messages import (CalibrationFinished, CalibrationProgress, CalibrationSaved,
-                        RepositionRequested)
-from ..widgets.panels import TextPanel
-from ..widgets.plot import PlotView, Series
+from core.calibration import Calibration, default_calibration_name, format_calibration
+from core.calibration_run import plan_calibration
+from core.config import Config
 
-COLOURS = ("red", "blue", "green", "magenta", "cyan")
-NONE_ID = "__none__"
+from ...messages import (CalibrationFinished, CalibrationProgress, CalibrationSaved,
+                         RepositionRequested)
+from ...options import SPEED_FACTORS
+from ...services import CalibrationJob, open_calibration_rig, save_with_figure
+from ...widgets.panels import TextPanel
+from ...widgets.plot import PlotView, Series
+from .dialog import RepositionDialog
+from .library import NONE_ID, coverage_warning, library_options, load_entry
+from .plan import FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text
+from .plots import curve_series, fitted_circle, floor_series
+
 PROGRESS_PERIOD_S = 0.2  # at most ~5 progress messages a second of wall time
 LIVE_PLOT_PERIOD_S = 0.7  # the running drive is redrawn about 1.5 times a second
 FAST = "fast"  # clock choice: the simulator on a virtual clock, as fast as the CPU allows
-FIT_COLUMNS = ("p", "v cm/s", "rep", "kind", "kappa 1/m", "R m", "rms mm", "s_r mm", "outl")
 
 
-def calibration_run_available() -> bool:
-    try:
-        return importlib.util.find_spec("core.calibration_run") is not None
-    except (ImportError, ValueError):
-        return False
+class ThrottledProgress:
+    """A job's progress callback that passes at most one update per `period_s` of wall time to
+    `post`, and every fitted drive; the newest update held back goes out just before a fit, so
+    a drive shorter than the period is drawn too."""
 
+    def __init__(self, post: Callable[[dict], None], period_s: float = PROGRESS_PERIOD_S) -> None:
+        self.post, self.period_s = post, period_s
+        self._last = -math.inf
+        self._held: dict | None = None
 
-# ---- the plan ----------------------------------------------------------------------------------
+    def __call__(self, info: dict) -> None:
+        now = time.monotonic()
+        fitted = "result" in info
+        if fitted and self._held is not None:
+            self.post(self._held)
+        if fitted or now - self._last >= self.period_s:
+            self._last = now
+            self._held = None
+            self.post(info)
+        else:
+            self._held = info
 
-def parse_numbers(text: str, what: str) -> tuple[float, ...]:
-    """'6, 10' -> (6.0, 10.0); ValueError with a message for the operator."""
-    parts = [t for t in text.replace(";", ",").replace(" ", ",").split(",") if t]
-    try:
-        values = tuple(float(t) for t in parts)
-    except ValueError:
-        raise ValueError(f"{what}: numbers separated by commas, got '{text}'") from None
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ValueError(f"{what}: at least one positive number, got '{text}'")
-    return values
-
-
-def edited_config(cfg, speeds_cm_s: str, p_values: str, repeats: str):
-    """The config with the operator's plan edits (speeds in cm/s); ValueError if one is bad."""
-    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(speeds_cm_s, "speeds")}))
-    ps = parse_numbers(p_values, "p values")
-    if any(p >= 200 for p in ps):
-        raise ValueError("p values: below 200 (p = 100 drives straight)")
-    if len({p for p in ps if p != 100}) < 2:  # a table needs two curvatures per speed
-        raise ValueError("p values: at least two other than 100")
-    try:
-        n = int(repeats)
-    except ValueError:
-        raise ValueError(f"repeats: a whole number, got '{repeats}'") from None
-    if not 1 <= n <= 10:
-        raise ValueError("repeats: 1 to 10")
-    cal = dataclasses.replace(cfg.calibration, speeds_mps=speeds, p_values=ps, repeats=n)
-    return dataclasses.replace(cfg, calibration=cal)
-
-
-def duration_text(seconds: float) -> str:
-    minutes = int(round(seconds / 60.0))
-    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
-
-
-def plan_text(cal_cfg, drives=None, kappa_range=None) -> str:
-    """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
-    extension to the library's curvatures), drive length, floor."""
-    from core.calibration_run import SETTLE_S
-
-    speeds = ", ".join(f"{v * 100:g}" for v in cal_cfg.speeds_mps)
-    if drives is None:
-        planned = sorted(cal_cfg.p_values)
-        n = len(cal_cfg.speeds_mps) * len(planned) * cal_cfg.repeats
-        head = f"[b]Plan[/b]  {n} drives"
-    else:
-        planned = sorted({d.p for d in drives})
-        n = len(drives)
-        driving_s = sum(d.duration_s + SETTLE_S for d in drives)
-        head = f"[b]Plan[/b]  {n} drives, about {duration_text(driving_s)} of driving"
-    repeats = f"{cal_cfg.repeats} repeat{'s' if cal_cfg.repeats != 1 else ''}"
-    lines = [head, f" speeds {speeds} cm/s, {repeats}",
-             f" p {', '.join(f'{p:g}' for p in planned)}"]
-    added = [p for p in planned if p not in cal_cfg.p_values]
-    if kappa_range is not None:
-        extra = f"+{', '.join(f'{p:g}' for p in added)}" if added else "nothing added"
-        lines.append(f"   ({extra} for the library's curvature "
-                     f"{kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m)")
-    lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
-              f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
-              f" floor E {cal_cfg.floor_min_e_m:g}..{cal_cfg.floor_max_e_m:g} m, "
-              f"N {cal_cfg.floor_min_n_m:g}..{cal_cfg.floor_max_n_m:g} m"]
-    return "\n".join(lines)
-
-
-def default_name(choices) -> str:
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    where = f"sim-{choices.sim_profile}" if choices.simulated else choices.source
-    return f"{where}-{stamp}"
-
-
-# ---- plots -------------------------------------------------------------------------------------
-
-def curve_series(cal, samples: int = 120) -> list[Series]:
-    """Points, PCHIP and spline of every speed table (values from core.calibration)."""
-    out = []
-    for i, c in enumerate(cal.curves):
-        col = COLOURS[i % len(COLOURS)]
-        k0, k1 = c.kappa_range
-        grid = [k0 + (k1 - k0) * j / (samples - 1) for j in range(samples)]
-        v = f"{c.speed_mps * 100:.0f}cm/s"
-        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} PCHIP", col, "line"))
-        spline = [float(p) for p in c.spline_p_of_kappa(grid)]
-        out.append(Series(grid[::3], spline[::3], f"{v} spline", col, "scatter"))
-        out.append(Series([float(k) for k in c.kappas], [float(p) for p in c.ps], f"{v} points",
-                          col, "marker"))
-    return out
-
-
-def floor_series(cal_cfg) -> Series:
-    e0, e1 = cal_cfg.floor_min_e_m, cal_cfg.floor_max_e_m
-    n0, n1 = cal_cfg.floor_min_n_m, cal_cfg.floor_max_n_m
-    return Series([e0, e1, e1, e0, e0], [n0, n0, n1, n1, n0], "floor", "white", "line")
-
-
-def fitted_circle(result, samples: int = 90) -> Series | None:
-    if result.centre_e_m is None or result.centre_n_m is None or not result.radius_prism_m:
-        return None
-    r, ce, cn = result.radius_prism_m, result.centre_e_m, result.centre_n_m
-    angles = [2 * math.pi * j / samples for j in range(samples + 1)]
-    return Series([ce + r * math.cos(a) for a in angles], [cn + r * math.sin(a) for a in angles],
-                  "fitted circle", "green", "line")
-
-
-def fit_row(r) -> tuple[str, ...]:
-    def mm(x):
-        return "-" if x is None or not math.isfinite(x) else f"{x * 1e3:.2f}"
-
-    return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", str(r.repeat), r.kind,
-            f"{r.kappa_1pm:+.4f}", "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
-            mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers))
-
-
-# ---- instruments and the operator --------------------------------------------------------------
-
-@dataclass
-class Rig:
-    """What the drives run on. move(prism_pose): the simulator carries the plant there itself;
-    None on hardware, where the operator does."""
-
-    source: object
-    sink: object
-    clock: object
-    move: Callable | None
-    seed: int
-    close: Callable[[], None] = lambda: None
-
-
-def open_rig(choices, cfg, fast: bool) -> Rig:
-    """Open the simulated or real instruments for a calibration (blocking: in the worker)."""
-    from core.interfaces import RealClock, VirtualClock
-
-    if choices.simulated:
-        from ..commands.calibration import simulated_instruments
-
-        source, sink, move, seed = simulated_instruments(cfg)
-        clock = VirtualClock() if fast else RealClock(choices.speed_factor)
-        return Rig(source, sink, clock, move, seed)
-    from ..compose import build_instruments
-    from .choices import build_setup
-
-    setup = dataclasses.replace(build_setup(choices), cfg=cfg)
-    inst = build_instruments(setup, RealClock())
-    return Rig(inst.source, inst.sink, RealClock(), None, choices.seed, inst.close)
-
-
-@dataclass
-class RepositionRequest:
-    """Handed from the worker to the dialog: where the dozer goes, and the operator's answer."""
-
-    drive: int  # 1-based
-    drives: int
-    p: float
-    speed_mps: float
-    pose: tuple[float, float, float]  # prism E [m], N [m], heading [rad]
-    answered: threading.Event = field(default_factory=threading.Event)
-    go_on: bool = False
-
-    def answer(self, go_on: bool) -> None:
-        self.go_on = bool(go_on)
-        self.answered.set()
-
-
-class RepositionDialog(ModalScreen[bool]):
-    """Asks the operator to carry the dozer to a drive's start pose: Enter done, Esc abort."""
-
-    BINDINGS = [Binding("enter", "done", "Done, drive"), Binding("escape", "abort", "Abort")]
-
-    DEFAULT_CSS = """
-    RepositionDialog { align: center middle; }
-    RepositionDialog #box { width: 64; max-width: 100%; height: auto; border: thick $warning;
-                            background: $surface; padding: 0 1; }
-    """
-
-    def __init__(self, request: RepositionRequest) -> None:
-        super().__init__()
-        self.request = request
-
-    def compose(self) -> ComposeResult:
-        r = self.request
-        e, n, heading = r.pose
-        yield Static(
-            f"[b]Drive {r.drive} of {r.drives}[/b]: p = {r.p:g} at {r.speed_mps * 100:.0f} cm/s\n\n"
-            f"Put the dozer with its prism at\n  [b]E = {e:.2f} m, N = {n:.2f} m, heading "
-            f"{math.degrees(heading):.0f} deg[/b]\n  (heading 0 = +E, counter-clockwise)\n"
-            f"and make sure the total station has locked onto the prism.\n\n"
-            f"[b]Enter[/b] when done (the drive starts)   [b]Esc[/b] to abort the calibration",
-            id="box", markup=True)
-
-    def action_done(self) -> None:
-        self.dismiss(True)
-
-    def action_abort(self) -> None:
-        self.dismiss(False)
-
-
-# ---- the screen ----------------------------------------------------------------------------------
 
 class CalibrationScreen(Screen):
     BINDINGS = [Binding("r", "run", "Run"), Binding("x", "abort", "Abort"),
@@ -267,7 +85,6 @@ class CalibrationScreen(Screen):
     CalibrationScreen #plan-error { height: auto; padding: 0 1; color: $error; display: none; }
     CalibrationScreen #plan-error.-shown { display: block; }
     CalibrationScreen #library { height: auto; max-height: 8; min-height: 3; }
-    CalibrationScreen #note { height: auto; padding: 0 1; color: $text-muted; }
     CalibrationScreen #current { height: auto; padding: 0 1; }
     CalibrationScreen .head { padding: 0 1; margin-top: 1; }
     CalibrationScreen #status { height: auto; max-height: 3; padding: 0 1; }
@@ -284,24 +101,21 @@ class CalibrationScreen(Screen):
         super().__init__(*args, **kwargs)
         self.selected = None  # Calibration highlighted in the library
         self.selected_ref = ""
-        self.result = None  # the new Calibration, until accepted or discarded
+        self.result: Calibration | None = None  # the new one, until accepted or discarded
         self.running = False
         self.last_error = ""
-        self.last_rig: Rig | None = None  # the instruments of the last run (tests look at it)
         self.progress_messages = 0
-        self._abort = threading.Event()
-        self._request: RepositionRequest | None = None
         self._dialog: RepositionDialog | None = None
         self.live_xy: list = []
         self._live_drive = 0
         self._live_dirty = False
         self._live_result = None  # the running drive's fit, drawn as a circle
-        self._cfg = None  # the config with the plan edits, None while an edit is invalid
+        self._cfg: Config | None = None  # the config with the plan edits, None while one is bad
         self._kappa_cache: tuple[str, tuple[float, float]] | None = None
         self._plan_kr: tuple[float, float] | None = None
 
     def compose(self) -> ComposeResult:
-        ascii = self.app.choices.ascii
+        ascii = self.app.options.ascii
         with Horizontal():
             with VerticalScroll(id="left"):
                 yield Static("", id="plan", markup=True)
@@ -337,7 +151,6 @@ class CalibrationScreen(Screen):
                              markup=True)
                 yield OptionList(id="library", compact=True)
                 yield Static("", id="current")
-                yield Static("", id="note")
             with TabbedContent(id="views"):
                 with TabPane("Curves", id="tab-curves"):
                     yield PlotView(ascii=ascii, title="p [%] over curvature [1/m]", id="plot")
@@ -358,28 +171,20 @@ class CalibrationScreen(Screen):
         yield Footer()
 
     def on_mount(self) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         self.query_one("#fits", DataTable).add_columns(*FIT_COLUMNS)
         clock = self.query_one("#clock", Select)
-        from .choices import SPEED_FACTORS
-
         clock.set_options([("as fast as possible", FAST)]
                           + [(f"real time x{f:g}", f) for f in SPEED_FACTORS])
         clock.value = FAST
         try:
-            from .choices import build_config
-
-            cal = build_config(ch).calibration
+            cal = ch.to_config().calibration
             self.query_one("#speeds", Input).value = ", ".join(f"{v * 100:g}"
                                                                for v in cal.speeds_mps)
             self.query_one("#ps", Input).value = ", ".join(f"{p:g}" for p in cal.p_values)
             self.query_one("#repeats", Input).value = str(cal.repeats)
         except Exception as exc:
             self.query_one("#plan", Static).update(f"plan unavailable: {exc}")
-        available = calibration_run_available()
-        self.query_one("#run", Button).disabled = not available
-        self.query_one("#note", Static).update(
-            "" if available else "calibration drives are not available in this version")
         self.set_interval(LIVE_PLOT_PERIOD_S, self._redraw_live)
         self.action_reload()
         self._refresh_source()
@@ -392,15 +197,15 @@ class CalibrationScreen(Screen):
         self._show_current()
 
     def on_unmount(self) -> None:
-        self._abort.set()  # the worker stops the tracks at its next poll
-        if self._request is not None:
-            self._request.answer(False)
+        job = self.app.calibration_job
+        if job is not None:
+            job.abort()  # the job stops the tracks at its next check
 
     # ---- the plan ------------------------------------------------------------------------------
 
     def _refresh_source(self) -> None:
         """Real instruments: the operator always carries the dozer; the clock is the wall's."""
-        sim = self.app.choices.simulated
+        sim = self.app.options.simulated
         ask = self.query_one("#ask", Checkbox)
         if not sim:
             ask.value = True
@@ -409,29 +214,16 @@ class CalibrationScreen(Screen):
 
     def _kappa_range(self) -> tuple[float, float] | None:
         """Curvatures of the trajectory library (built-ins and the chosen trajectory)."""
-        from core.calibration_run import trajectory_kappa_range
-        from core.trajectory import builtin_names, load_trajectory
-
-        ch = self.app.choices
+        ch = self.app.options
         key = f"{ch.trajectory}|{id(ch.trajectory_obj)}"
         if self._kappa_cache is None or self._kappa_cache[0] != key:
-            trajs = [load_trajectory(n) for n in builtin_names()]
-            try:
-                trajs.append(ch.trajectory_obj if ch.trajectory_obj is not None
-                             else load_trajectory(ch.trajectory))
-            except Exception:
-                pass  # a bad trajectory choice is reported on its own screen
-            self._kappa_cache = (key, trajectory_kappa_range(trajs))
+            self._kappa_cache = (key, library_kappa_range(ch))
         return self._kappa_cache[1]
 
     def _refresh_plan(self) -> None:
-        from core.calibration_run import plan_calibration
-
-        from .choices import build_config
-
         plan, error = self.query_one("#plan", Static), self.query_one("#plan-error", Static)
         try:
-            cfg = edited_config(build_config(self.app.choices),
+            cfg = edited_config(self.app.options.to_config(),
                                 self.query_one("#speeds", Input).value,
                                 self.query_one("#ps", Input).value,
                                 self.query_one("#repeats", Input).value)
@@ -481,14 +273,24 @@ class CalibrationScreen(Screen):
         if self.result is not None:
             self.notify("the unsaved calibration was discarded", severity="warning")
             self.result = None
-        ch = self.app.choices
+        # the job gets its own copy of the options: the screens may change them meanwhile
+        options = dataclasses.replace(self.app.options)
         clock_choice = self.query_one("#clock", Select).value
-        fast = ch.simulated and clock_choice == FAST
-        if ch.simulated and not fast:  # "real time xF" here, whatever the Connect screen says
-            ch = dataclasses.replace(ch, speed_factor=float(clock_choice))
-        ask = self.query_one("#ask", Checkbox).value or not ch.simulated
+        # "real time xF" here, whatever the Connect screen says; None: as fast as possible
+        speed_factor = None if clock_choice == FAST else float(clock_choice)
+        cfg = self._cfg
+        job = CalibrationJob(
+            cfg, default_calibration_name(f"sim-{options.sim_profile}" if options.simulated
+                                          else options.source),
+            lambda: open_calibration_rig(options, cfg, speed_factor), self._plan_kr,
+            ask=self.query_one("#ask", Checkbox).value or not options.simulated,
+            progress=ThrottledProgress(lambda info: self.post_message(CalibrationProgress(info))),
+            reposition=lambda request: self.post_message(RepositionRequested(request)),
+            finished=lambda job: self.post_message(
+                CalibrationFinished(job.result, job.error, job.aborted)))
+        if not self.app.start_calibration(job):
+            return
         self._set_running(True)
-        self._abort.clear()
         self.live_xy, self._live_drive, self._live_dirty = [], 0, True
         self.progress_messages = 0
         self.query_one("#fits", DataTable).clear()
@@ -497,13 +299,10 @@ class CalibrationScreen(Screen):
         self.query_one("#status", Static).update("opening the instruments ...")
         self.query_one("#views", TabbedContent).active = "tab-run"
         self.query_one("#abort", Button).focus()  # enter or x aborts
-        # the worker gets its own copy of the choices: the screens may change them meanwhile
-        self._calibrate(dataclasses.replace(ch), self._cfg, self._plan_kr, fast, ask,
-                        default_name(ch))
 
     def _set_running(self, running: bool) -> None:
         self.running = running
-        self.query_one("#run", Button).disabled = running or not calibration_run_available()
+        self.query_one("#run", Button).disabled = running
         self.query_one("#abort", Button).disabled = not running
         for sel in ("#speeds", "#ps", "#repeats", "#extend", "#clock"):
             self.query_one(sel).disabled = running
@@ -515,95 +314,13 @@ class CalibrationScreen(Screen):
         self.query_one("#save", Button).disabled = not pending
         self.query_one("#discard", Button).disabled = not pending
 
-    def emergency_stop(self) -> None:
-        """ctrl+e during a calibration: the tracks stop now (not at the worker's next check),
-        then the calibration ends."""
-        rig = self.last_rig
-        if rig is not None:
-            try:
-                rig.sink.stop_tracks(rig.clock.now())
-            except Exception:  # the worker's own stop follows in its finally
-                pass
-        self.action_abort()
-
     def action_abort(self) -> None:
-        if not self.running:
+        job = self.app.calibration_running()
+        if job is None:
             self.notify("no calibration is running", severity="warning")
             return
-        self._abort.set()
-        if self._request is not None:
-            self._request.answer(False)
+        job.abort()
         self.query_one("#status", Static).update("aborting: stopping the tracks ...")
-
-    @work(thread=True, exclusive=True, exit_on_error=False, group="calibration",
-          description="calibration drives")
-    def _calibrate(self, choices, cfg, kappa_range, fast: bool, ask: bool, name: str) -> None:
-        from core.calibration_run import plan_calibration, run_calibration
-        from core.interfaces import DozerError
-
-        worker = get_current_worker()
-        abort = self._abort
-
-        def should_stop() -> bool:
-            return abort.is_set() or worker.is_cancelled
-
-        last_post = [-math.inf]
-        held: list[dict] = []  # the newest update the throttle held back
-
-        def progress(info: dict) -> None:
-            now = time.monotonic()
-            if "result" in info and held:
-                # the drive's last positions, so a drive shorter than the throttle is drawn too
-                self.post_message(CalibrationProgress(held.pop()))
-            if "result" in info or now - last_post[0] >= PROGRESS_PERIOD_S:
-                last_post[0] = now
-                held.clear()
-                self.post_message(CalibrationProgress(info))
-            else:
-                held[:] = [info]
-
-        plan = plan_calibration(cfg, kappa_range)  # the one run_calibration drives
-        try:
-            rig = open_rig(choices, cfg, fast)
-        except Exception as exc:
-            self.post_message(CalibrationFinished(None, f"cannot open the instruments: {exc}"))
-            return
-        self.last_rig = rig
-        reposition = rig.move
-        if ask or reposition is None:
-            calls = iter(plan)
-
-            def reposition(pose) -> None:
-                self._ask_operator(next(calls), len(plan), pose, rig.move, should_stop)
-
-        try:
-            cal = run_calibration(cfg, rig.source, rig.sink, rig.clock, reposition, name,
-                                  kappa_range=kappa_range, progress=progress,
-                                  should_stop=should_stop, seed=rig.seed)
-        except DozerError as exc:
-            self.post_message(CalibrationFinished(None, str(exc), aborted=should_stop()))
-        except Exception as exc:  # a bug or a driver fault: the tracks were stopped by finally
-            self.post_message(CalibrationFinished(None, f"calibration failed: {exc!r}"))
-        else:
-            self.post_message(CalibrationFinished(cal))
-        finally:
-            rig.close()
-
-    def _ask_operator(self, drive, drives: int, pose, move, should_stop) -> None:
-        """Worker thread: wait until the operator has put the dozer at `pose` (or aborted)."""
-        from core.interfaces import DozerError
-
-        req = RepositionRequest(drive.index + 1, drives, drive.p, drive.speed_mps, tuple(pose))
-        self.post_message(RepositionRequested(req))
-        while not req.answered.wait(0.1):
-            if should_stop():
-                break
-        if not req.go_on:
-            self._abort.set()
-            raise DozerError(f"calibration aborted before drive {req.drive} of {drives}: the "
-                             f"dozer was not put at its start pose; tracks stopped")
-        if move is not None:
-            move(pose)  # simulator rehearsal: the plant is carried there as the operator said
 
     def on_reposition_requested(self, message: RepositionRequested) -> None:
         req = message.request
@@ -684,9 +401,7 @@ class CalibrationScreen(Screen):
         self.query_one("#save", Button).focus()  # enter or s accepts
         self.notify(f"calibration done: {len(cal.drives)} drives; s accepts, d discards")
 
-    def _show_calibration(self, cal) -> None:
-        from core.calibration import format_calibration
-
+    def _show_calibration(self, cal: Calibration) -> None:
         self.query_one("#plot", PlotView).set_series(
             curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m]")
         self.query_one("#report", TextPanel).show(format_calibration(cal))
@@ -709,12 +424,10 @@ class CalibrationScreen(Screen):
         cal = self.result if name == self.result.name else dataclasses.replace(self.result,
                                                                                name=name)
         self.query_one("#save", Button).disabled = True
-        self._save(cal, self.app.choices.sessions_dir)
+        self._save(cal, self.app.options.sessions_dir)
 
     @work(thread=True, exclusive=True, exit_on_error=False, group="calibration-save")
-    def _save(self, cal, sessions_dir) -> None:
-        from ..commands.calibration import save_with_figure
-
+    def _save(self, cal: Calibration, sessions_dir) -> None:
         try:
             path = save_with_figure(cal, sessions_dir)
         except Exception as exc:
@@ -744,51 +457,24 @@ class CalibrationScreen(Screen):
         self.query_one("#status", Static).update(f"'{name}' discarded")
         self.notify(f"calibration '{name}' discarded")
 
-    def _use(self, cal, ref: str) -> None:
-        """Make it the calibration of the next lap session (choices -> Setup)."""
-        ch = self.app.choices
+    def _use(self, cal: Calibration | None, ref: str) -> None:
+        """Make it the calibration of the next lap session (options -> Setup)."""
+        ch = self.app.options
         ch.calibration, ch.calibration_ref = cal, ref
         self._show_current()
-        warning = self._coverage_warning(cal)
+        warning = coverage_warning(cal, ch)
         if warning:
             self.notify(warning, severity="warning", timeout=10)
 
-    def _coverage_warning(self, cal) -> str:
-        if cal is None:
-            return ""
-        from core.calibration import CalibrationError
-
-        ch = self.app.choices
-        try:
-            from core.trajectory import load_trajectory
-
-            traj = ch.trajectory_obj if ch.trajectory_obj is not None \
-                else load_trajectory(ch.trajectory)
-            k = traj.points(0.05)["curvature_1pm"]
-            cal.check_covers(float(k.min()), float(k.max()), ch.speed_mps,
-                             needed_by=f"trajectory '{traj.name}'")
-        except CalibrationError as exc:
-            return str(exc)
-        except Exception:
-            return ""
-        return ""
-
     def _show_current(self) -> None:
-        ch = self.app.choices
+        ch = self.app.options
         self.query_one("#current", Static).update(
             f"in use: {ch.calibration_ref or 'none (ideal eq. 9, effective gauge)'}")
 
     def action_reload(self) -> None:
         lib = self.query_one("#library", OptionList)
         lib.clear_options()
-        lib.add_option(Option("none: ideal eq. (9)", id=NONE_ID))
-        try:
-            from core.calibration import list_library
-        except ImportError:
-            self.query_one("#note", Static).update("calibrations are not available yet")
-            return
-        for name in list_library(self.app.choices.sessions_dir):
-            lib.add_option(Option(name, id=name))
+        lib.add_options(library_options(self.app.options.sessions_dir))
 
     @on(OptionList.OptionSelected, "#library")
     @on(OptionList.OptionHighlighted, "#library")
@@ -801,15 +487,12 @@ class CalibrationScreen(Screen):
             plot.set_series([], message="no calibration: the ideal eq. (9) map is used")
             return
         try:
-            from core.calibration import load_calibration, resolve_calibration
-
-            path = resolve_calibration(name, self.app.choices.sessions_dir)
-            cal = load_calibration(path)
+            cal, ref = load_entry(name, self.app.options.sessions_dir)
         except Exception as exc:
             plot.set_series([], message=f"cannot load {name}: {exc}")
             self.selected = None
             return
-        self.selected, self.selected_ref = cal, str(path)
+        self.selected, self.selected_ref = cal, ref
         self._show_calibration(cal)
 
     def action_accept(self) -> None:

@@ -1,0 +1,142 @@
+"""The options of a lap session: the command line's run arguments, parsed once into `RunOptions`,
+which the batch command and the TUI's screens read and edit (the screens through the app).
+
+`RunOptions.to_config()` is the one way from these options to a `core.config.Config`, for
+`--batch` and the TUI alike. Imports no textual.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from core.calibration import load_calibration, resolve_calibration
+from core.config import Config, build_config
+from core.session import resolve_sessions_dir
+
+if TYPE_CHECKING:
+    from core.calibration import Calibration
+    from core.trajectory import Trajectory
+
+SPEED_FACTORS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+SOURCES = ("sim", "geocom", "sps930")
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The lap-session arguments of `dozer-tui` (the TUI and --batch share them)."""
+    g = parser.add_argument_group("lap session (TUI and --batch)")
+    g.add_argument("--batch", action="store_true", help="run headless: drive the laps, print the RMS table")
+    g.add_argument("--trajectory", metavar="NAME|FILE", help="oval (default), eight, kidney, or a point file")
+    g.add_argument("--laps", type=int, help="laps to drive (default 4)")
+    g.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed in m/s (default 0.10)")
+    g.add_argument("--no-precontrol", action="store_true", help="PID only, no curvature pre-control")
+    g.add_argument("--no-filter", action="store_true", help="use the raw positions, no Kalman filter")
+    g.add_argument("--seed", type=int, help="simulator seed (default 1)")
+    g.add_argument("--sim-profile", choices=("nominal", "stress"), help="simulator profile (default nominal)")
+    g.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    g.add_argument("--sessions-dir", metavar="DIR", help="where sessions are saved (default ./sessions "
+                   "or $DOZER_TUI_SESSIONS)")
+    g.add_argument("--total-station", default="sim", metavar="sim|geocom:PORT|sps930:PORT",
+                   help="position source (default: the simulator)")
+    g.add_argument("--box", "--rc", dest="box", metavar="PORT",
+                   help="interface box port (real instruments); --rc is the old name")
+    g.add_argument("--baud", type=int, help="total-station baud rate")
+    g.add_argument("--calibration", metavar="NAME|PATH", help="use a saved steering calibration")
+    g.add_argument("--calibrate", action="store_true",
+                   help="run the calibration drives first, then the laps with the new calibration")
+    g.add_argument("--label", default="", help="name part of the session folder")
+    t = parser.add_argument_group("TUI")
+    t.add_argument("--speed-factor", type=float, default=1.0, help="simulator time factor in the TUI (1-50)")
+    t.add_argument("--no-mouse", action="store_true", help="no mouse reporting (keyboard only)")
+    t.add_argument("--ascii", action="store_true", help="ASCII plots (no braille fonts needed)")
+
+
+@dataclass
+class RunOptions:
+    """What the operator chose for the next lap session (the command line, then the screens)."""
+
+    source: str = "sim"  # sim | geocom | sps930
+    ts_port: str = ""
+    box_port: str = ""  # the interface box
+    baud: int | None = None
+    sim_profile: str = "nominal"
+    seed: int = 1
+    speed_factor: float = 1.0
+    trajectory: str = "oval"  # builtin name or a point-file path
+    laps: int = 4
+    speed_mps: float = 0.10
+    precontrol: bool = True
+    filter: bool = True
+    config_file: str | None = None
+    sessions_dir: Path = Path("sessions")
+    label: str = ""
+    calibration: Calibration | None = None
+    calibration_ref: str = ""
+    calibrate: bool = False  # --batch --calibrate: calibration drives before the laps
+    ascii: bool = False
+    mouse: bool = True
+    trajectory_obj: Trajectory | None = field(default=None, repr=False)  # loaded on its screen
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RunOptions:
+        """The options from parsed `add_run_arguments` arguments; values left out come from the
+        config file (or the defaults). ConfigError / CalibrationError if one is bad."""
+        opts = cls(config_file=args.config, label=args.label or "", baud=args.baud,
+                   box_port=args.box or "", speed_factor=float(args.speed_factor or 1.0),
+                   ascii=bool(args.ascii), mouse=not args.no_mouse, calibrate=bool(args.calibrate))
+        if args.total_station != "sim":
+            opts.source, _, opts.ts_port = args.total_station.partition(":")
+        run: dict = {}
+        for key, value in (("trajectory", args.trajectory), ("laps", args.laps),
+                           ("speed_mps", args.speed), ("seed", args.seed)):
+            if value is not None:
+                run[key] = value
+        overrides: dict = {"run": run} if run else {}
+        if args.no_precontrol:
+            overrides["controller"] = {"precontrol": False}
+        if args.no_filter:
+            overrides["filter"] = {"enabled": False}
+        cfg = build_config(profile=args.sim_profile, config_file=args.config, overrides=overrides)
+        opts.trajectory, opts.laps = cfg.run.trajectory, cfg.run.laps
+        opts.speed_mps, opts.seed, opts.sim_profile = cfg.run.speed_mps, cfg.run.seed, cfg.run.sim_profile
+        opts.precontrol, opts.filter = cfg.controller.precontrol, cfg.filter.enabled
+        opts.sessions_dir = resolve_sessions_dir(args.sessions_dir)
+        if args.calibration:
+            path = resolve_calibration(args.calibration, opts.sessions_dir)
+            opts.calibration, opts.calibration_ref = load_calibration(path), str(path)
+        return opts
+
+    def to_config(self) -> Config:
+        """The configuration of a session with these options: defaults, profile, config file,
+        then the choices made here; validated (ConfigError)."""
+        overrides = {"run": {"trajectory": self.trajectory, "laps": self.laps,
+                             "speed_mps": self.speed_mps, "seed": self.seed},
+                     "controller": {"precontrol": self.precontrol},
+                     "filter": {"enabled": self.filter}}
+        return build_config(profile=self.sim_profile, config_file=self.config_file,
+                            overrides=overrides)
+
+    @property
+    def simulated(self) -> bool:
+        return self.source == "sim"
+
+    @property
+    def total_station(self) -> str:
+        """As on the command line: "sim", "geocom:PORT" or "sps930:PORT"."""
+        if self.simulated:
+            return "sim"
+        return f"{self.source}:{self.ts_port}" if self.ts_port else self.source
+
+    def describe(self) -> str:
+        if self.simulated:
+            where = f"simulator ({self.sim_profile}, seed {self.seed}, {self.speed_factor:g}x)"
+        else:
+            where = f"{self.source} on {self.ts_port or '?'}, box on {self.box_port or '?'}"
+        cal = Path(self.calibration_ref).stem if self.calibration_ref else "none (ideal eq. 9)"
+        traj = Path(self.trajectory).name
+        return (f"{where} | {traj}"
+                f", {self.laps} laps at {self.speed_mps:.2f} m/s | pre-control "
+                f"{'on' if self.precontrol else 'off'}, filter {'on' if self.filter else 'off'} | "
+                f"calibration {cal}")

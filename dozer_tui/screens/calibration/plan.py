@@ -1,0 +1,101 @@
+"""The calibration plan as the operator edits and reads it: parsing the form's fields into a
+config, the plan in a few lines, the curvatures it must cover, a fitted drive as a table row."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from core.calibration import DriveResult
+from core.calibration_run import SETTLE_S, PlannedDrive, trajectory_kappa_range
+from core.config import CalibrationConfig, Config
+from core.trajectory import builtin_names, load_trajectory
+
+from ...options import RunOptions
+
+FIT_COLUMNS = ("p", "v cm/s", "rep", "kind", "kappa 1/m", "R m", "rms mm", "s_r mm", "outl")
+
+
+def parse_numbers(text: str, what: str) -> tuple[float, ...]:
+    """'6, 10' -> (6.0, 10.0); ValueError with a message for the operator."""
+    parts = [t for t in text.replace(";", ",").replace(" ", ",").split(",") if t]
+    try:
+        values = tuple(float(t) for t in parts)
+    except ValueError:
+        raise ValueError(f"{what}: numbers separated by commas, got '{text}'") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"{what}: at least one positive number, got '{text}'")
+    return values
+
+
+def edited_config(cfg: Config, speeds_cm_s: str, p_values: str, repeats: str) -> Config:
+    """The config with the operator's plan edits (speeds in cm/s); ValueError if one is bad."""
+    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(speeds_cm_s, "speeds")}))
+    ps = parse_numbers(p_values, "p values")
+    if any(p >= 200 for p in ps):
+        raise ValueError("p values: below 200 (p = 100 drives straight)")
+    if len({p for p in ps if p != 100}) < 2:  # a table needs two curvatures per speed
+        raise ValueError("p values: at least two other than 100")
+    try:
+        n = int(repeats)
+    except ValueError:
+        raise ValueError(f"repeats: a whole number, got '{repeats}'") from None
+    if not 1 <= n <= 10:
+        raise ValueError("repeats: 1 to 10")
+    cal = dataclasses.replace(cfg.calibration, speeds_mps=speeds, p_values=ps, repeats=n)
+    return dataclasses.replace(cfg, calibration=cal)
+
+
+def library_kappa_range(options: RunOptions) -> tuple[float, float]:
+    """Curvatures of the trajectory library: the built-ins and the chosen trajectory."""
+    trajs = [load_trajectory(n) for n in builtin_names()]
+    try:
+        trajs.append(options.trajectory_obj if options.trajectory_obj is not None
+                     else load_trajectory(options.trajectory))
+    except Exception:
+        pass  # a bad trajectory choice is reported on its own screen
+    return trajectory_kappa_range(trajs)
+
+
+def duration_text(seconds: float) -> str:
+    minutes = int(round(seconds / 60.0))
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = None,
+              kappa_range: tuple[float, float] | None = None) -> str:
+    """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
+    extension to the library's curvatures), drive length, floor."""
+    speeds = ", ".join(f"{v * 100:g}" for v in cal_cfg.speeds_mps)
+    if drives is None:
+        planned = sorted(cal_cfg.p_values)
+        n = len(cal_cfg.speeds_mps) * len(planned) * cal_cfg.repeats
+        head = f"[b]Plan[/b]  {n} drives"
+    else:
+        planned = sorted({d.p for d in drives})
+        n = len(drives)
+        driving_s = sum(d.duration_s + SETTLE_S for d in drives)
+        head = f"[b]Plan[/b]  {n} drives, about {duration_text(driving_s)} of driving"
+    repeats = f"{cal_cfg.repeats} repeat{'s' if cal_cfg.repeats != 1 else ''}"
+    lines = [head, f" speeds {speeds} cm/s, {repeats}",
+             f" p {', '.join(f'{p:g}' for p in planned)}"]
+    added = [p for p in planned if p not in cal_cfg.p_values]
+    if kappa_range is not None:
+        extra = f"+{', '.join(f'{p:g}' for p in added)}" if added else "nothing added"
+        lines.append(f"   ({extra} for the library's curvature "
+                     f"{kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m)")
+    lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
+              f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
+              f" floor E {cal_cfg.floor_min_e_m:g}..{cal_cfg.floor_max_e_m:g} m, "
+              f"N {cal_cfg.floor_min_n_m:g}..{cal_cfg.floor_max_n_m:g} m"]
+    return "\n".join(lines)
+
+
+def fit_row(r: DriveResult) -> tuple[str, ...]:
+    """A fitted drive as a row of FIT_COLUMNS."""
+    def mm(x):
+        return "-" if x is None or not math.isfinite(x) else f"{x * 1e3:.2f}"
+
+    return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", str(r.repeat), r.kind,
+            f"{r.kappa_1pm:+.4f}", "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
+            mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers))

@@ -1,0 +1,44 @@
+"""What the Calibration screen draws: the p(kappa) curves of a calibration, the floor, and the
+circle fitted to a drive (as `widgets.plot.Series`)."""
+
+from __future__ import annotations
+
+import math
+
+from core.calibration import Calibration, DriveResult
+from core.config import CalibrationConfig
+
+from ...widgets.plot import Series
+
+COLOURS = ("red", "blue", "green", "magenta", "cyan")
+
+
+def curve_series(cal: Calibration, samples: int = 120) -> list[Series]:
+    """Points, PCHIP and spline of every speed table (values from core.calibration)."""
+    out = []
+    for i, c in enumerate(cal.curves):
+        col = COLOURS[i % len(COLOURS)]
+        k0, k1 = c.kappa_range
+        grid = [k0 + (k1 - k0) * j / (samples - 1) for j in range(samples)]
+        v = f"{c.speed_mps * 100:.0f}cm/s"
+        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} PCHIP", col, "line"))
+        spline = [float(p) for p in c.spline_p_of_kappa(grid)]
+        out.append(Series(grid[::3], spline[::3], f"{v} spline", col, "scatter"))
+        out.append(Series([float(k) for k in c.kappas], [float(p) for p in c.ps], f"{v} points",
+                          col, "marker"))
+    return out
+
+
+def floor_series(cal_cfg: CalibrationConfig) -> Series:
+    e0, e1 = cal_cfg.floor_min_e_m, cal_cfg.floor_max_e_m
+    n0, n1 = cal_cfg.floor_min_n_m, cal_cfg.floor_max_n_m
+    return Series([e0, e1, e1, e0, e0], [n0, n0, n1, n1, n0], "floor", "white", "line")
+
+
+def fitted_circle(result: DriveResult, samples: int = 90) -> Series | None:
+    if result.centre_e_m is None or result.centre_n_m is None or not result.radius_prism_m:
+        return None
+    r, ce, cn = result.radius_prism_m, result.centre_e_m, result.centre_n_m
+    angles = [2 * math.pi * j / samples for j in range(samples + 1)]
+    return Series([ce + r * math.cos(a) for a in angles], [cn + r * math.sin(a) for a in angles],
+                  "fitted circle", "green", "line")
