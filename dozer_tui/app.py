@@ -148,7 +148,6 @@ class DozerApp(App):
     def _warm_up(self) -> None:
         """Import the engine (filterpy: over a second) before the operator presses start."""
         import core.runner  # noqa: F401
-        import plotext  # noqa: F401
 
     def on_unmount(self) -> None:
         try:

@@ -8,8 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from textual.message import Message
+
+if TYPE_CHECKING:
+    from core.calibration import Calibration
+    from core.session import Session
+
+    from .services import RepositionRequest
 
 
 @dataclass
@@ -47,7 +54,7 @@ class SessionLoaded(Message):
     """A session read from disk for the Summary screen (core.session.Session), or an error."""
 
     path: Path
-    session: object | None
+    session: Session | None
     error: str = ""
 
 
@@ -69,24 +76,24 @@ class CalibrationProgress(Message):
 
 @dataclass
 class CalibrationFinished(Message):
-    """The calibration worker ended: the fitted calibration, or why not (tracks are stopped)."""
+    """The calibration job ended: the fitted calibration, or why not (tracks are stopped)."""
 
-    calibration: object | None  # core.calibration.Calibration
+    calibration: Calibration | None
     error: str = ""
     aborted: bool = False
 
 
 @dataclass
 class RepositionRequested(Message):
-    """The worker waits until the operator has put the dozer at `request.pose`."""
+    """The calibration job waits until the operator has put the dozer at `request.pose`."""
 
-    request: object  # dozer_tui.screens.calibration.RepositionRequest
+    request: RepositionRequest
 
 
 @dataclass
 class CalibrationSaved(Message):
     """Accepted and written to the library (json + png), or why saving failed."""
 
-    calibration: object | None
+    calibration: Calibration | None
     path: Path | None
     error: str = ""

@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING
 
 from core.calibration import (Calibration, default_calibration_name, plot_calibration,
                               save_calibration, save_to_library)
-from core.calibration_run import plan_calibration, run_calibration, trajectory_kappa_range
+from core.calibration_run import (PlannedDrive, plan_calibration, run_calibration,
+                                  trajectory_kappa_range)
 from core.config import Config, to_dict
 from core.interfaces import (Clock, ConfigError, DozerError, PositionSource, RealClock,
                              TrackCommandSink, VirtualClock)
@@ -35,7 +36,6 @@ from drivers.sps930 import Sps930Settings, Sps930Stream
 from .options import RunOptions
 
 if TYPE_CHECKING:
-    from core.calibration_run import PlannedDrive
     from core.runner import Runner
 
 Progress = Callable[[str], None]
@@ -153,7 +153,7 @@ def open_instruments(setup: Setup, clock: Clock, session_path: Path | None = Non
     except Exception:
         box.close()
         raise
-    return Instruments(source, box, raw_logs=[p for p in (ts_log, box_log) if p],
+    return Instruments(source, box, raw_logs=[path for path in (ts_log, box_log) if path],
                        closers=[box.close])
 
 
@@ -280,7 +280,7 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
     writer = SessionWriter(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc))
     try:
         inst = open_instruments(setup, clock, writer.path)
-        writer.update_manifest(raw_logs=[Path(p).name for p in inst.raw_logs],
+        writer.update_manifest(raw_logs=[Path(path).name for path in inst.raw_logs],
                                instruments={"total_station": inst.source.identity(),
                                             "interface_box": inst.sink.identity()})
         export_csv(setup.trajectory, writer.path / "trajectory.csv")

@@ -39,13 +39,13 @@ SEEDS = (11, 12)
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
-    p.add_argument("--only", default=",".join(SECTIONS),
-                   help=f"comma-separated sections (default: {','.join(SECTIONS)}; also: "
-                        f"{','.join(SLOW_SECTIONS)}, which runs in real time)")
-    p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
-    p.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
-    p.set_defaults(func=handler)
+    parser = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
+    parser.add_argument("--only", default=",".join(SECTIONS),
+                        help=f"comma-separated sections (default: {','.join(SECTIONS)}; also: "
+                             f"{','.join(SLOW_SECTIONS)}, which runs in real time)")
+    parser.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
+    parser.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
+    parser.set_defaults(func=handler)
 
 
 def _progress(msg: str) -> None:

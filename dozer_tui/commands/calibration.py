@@ -18,8 +18,8 @@ from ..services import calibrate_simulated, calibration_progress_lines, save_wit
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("calibration", help="steering calibrations: show, run on the simulator")
-    sub = p.add_subparsers(dest="calibration_command", metavar="ACTION", required=True)
+    parser = subparsers.add_parser("calibration", help="steering calibrations: show, run on the simulator")
+    sub = parser.add_subparsers(dest="calibration_command", metavar="ACTION", required=True)
     show = sub.add_parser("show", help="print a calibration's table and fit quality")
     show.add_argument("ref", metavar="NAME|PATH")
     show.add_argument("--sessions-dir", metavar="DIR")

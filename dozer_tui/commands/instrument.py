@@ -11,11 +11,12 @@ import sys
 import time
 
 from core.interfaces import DozerError, InstrumentError
+from drivers.geocom import GeoComSetup, GeoComTotalStation
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("instrument", help="talk to a total station (GeoCOM)")
-    sub = p.add_subparsers(dest="instrument_command", metavar="ACTION", required=True)
+    parser = subparsers.add_parser("instrument", help="talk to a total station (GeoCOM)")
+    sub = parser.add_subparsers(dest="instrument_command", metavar="ACTION", required=True)
     t = sub.add_parser("track", help="lock on the prism and stream positions")
     t.add_argument("--port", required=True,
                    help="serial device, pty path or pyserial URL (socket://host:port, spy://...)")
@@ -34,8 +35,6 @@ def register(subparsers) -> None:
 
 
 def _setup_from_args(args):
-    from drivers.geocom import GeoComSetup
-
     station = None
     if args.station:
         try:
@@ -50,8 +49,6 @@ def _setup_from_args(args):
 
 
 def track(args) -> int:
-    from drivers.geocom import GeoComTotalStation
-
     t0 = time.monotonic()
 
     def clock() -> float:

@@ -18,24 +18,24 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="sessions_command", metavar="ACTION", required=True)
 
     def add(name: str, help_text: str, handler) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        action = sub.add_parser(name, help=help_text, description=help_text)
         # SUPPRESS: a --sessions-dir given before the subcommand is not overwritten by a default.
-        p.add_argument("--sessions-dir", default=argparse.SUPPRESS, metavar="DIR",
-                       help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
-        p.set_defaults(func=handler)
-        return p
+        action.add_argument("--sessions-dir", default=argparse.SUPPRESS, metavar="DIR",
+                            help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+        action.set_defaults(func=handler)
+        return action
 
     add("list", "table of the sessions, newest first", _list)
-    p = add("show", "RMS tables (measured and true) of one session", _show)
-    p.add_argument("path", metavar="PATH", help="session folder or its name")
-    p.add_argument("--recompute", action="store_true",
-                   help="recompute the summary from samples.csv instead of reading summary.json")
-    p.add_argument("--exclude-laps", default=None, metavar="N,N",
-                   help="laps left out of 'All Laps' (with --recompute; default: as recorded)")
+    show = add("show", "RMS tables (measured and true) of one session", _show)
+    show.add_argument("path", metavar="PATH", help="session folder or its name")
+    show.add_argument("--recompute", action="store_true",
+                      help="recompute the summary from samples.csv instead of reading summary.json")
+    show.add_argument("--exclude-laps", default=None, metavar="N,N",
+                      help="laps left out of 'All Laps' (with --recompute; default: as recorded)")
     add("recover", "close sessions left 'running' by a process that died, as crashed", _recover)
-    p = add("export", "zip a session folder", _export)
-    p.add_argument("path", metavar="PATH", help="session folder or its name")
-    p.add_argument("out", metavar="OUT.zip", help="zip file to write")
+    export = add("export", "zip a session folder", _export)
+    export.add_argument("path", metavar="PATH", help="session folder or its name")
+    export.add_argument("out", metavar="OUT.zip", help="zip file to write")
 
 
 def _sessions_dir(args) -> Path:
@@ -43,9 +43,9 @@ def _sessions_dir(args) -> Path:
 
 
 def _session_path(args) -> Path:
-    p = Path(args.path)
-    if p.is_dir():
-        return p
+    path = Path(args.path)
+    if path.is_dir():
+        return path
     directory = _sessions_dir(args)
     candidate = directory / args.path
     if candidate.is_dir():

@@ -13,17 +13,19 @@ def register(subparsers) -> None:
                                    description=f"Built-in trajectories ({names}) and point files.")
     sub = parser.add_subparsers(dest="trajectory_command", metavar="ACTION", required=True)
 
-    p = sub.add_parser("export", help="write the point list as CSV",
-                       description="Write s_m,e_m,n_m,heading_rad,curvature_1pm,segment every SPACING metres.")
-    p.add_argument("trajectory", metavar="NAME|FILE", help=f"built-in ({names}) or a point file")
-    p.add_argument("outfile", metavar="OUTFILE", help="CSV file to write")
-    p.add_argument("--spacing", type=float, default=0.1, metavar="M", help="point spacing in metres (default 0.1)")
-    p.set_defaults(func=_export)
+    export = sub.add_parser("export", help="write the point list as CSV",
+                            description="Write s_m,e_m,n_m,heading_rad,curvature_1pm,segment every "
+                                        "SPACING metres.")
+    export.add_argument("trajectory", metavar="NAME|FILE", help=f"built-in ({names}) or a point file")
+    export.add_argument("outfile", metavar="OUTFILE", help="CSV file to write")
+    export.add_argument("--spacing", type=float, default=0.1, metavar="M",
+                        help="point spacing in metres (default 0.1)")
+    export.set_defaults(func=_export)
 
-    p = sub.add_parser("show", help="length, closure, minimum radius, bounding box and segment table",
-                       description="Describe a trajectory.")
-    p.add_argument("trajectory", metavar="NAME|FILE", help=f"built-in ({names}) or a point file")
-    p.set_defaults(func=_show)
+    show = sub.add_parser("show", help="length, closure, minimum radius, bounding box and segment table",
+                          description="Describe a trajectory.")
+    show.add_argument("trajectory", metavar="NAME|FILE", help=f"built-in ({names}) or a point file")
+    show.set_defaults(func=_show)
 
 
 def _export(args) -> int:

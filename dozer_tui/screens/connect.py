@@ -23,13 +23,13 @@ OTHER_PORT = "__other__"
 def list_serial_ports() -> list[tuple[str, str]]:
     """(label, device) for the serial ports pyserial sees; ptys are not listed (type them)."""
     try:
-        ports = sorted(comports(), key=lambda p: p.device)
+        ports = sorted(comports(), key=lambda port: port.device)
     except Exception:
         return []
     out = []
-    for p in ports:
-        desc = p.description if p.description and p.description != "n/a" else ""
-        out.append((f"{p.device}  {desc}".strip(), p.device))
+    for port in ports:
+        desc = port.description if port.description and port.description != "n/a" else ""
+        out.append((f"{port.device}  {desc}".strip(), port.device))
     return out
 
 

@@ -106,13 +106,13 @@ class SummaryScreen(Screen):
     @work(thread=True, exclusive=True, group="compare-load", exit_on_error=False)
     def _load_comparison(self, paths: list[Path]) -> None:
         summaries, errors = {}, []
-        for p in paths:
+        for path in paths:
             try:
-                s = load_session(p)
-                summary = s.summary or recompute_summary(p)
-                summaries[comparison_label(s.manifest, p.name)] = summary
+                s = load_session(path)
+                summary = s.summary or recompute_summary(path)
+                summaries[comparison_label(s.manifest, path.name)] = summary
             except Exception as exc:
-                errors.append(f"{Path(p).name}: {exc}")
+                errors.append(f"{Path(path).name}: {exc}")
         self.post_message(ComparisonLoaded(summaries, errors))
 
     def on_session_loaded(self, message: SessionLoaded) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import plotext as plt
 from rich.text import Text
 from textual.widget import Widget
 
@@ -87,7 +88,6 @@ class PlotView(Widget):
     def _build(self, w: int, h: int) -> Text:
         if not any(len(s.x) for s in self._series):
             return Text(f"{self.title}\n\n  {self.message}", style="dim")
-        import plotext as plt
 
         self.builds += 1
         plt.clf()

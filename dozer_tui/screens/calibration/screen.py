@@ -366,7 +366,7 @@ class CalibrationScreen(Screen):
         self._live_dirty = False
         series = [floor_series(self._cfg.calibration)]
         if self.live_xy:
-            series.append(Series([p[0] for p in self.live_xy], [p[1] for p in self.live_xy],
+            series.append(Series([pt[0] for pt in self.live_xy], [pt[1] for pt in self.live_xy],
                                  f"drive {self._live_drive}", "cyan", "scatter"))
         circle = fitted_circle(self._live_result) if self._live_result is not None else None
         if circle is not None:
