@@ -5,7 +5,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -79,15 +78,12 @@ def test_killed_run_is_recovered_as_crashed_on_next_start(tmp_path):
     proc = subprocess.Popen([*CLI, "--batch", "--laps", "40", "--sessions-dir", str(tmp_path)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        samples = None
-        while time.monotonic() < deadline:
-            found = list(tmp_path.glob("*/samples.csv"))
-            if found and found[0].stat().st_size > 60_000:
-                samples = found[0]
-                break
-            time.sleep(0.05)
-        assert samples is not None, "the batch run wrote no samples"
+        def written() -> list[Path]:
+            return [f for f in tmp_path.glob("*/samples.csv") if f.stat().st_size > 60_000]
+
+        assert wait_until(lambda: written(), timeout_s=60, step_s=0.05), \
+            "the batch run wrote no samples"
+        samples = written()[0]
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)

@@ -13,7 +13,8 @@ from core.calibration_run import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_
                                   plan_calibration, true_curvature_response)
 from core.config import build_config
 from core.vehicle import curvature_from_p
-from dozer_tui.services import calibrate_simulated
+from core.interfaces import VirtualClock
+from dozer_tui.services import CalibrationJob, calibrate_simulated, simulated_calibration_rig
 
 CLI = [sys.executable, "-m", "dozer_tui"]
 QUIET = {"calibration": {"speeds_mps": [0.1], "repeats": 1, "min_heading_change_rad": 6.6}}
@@ -113,3 +114,28 @@ def test_unknown_calibration_lists_what_there_is(tmp_path):
     out = subprocess.run([*CLI, "--batch", "--sessions-dir", str(tmp_path), "--calibration", "nope"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode != 0 and "nope" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_job_asks_before_each_drive_and_a_refusal_ends_it_with_the_tracks_stopped():
+    # headless, as the TUI drives it: in its own thread, the operator's answers by callback
+    cfg = build_config("nominal", overrides={"calibration": {"speeds_mps": [0.1], "repeats": 1,
+                                                             "p_values": [70, 130]}})
+    asked, ended = [], []
+
+    def operator(request):  # yes to the first drive, no to the second
+        asked.append(request)
+        request.answer(len(asked) == 1)
+
+    fits = []
+    job = CalibrationJob(cfg, "asked", lambda: simulated_calibration_rig(cfg, VirtualClock()),
+                         ask=True, reposition=operator, finished=ended.append,
+                         progress=lambda info: fits.append(info) if "result" in info else None)
+    job.start()
+    assert job.wait(60)
+    assert ended == [job] and not job.running
+    assert [(r.drive, r.drives) for r in asked] == [(1, 2), (2, 2)]
+    assert asked[0].pose == job.plan[0].start_pose
+    assert len(fits) == 1 and job.latest is fits[0]  # drive 1 was fitted, drive 2 never ran
+    assert job.result is None and job.aborted
+    assert "aborted before drive 2 of 2" in job.error
+    assert job.rig.sink.stopped
