@@ -14,8 +14,14 @@ from dataclasses import replace
 from core.config import Config
 from core.plant import Plant
 
+from .geocom_emulator import EmulatorConfig, serve_on_pty as serve_geocom
+from .interface_box_emulator import serve_on_pty as serve_box
+
 
 class EmulatedLab:
+    """`geocom` / `geocom_port`: the total-station emulator and its pty; `box` / `box_port`: the
+    interface-box emulator and its pty; `plant`: the dozer both of them see; `clock`: seconds."""
+
     def __init__(self, cfg: Config, start_pose: tuple[float, float, float], *,
                  profile: str = "tcrp1201", baud: int = 115200, watchdog_ms: int = 300,
                  seed: int | None = None, instrument_model: str = "profile") -> None:
@@ -23,9 +29,6 @@ class EmulatedLab:
         [total_station] says (rate, radial and tangential noise, no angle-distance desync), so a
         rehearsal is comparable with a pure-simulator run; "leica": the instrument profile's
         own figures (EDM 3 mm + 1.5 ppm at 0.15 s, 1", 30 ms angle-distance desync)."""
-        from .geocom_emulator import EmulatorConfig, serve_on_pty as serve_geocom
-        from .rcbox_emulator import serve_on_pty as serve_rc
-
         self.cfg = cfg
         self._t_base = time.monotonic()
         self.clock = lambda: time.monotonic() - self._t_base
@@ -43,8 +46,8 @@ class EmulatedLab:
             raise ValueError(f"instrument model must be 'profile' or 'leica', got {instrument_model!r}")
         self.geocom, self.geocom_port = serve_geocom(
             profile, baud, prism_at=self._prism_at, config=emu_cfg, clock=self.clock)
-        self.rc, self.rc_port = serve_rc(cfg.voltage, apply=self._apply, watchdog_ms=watchdog_ms,
-                                         clock=self.clock)
+        self.box, self.box_port = serve_box(cfg.voltage, apply=self._apply,
+                                            watchdog_ms=watchdog_ms, clock=self.clock)
         self.baud = baud
 
     def _typical_distance_m(self, start_pose) -> float:
@@ -62,39 +65,20 @@ class EmulatedLab:
     def _apply(self, t_s: float, v_left_mps: float, v_right_mps: float) -> None:
         self.plant.command(t_s, v_left_mps, v_right_mps)
 
+    @property
+    def rc(self):
+        """Old name of `box`, until the importers move."""
+        return self.box
+
+    @property
+    def rc_port(self) -> str:
+        """Old name of `box_port`, until the importers move."""
+        return self.box_port
+
     def close(self) -> None:
-        for part in (getattr(self, "geocom", None), getattr(self, "rc", None)):
+        for part in (getattr(self, "geocom", None), getattr(self, "box", None)):
             if part is not None:
                 try:
                     part.close()
                 except Exception:
                     pass
-
-
-def main_emulate_lab(args) -> int:
-    """`dozer-tui emulate lab`: print both ports, serve until SIGINT/SIGTERM or --seconds."""
-    import signal
-    import threading
-
-    from core.config import build_config
-    from core.trajectory import load_trajectory
-
-    cfg = build_config(profile=args.sim_profile, config_file=args.config,
-                       overrides={"run": {"seed": args.seed}} if args.seed is not None else None)
-    traj = load_trajectory(args.trajectory or cfg.run.trajectory)
-    e, n, heading = traj.start_pose()
-    start = Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m)
-    lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud,
-                      instrument_model=args.instrument_model)
-    done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
-    print(f"total station (GeoCOM {args.profile}, {args.baud} baud): {lab.geocom_port}", flush=True)
-    print(f"interface box: {lab.rc_port}", flush=True)
-    print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --rc {lab.rc_port} "
-          f"--baud {args.baud} --trajectory {traj.name}", flush=True)
-    try:
-        done.wait(args.seconds if args.seconds else None)
-    finally:
-        lab.close()
-    return 0

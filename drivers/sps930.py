@@ -1,4 +1,5 @@
-"""Trimble SPS930 through a controller's passive line stream (protocols/geocom.md, section 4).
+"""Trimble SPS930 through a controller's passive line stream: record parser, time labels, HAVASD
+geometry, and the listening driver `Sps930Stream`.
 
 The controller (SCS900/Siteworks "raw data output", Trimble Access "data output", GDM labels) sends
 one record per measurement, every line `label=value` CR LF:
@@ -8,8 +9,8 @@ one record per measurement, every line `label=value` CR LF:
     7=<HA>            8=<VA>           9=<SD>                      format "havasd"
     [51=<time>]       optional, only if a time label is configured
 
-Facts marked [unverified] in geocom.md: SD's label (9 by the Geodimeter convention; configurable),
-and the time output. Our choice for time, [unverified]: label `time_label` (default None = no
+Not verified against a controller [unverified]: SD's label (9 by the Geodimeter convention;
+configurable), and the time output. Our choice for time, [unverified]: label `time_label` (default None = no
 time; 51 suggested) carrying `hh.mmssss` (time of day, e.g. 13.254512 = 13:25:45.12) or seconds of
 day (`time_format="seconds"`). HA is a horizontal direction clockwise from the instrument's zero,
 VA a zenith angle, both in `angle_unit` ("deg" or "gon"); SD the slope distance in metres.
@@ -29,6 +30,8 @@ from pathlib import Path
 from typing import Callable
 
 from core.interfaces import ConfigError, Identity, InstrumentError, LockState, Measurement
+
+from .serial_lines import LineReader, LineSplitter, RawLog, ReaderThread, open_serial
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +150,8 @@ def format_time_of_day(t_s: float, time_format: str) -> str:
 
 
 def polar_to_enh(ha: float, va: float, sd_m: float, s: Sps930Settings) -> tuple[float, float, float]:
-    """HA, VA (zenith) in `s.angle_unit`, SD [m] -> E, N, H [m] (geocom.md 7.5 formulas)."""
+    """HA, VA (zenith) in `s.angle_unit`, SD [m] -> E, N, H [m] (the usual polar formulas, as
+    a total station computes its own coordinates)."""
     k = ANGLE_UNITS[s.angle_unit]
     az = ha * k + s.orientation_rad  # clockwise from grid north
     z = va * k
@@ -186,44 +190,37 @@ class RecordParser:
 
     def __init__(self, settings: Sps930Settings) -> None:
         self.s = settings
-        self._buf = bytearray()
+        self._splitter = LineSplitter(MAX_LINE_BYTES)
         self._values: dict | None = None
         self._status = ""
         self._spoiled = False
-        self.garbage_lines = 0
+        self._garbage = 0
         self.dropped = 0
         self._need = set(settings.required_labels())
         self._want = self._need | ({settings.time_label} if settings.time_label is not None else set())
 
     def feed(self, data: bytes, t_arrival_s: float, s_per_byte: float = 0.0) -> list[Record]:
-        """Records completed by `data`, which arrived (its last byte) at `t_arrival_s`. A record
-        that ends before the end of the chunk arrived earlier by the wire time of the bytes after
-        it (`s_per_byte` = 10 / baud for 8N1), so records of one burst keep distinct stamps."""
-        out: list[Record] = []
-        self._buf += data
-        while True:
-            nl = self._buf.find(b"\n")
-            if nl < 0:
-                if len(self._buf) > MAX_LINE_BYTES:
-                    self.garbage_lines += 1
-                    self._buf.clear()
-                break
-            raw = bytes(self._buf[:nl])
-            del self._buf[:nl + 1]
-            if len(raw) > MAX_LINE_BYTES:
-                self.garbage_lines += 1
-                continue
-            t_line = t_arrival_s - len(self._buf) * s_per_byte
-            rec = self._line(raw.decode("ascii", errors="replace"), t_line)
-            if rec is not None:
-                out.append(rec)
-        return out
+        """Records completed by `data`, which arrived (its last byte) at `t_arrival_s`; lines of
+        one burst are stamped apart by their wire time (`s_per_byte`, see LineSplitter)."""
+        lines = self._splitter.feed(data, t_arrival_s, s_per_byte)
+        out = [self.feed_line(line, t) for line, t in lines]
+        return [rec for rec in out if rec is not None]
 
-    def _line(self, text: str, t_s: float) -> Record | None:
+    @property
+    def garbage_lines(self) -> int:
+        return self._garbage + self._splitter.dropped
+
+    def line_dropped(self) -> None:
+        """Count an over-long line dropped before it reached `feed_line`."""
+        self._garbage += 1
+
+    def feed_line(self, line: bytes | str, t_s: float) -> Record | None:
+        """One line (without CR LF) that arrived at `t_s`; the record it completes, if any."""
+        text = line.decode("ascii", errors="replace") if isinstance(line, bytes) else line
         parsed = parse_line(text)
         if parsed is None:
             if text.strip():
-                self.garbage_lines += 1
+                self._garbage += 1
             return None
         label, value = parsed
         if label == 0:
@@ -287,13 +284,14 @@ class InstrumentClock:
 # -- the driver ------------------------------------------------------------------------------------
 
 
-class Sps930Stream:
+class Sps930Stream(LineReader):
     """The SPS930 line stream as a `core.interfaces.PositionSource`.
 
     url: any pyserial URL. settings: Sps930Settings. baud: the controller's output baud (default
     38400; 8N1 is fixed on the controller). clock: the control clock in seconds (arrival stamps and
-    lock timing). raw_log_path: every received line with host timestamps. transport: an already
-    open pyserial-like object (tests). The port is opened in start(), not in the constructor.
+    lock timing). raw_log_path: every received line (drivers.serial_lines format). transport: an
+    already open pyserial-like object (tests). The port is opened in start(), not in the
+    constructor; the port's ReaderThread hands each line to `handle_line`.
     """
 
     kind = "sps930"
@@ -310,17 +308,15 @@ class Sps930Stream:
         self._given_transport = transport
         self._read_poll_s = read_poll_s
         self._port = None
+        self._lines: ReaderThread | None = None
         self._parser = RecordParser(settings)
         self._time_map = InstrumentClock(settings.latency_s)
         self._queue: collections.deque[Measurement] = collections.deque()
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._error: str | None = None
         self._t_start: float | None = None
         self._t_last: float | None = None
-        self._raw = None
-        self._log_buf = bytearray()
+        self._raw: RawLog | None = None
         self.records = 0
 
     def identity(self) -> dict:
@@ -333,17 +329,13 @@ class Sps930Stream:
 
     def start(self, now_s: float) -> None:
         """Open the port and start listening. The stream needs no commands."""
-        if self._thread is not None:
+        if self._lines is not None:
             return
         if self._raw_log_path is not None:
-            from .rcbox import RawLineLog
-
-            self._raw = RawLineLog(self._raw_log_path, self._clock)
+            self._raw = RawLog(self._raw_log_path, self._clock)
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
-            from .transport import open_serial
-
             self._port = open_serial(self.url, self.baud, self._read_poll_s, "SPS930",
                                      write_timeout_s=None)
             try:
@@ -351,9 +343,10 @@ class Sps930Stream:
             except Exception:
                 pass
         self._t_start = self._clock()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="sps930-reader", daemon=True)
-        self._thread.start()
+        self._lines = ReaderThread(self._port, self, self._clock, raw_log=self._raw, what="SPS930",
+                                   url=self.url, max_line_bytes=MAX_LINE_BYTES,
+                                   s_per_byte=10.0 / self.baud,
+                                   close_port=self._port is not self._given_transport).start()
 
     def poll(self, now_s: float) -> list[Measurement]:
         """New measurements, oldest first. Raises InstrumentError once the port has failed and
@@ -382,16 +375,9 @@ class Sps930Stream:
         return None
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
-        port, self._port = self._port, None
-        if port is not None and port is not self._given_transport:
-            try:
-                port.close()
-            except Exception:
-                pass
+        lines, self._lines, self._port = self._lines, None, None
+        if lines is not None:
+            lines.close()
         if self._raw is not None:
             self._raw.close()
             self._raw = None
@@ -410,35 +396,25 @@ class Sps930Stream:
     def dropped_records(self) -> int:
         return self._parser.dropped
 
-    def _run(self) -> None:
-        port = self._port
-        while not self._stop.is_set():
-            try:
-                data = port.read(port.in_waiting or 1)
-            except Exception as exc:
+    def handle_line(self, line: bytes, t_rx_s: float) -> str | None:
+        """Reader thread: feed the record parser; a completed record becomes a measurement."""
+        rec = self._parser.feed_line(line, t_rx_s)
+        if rec is not None:
+            m = self._measurement(rec)
+            if m is not None:
                 with self._lock:
-                    self._error = f"SPS930 port {self.url} failed on read (vanished?): {exc}"
-                log.error("%s", self._error)
-                return
-            if not data:
-                continue
-            t_arrival = self._clock()
-            if self._raw is not None:
-                self._log_lines(data)
-            for rec in self._parser.feed(data, t_arrival, 10.0 / self.baud):
-                m = self._measurement(rec)
-                if m is not None:
-                    with self._lock:
-                        self._queue.append(m)
-                        self._t_last = rec.t_arrival_s
-                        self.records += 1
+                    self._queue.append(m)
+                    self._t_last = rec.t_arrival_s
+                    self.records += 1
+        return None
 
-    def _log_lines(self, data: bytes) -> None:
-        self._log_buf += data
-        *lines, rest = bytes(self._log_buf).split(b"\n")
-        self._log_buf = bytearray(rest[-MAX_LINE_BYTES:])
-        for line in lines:
-            self._raw.write("RX", line)
+    def line_dropped(self) -> None:
+        self._parser.line_dropped()
+
+    def connection_lost(self, exc: Exception) -> None:
+        with self._lock:
+            self._error = f"SPS930 port {self.url} failed on read (vanished?): {exc}"
+        log.error("%s", self._error)
 
     def _measurement(self, rec: Record) -> Measurement | None:
         s = self.settings

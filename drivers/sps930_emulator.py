@@ -13,7 +13,7 @@ import threading
 import time
 from typing import Callable
 
-from .pty_link import PtyServed
+from .emulator_link import PtyServed
 from .sps930 import Sps930Settings, enh_to_polar, format_time_of_day
 
 PrismFn = Callable[[float], tuple]

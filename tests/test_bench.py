@@ -13,11 +13,11 @@ def test_epoch_to_command_pairs_each_cycle_with_its_set_frame(tmp_path):
         w.sample({"t_s": t_s, "lap": 1, "segment": "straight", "meas_age_s": age})
     w.close("aborted", "test")
     (w.path / "rc_box_raw.log").write_text(
-        "# t_clock_s\tutc\tdir\tline\n"
-        "1.002000\tx\tTX\t$SET,1,1.075,1.075*00\n"
-        "1.004000\tx\tRX\t$ACK,1,1.075,1.075,0*00\n"
-        "1.050000\tx\tTX\t$WDG,2,300*00\n"
-        "1.103000\tx\tTX\t$SET,3,1.070,1.080*00\n", encoding="ascii")
+        "# t_s\tdir\tline\tnote\n"
+        "1.002000\tTX\t$SET,1,1.075,1.075*00\n"
+        "1.004000\tRX\t$ACK,1,1.075,1.075,0*00\n"
+        "1.050000\tTX\t$WDG,2,300*00\n"
+        "1.103000\tTX\t$SET,3,1.070,1.080*00\n", encoding="ascii")
     lat = epoch_to_command_s(w.path)
     assert lat == pytest.approx([0.032, 0.048])  # the NaN-aged cycle has no epoch
 

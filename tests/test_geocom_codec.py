@@ -1,4 +1,4 @@
-"""GeoCOM codec as pure functions, the 7.9 conformance vectors, and the clock mapping."""
+"""GeoCOM codec as pure functions, conformance vectors, and the clock mapping."""
 
 import math
 import subprocess
@@ -9,7 +9,7 @@ import pytest
 from drivers.geocom import (
     InstrumentClockMap, Result, build_request, classify, decode_bool, decode_byte, decode_double,
     decode_long, decode_string, default_timeout_s, encode_param, format_double, format_reply,
-    parse_reply, parse_request, rc_name, split_values, wrap_delta_ms,
+    parse_reply, parse_request, return_code_name, split_values, wrap_delta_ms,
 )
 from drivers.geocom_emulator import EmulatorConfig, GeoComEmulator, static_point
 
@@ -49,9 +49,9 @@ def test_parse_request_ignores_leading_lf_and_missing_trid():
 
 def test_reply_regex_groups_and_trid_default():
     r = parse_reply("%R1P,0,1:0\r\n")
-    assert (r.rc_com, r.trid, r.rc, r.values) == (0, 1, 0, ())
+    assert (r.com_return_code, r.trid, r.return_code, r.values) == (0, 1, 0, ())
     r = parse_reply(b"%R1P,0:5")
-    assert (r.rc_com, r.trid, r.rc) == (0, 0, 5)
+    assert (r.com_return_code, r.trid, r.return_code) == (0, 0, 5)
     r = parse_reply("%R1P,0,7,4711:0,1")  # CRC ignored
     assert (r.trid, r.values) == (7, ("1",))
     r = parse_reply("%R1P,0,-32768:0")  # overflowed id echoed by some instruments
@@ -62,15 +62,15 @@ def test_reply_regex_groups_and_trid_default():
 
 def test_vector_name():
     r = parse_reply('%R1P,0,2:0,"TCRP1201 R300"')
-    assert (r.trid, r.rc) == (2, 0)
+    assert (r.trid, r.return_code) == (2, 0)
     assert decode_string(r.values[0]) == "TCRP1201 R300"
 
 
 def test_vector_emulator_get_coordinate():
     r = parse_reply("%R1P,0,3:1284,4.1711013987870,-3.298025825649888,-0.294882080940466,95182,"
                     "4.171097966262274,-3.298030166851005,-0.294924192611223,95230")
-    assert (r.trid, r.rc) == (3, 1284)
-    assert classify(r.rc_com, r.rc) is Result.VALID
+    assert (r.trid, r.return_code) == (3, 1284)
+    assert classify(r.com_return_code, r.return_code) is Result.VALID
     e, n, h = (decode_double(v) for v in r.values[:3])
     assert (e, n, h) == (4.171101398787, -3.298025825649888, -0.294882080940466)
     assert decode_long(r.values[3]) == 95182 and decode_long(r.values[7]) == 95230
@@ -79,8 +79,8 @@ def test_vector_emulator_get_coordinate():
 def test_vector_real_tca1100_without_trid():
     r = parse_reply("%R1P,0,0:1285,4.171101398787006,-3.298025825649888,-0.294882080940466,95182,"
                     "4.171097966262274,-3.298030166851005,-0.294924192611223,98360")
-    assert (r.trid, r.rc, len(r.values)) == (0, 1285, 8)
-    assert classify(r.rc_com, r.rc) is Result.ANGLES_ONLY
+    assert (r.trid, r.return_code, len(r.values)) == (0, 1285, 8)
+    assert classify(r.com_return_code, r.return_code) is Result.ANGLES_ONLY
 
 
 def test_vector_simple_mea_from_manual():
@@ -124,7 +124,7 @@ def test_string_encoding_round_trip():
     assert decode_string(wire) == name
 
 
-@pytest.mark.parametrize("rc_com,rc,expected", [
+@pytest.mark.parametrize("com_return_code,return_code,expected", [
     (0, 0, Result.VALID), (0, 1283, Result.VALID), (0, 1284, Result.VALID),
     (0, 1285, Result.ANGLES_ONLY), (0, 1288, Result.ANGLES_ONLY), (0, 1289, Result.ANGLES_ONLY),
     (0, 1292, Result.NO_TARGET), (0, 517, Result.NO_TARGET), (0, 524, Result.NO_TARGET),
@@ -132,16 +132,16 @@ def test_string_encoding_round_trip():
     (0, 1293, Result.RETRY), (0, 13, Result.RETRY),
     (0, 1290, Result.FAIL), (0, 3081, Result.FAIL), (3077, 0, Result.FAIL), (3080, 0, Result.FAIL),
 ])
-def test_classification(rc_com, rc, expected):
-    assert classify(rc_com, rc) is expected
+def test_classification(com_return_code, return_code, expected):
+    assert classify(com_return_code, return_code) is expected
 
 
-def test_rc_names():
-    assert rc_name(1285) == "GRC_TMC_ANGLE_OK (1285)"
-    assert rc_name(3077) == "GRC_COM_TIMEDOUT (3077)"
-    assert rc_name(8710) == "GRC_AUT_NO_TARGET (8710)"
-    assert rc_name(517) == "GRC_ATA_NO_TARGETS (517)"
-    assert rc_name(30) == "RC 30"
+def test_return_code_names():
+    assert return_code_name(1285) == "GRC_TMC_ANGLE_OK (1285)"
+    assert return_code_name(3077) == "GRC_COM_TIMEDOUT (3077)"
+    assert return_code_name(8710) == "GRC_AUT_NO_TARGET (8710)"
+    assert return_code_name(517) == "GRC_ATA_NO_TARGETS (517)"
+    assert return_code_name(30) == "return code 30"
 
 
 def test_default_timeouts_follow_7_3():
@@ -186,7 +186,7 @@ def test_emulator_set_station_with_real_distance_and_after_clear():
     emu = _emu()
     for line in (b"%R1Q,2020,1:9", b"%R1Q,18007,2:1", b"%R1Q,9037,3:0.05,0.05,0", b"%R1Q,9013,4:",
                  b"%R1Q,2008,5:1,1"):
-        assert parse_reply(emu.answer(line)).rc == 0, line
+        assert parse_reply(emu.answer(line)).return_code == 0, line
     emu._record_epoch(emu.now())  # a distance exists
     assert emu.answer(b"%R1Q,2010,4:0.0,0.0,0.0,1.5") == b"%R1P,0,4:1293\r\n"
     assert emu.answer(b"%R1Q,2008,6:3,1") == b"%R1P,0,6:0\r\n"
@@ -254,7 +254,7 @@ def test_clock_map_offset_drift_and_wrap():
 
 
 def test_headless_modules_do_not_import_textual():
-    code = ("import sys, drivers.geocom, drivers.geocom_emulator, drivers.pty_link, "
+    code = ("import sys, drivers.geocom, drivers.geocom_emulator, drivers.emulator_link, "
             "dozer_tui.commands.instrument; print('textual' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

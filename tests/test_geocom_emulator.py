@@ -1,6 +1,7 @@
 """The GeoCOM emulator over os.openpty() through a real serial.Serial, and the driver against it."""
 
 import math
+import re
 import threading
 import time
 
@@ -12,23 +13,15 @@ from drivers.geocom import (
     GRC_COM_TIMEDOUT, GeoComSetup, GeoComTotalStation, build_request, decode_double, decode_long,
     decode_string, parse_reply,
 )
-from drivers.geocom_emulator import (
-    EmulatorConfig, circle_path, serve_on_pty, serve_on_socket, static_point,
-)
+from drivers.geocom_emulator import EmulatorConfig, serve_on_pty, serve_on_socket
+from drivers.prism_paths import circle_path, static_point
+from drivers.serial_lines import read_raw_log
+from waits import collect_until, raised_within, wait_until
 
 BAUD = 115200
 FAST = EmulatorConfig(t_proc_s=0.001, t_proc_meas_s=0.002, t_fa_s=0.02, t_search_min_s=0.02,
                       t_search_per_rad_s=0.02, t_inc_s=0.02, t_single_s=0.03, t_edm_s=0.05,
                       t_pred_s=0.15, t_stale_s=0.5)
-
-
-def wait_until(pred, timeout=3.0, step=0.005):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
 
 
 @pytest.fixture
@@ -66,11 +59,11 @@ def rpc(ser, line, timeout=2.0):
     return None
 
 
-# ---- the RPC table of 7.4 over the pty -------------------------------------------------------
+# ---- every RPC the emulator knows, over the pty -------------------------------------------------------
 
-def test_every_rpc_of_7_4(port):
+def test_every_rpc_the_emulator_knows(port):
     emu, ser = port
-    expect = [  # (request, rc, number of values)
+    expect = [  # (request, return code, number of values)
         ("%R1Q,0,1:", 0, 0), ("%R1Q,108,2:", 0, 1), ("%R1Q,107,3:6", 0, 0),
         ("%R1Q,110,4:", 0, 3), ("%R1Q,111,5:1", 5, 0), ("%R1Q,5003,6:", 0, 1),
         ("%R1Q,5004,7:", 0, 1), ("%R1Q,5034,8:", 0, 3), ("%R1Q,5035,9:", 0, 2),
@@ -86,14 +79,14 @@ def test_every_rpc_of_7_4(port):
         ("%R1Q,2108,34:100,1", None, 3), ("%R1Q,2167,35:100,1", None, 8),
         ("%R1Q,11004,36:", 0, 0), ("%R1Q,2008,37:0,1", 0, 0), ("%R1Q,2008,38:3,1", 0, 0),
     ]
-    for line, rc, nvalues in expect:
+    for line, code, nvalues in expect:
         r = parse_reply(rpc(ser, line))
         assert r is not None, line
         assert r.trid == int(line.split(",")[2].split(":")[0]), line
-        if rc is not None:
-            assert r.rc == rc, (line, r)
+        if code is not None:
+            assert r.return_code == code, (line, r)
         else:
-            assert r.rc in (0, 1284), (line, r)
+            assert r.return_code in (0, 1284), (line, r)
         assert len(r.values) == nvalues, (line, r)
     assert emu.counters["beeps"] == 1
     # station state came from the RPCs and is read back
@@ -109,8 +102,8 @@ def test_conformance_vectors_over_the_pty(port):
     assert rpc(ser, "%R1Q,18007,3:1") == "%R1P,0,3:0"
     assert rpc(ser, "%R1Q,9013,5:") == "%R1P,0,5:517"  # no FineAdjust yet
     for line in ("%R1Q,2020,6:9", "%R1Q,9037,7:0.05,0.05,0", "%R1Q,9013,8:", "%R1Q,2008,9:1,1"):
-        assert parse_reply(rpc(ser, line)).rc == 0, line
-    assert parse_reply(rpc(ser, "%R1Q,2082,10:500,1")).rc == 0  # waits for the first distance
+        assert parse_reply(rpc(ser, line)).return_code == 0, line
+    assert parse_reply(rpc(ser, "%R1Q,2082,10:500,1")).return_code == 0  # waits for the first distance
     assert rpc(ser, "%R1Q,2010,4:0.0,0.0,0.0,1.5") == "%R1P,0,4:1293"
 
 
@@ -118,13 +111,13 @@ def test_measurements_match_truth_and_rc_rules(port):
     emu, ser = port
     for line in ("%R1Q,2010,1:0.0,0.0,0.0,0.0", "%R1Q,2020,2:9", "%R1Q,18007,3:1",
                  "%R1Q,9037,4:0.05,0.05,0", "%R1Q,9013,5:"):
-        assert parse_reply(rpc(ser, line)).rc == 0
+        assert parse_reply(rpc(ser, line)).return_code == 0
     r = parse_reply(rpc(ser, "%R1Q,2082,6:100,1"))
-    assert r.rc == 1285  # locked, EDM not started: angles only
+    assert r.return_code == 1285  # locked, EDM not started: angles only
     emu.t_edm_s = 0.3  # slow EDM, so the next poll surely falls inside the same epoch
-    assert parse_reply(rpc(ser, "%R1Q,2008,7:1,1")).rc == 0
+    assert parse_reply(rpc(ser, "%R1Q,2008,7:1,1")).return_code == 0
     r = parse_reply(rpc(ser, "%R1Q,2082,8:1000,1"))  # waits for the first distance
-    assert r.rc == 0  # static prism: no 1284
+    assert r.return_code == 0  # static prism: no 1284
     e, n, h = (decode_double(v) for v in r.values[:3])
     assert math.dist((e, n, h), (6.0, 2.0, 0.5)) < 0.02
     t1 = decode_long(r.values[3])
@@ -137,10 +130,10 @@ def test_measurements_match_truth_and_rc_rules(port):
     emu.faults.occluded = True
     assert wait_until(lambda: parse_reply(rpc(ser, "%R1Q,6021,11:")).values == ("0",))
     r = parse_reply(rpc(ser, "%R1Q,2082,12:100,1"))
-    assert r.rc == 1285 and len(r.values) == 8  # stale values still sent
+    assert r.return_code == 1285 and len(r.values) == 8  # stale values still sent
     assert decode_double(parse_reply(rpc(ser, "%R1Q,2167,13:100,1")).values[6]) == 0.0
-    assert parse_reply(rpc(ser, "%R1Q,2008,14:3,1")).rc == 0
-    assert parse_reply(rpc(ser, "%R1Q,2082,15:0,1")).rc == 1292  # cleared, not locked
+    assert parse_reply(rpc(ser, "%R1Q,2008,14:3,1")).return_code == 0
+    assert parse_reply(rpc(ser, "%R1Q,2082,15:0,1")).return_code == 1292  # cleared, not locked
 
 
 def test_malformed_unknown_abort_and_queue(port):
@@ -150,20 +143,22 @@ def test_malformed_unknown_abort_and_queue(port):
     # abort a long FineAdjust
     emu.config = emu.config.__class__(**{**emu.config.__dict__, "t_fa_s": 5.0})
     ser.write(b"%R1Q,9037,5:0.05,0.05,0\r\n")
-    time.sleep(0.05)  # let the FineAdjust start before aborting it (not a synchronisation)
+    assert wait_until(lambda: emu.counters["fine_adjusts"] == 1)  # abortable from here on
     t0 = time.monotonic()
     assert rpc(ser, "c") == "%R1P,0,5:8"
     assert time.monotonic() - t0 < 1.0
     # 12 requests at once: one runs, 8 wait, the rest are lost
+    before = emu.counters["replies"]
     ser.write(b"".join(build_request(0, 100 + k) for k in range(12)))
-    got = b""
-    deadline = time.monotonic() + 2.0
-    while got.count(b"\n") < 9 and time.monotonic() < deadline:
-        got += ser.read(256)
-    assert ser.read(256) == b""
-    replies = got.count(b"\n")
+    assert wait_until(lambda: emu.counters["replies"] - before + emu.counters["queue_overflow"] == 12)
+    replies = emu.counters["replies"] - before
     assert replies in (8, 9)  # 8 queued (+1 already running if the bytes came in two chunks)
-    assert emu.counters["queue_overflow"] == 12 - replies
+    got = ser.read(4096)  # every reply was written before the counter moved
+    while got.count(b"\n") < replies:
+        more = ser.read(4096)
+        assert more, got
+        got += more
+    assert got.count(b"\n") == replies and ser.read(256) == b""
 
 
 def test_wire_time_is_simulated(emu_port):
@@ -216,13 +211,8 @@ def tracked(emu_port):
         d.stop()
 
 
-def collect(drv, seconds):
-    out = []
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        out += drv.poll(time.monotonic())
-        time.sleep(0.01)
-    return out + drv.poll(time.monotonic())
+def collect(drv, done, timeout_s=5.0):
+    return collect_until(lambda: drv.poll(time.monotonic()), done, timeout_s)
 
 
 def positions_arrive(drv, timeout=3.0):
@@ -237,7 +227,7 @@ def test_driver_tracks_a_circle_with_dedupe_and_mapped_epochs(tracked, tmp_path)
     assert ident["name"] == "TCRP1201 R300" and ident["port"] == drv.port
     drv.start(time.monotonic())
     assert drv.lock_state() == LockState.LOCKED
-    ms = collect(drv, 1.2)
+    ms = collect(drv, lambda ms: len(ms) >= 15)
     assert len(ms) >= 15
     times = [m.instrument_time_ms for m in ms]
     assert len(set(times)) == len(times) and times == sorted(times)  # one row per new epoch
@@ -251,18 +241,14 @@ def test_driver_tracks_a_circle_with_dedupe_and_mapped_epochs(tracked, tmp_path)
         assert math.hypot(m.e_m - e, m.n_m - n) < 0.05  # noise + 30 ms angle-distance latency
     drv.stop()
     assert emu.lock_user is False and emu.edm_mode == 2 and emu.last is None  # shutdown sequence
-    assert "TX\t%R1Q,2082," in raw.read_text()
+    assert any(r.direction == "TX" and r.line.startswith("%R1Q,2082,") for r in read_raw_log(raw))
 
 
 def test_time_mapping_across_the_32_bit_wrap(tracked):
     emu, drv = tracked(circle_path(6.0, 0.0, 2.0, 0.5), systime_start_ms=(1 << 31) - 700)
     drv.start(time.monotonic())
     wrap = 1 << 31
-    ms = []
-    deadline = time.monotonic() + 4.0
-    while time.monotonic() < deadline and sum(m.instrument_time_ms > wrap for m in ms) < 8:
-        ms += drv.poll(time.monotonic())
-        time.sleep(0.01)
+    ms = collect(drv, lambda ms: sum(m.instrument_time_ms > wrap for m in ms) >= 8, 4.0)
     t = [m.instrument_time_ms for m in ms]
     assert min(t) < wrap < max(t)  # the instrument clock wrapped to negative SYSTIME in the run
     assert t == sorted(t)  # unwrapped, continuous
@@ -279,7 +265,9 @@ def test_lock_loss_and_recovery(tracked):
     assert wait_until(lambda: emu.status == 0 and drv.lock_state() == LockState.LOST, 3.0)
     assert wait_until(lambda: emu.counters["beeps"] >= 1)
     drv.poll(time.monotonic())  # epochs measured before the occlusion
-    assert collect(drv, 0.3) == []  # nothing while the lock is lost
+    sent = drv.stats.requests
+    assert wait_until(lambda: drv.stats.requests >= sent + 4)  # re-acquisition attempts
+    assert drv.poll(time.monotonic()) == []  # nothing while the lock is lost
     emu.faults.occluded = False
     assert wait_until(lambda: drv.lock_state() == LockState.LOCKED, 5.0)
     assert positions_arrive(drv)
@@ -304,13 +292,13 @@ def test_stray_late_garbage_and_split_replies_through_the_driver(emu_port):
     emu, path = emu_port()
     ser = serial.Serial(path, BAUD, timeout=0.01)
     drv = GeoComTotalStation(path, BAUD, GeoComSetup(timeout_scale=0.2), transport=ser)
-    # the 7.9 late-reply case: id 1 times out, its reply arrives before id 2's
+    # the late-reply case: id 1 times out, its reply arrives before id 2's
     emu.faults.delay_s = 0.3
     emu.faults.delay_next = 1
     r1 = drv.exchange(0)
-    assert r1.rc_com == GRC_COM_TIMEDOUT and r1.synthetic
+    assert r1.com_return_code == GRC_COM_TIMEDOUT and r1.synthetic
     r2 = drv.exchange(0)
-    assert (r2.trid, r2.rc_com, r2.rc) == (2, 0, 0)
+    assert (r2.trid, r2.com_return_code, r2.return_code) == (2, 0, 0)
     assert drv.stats.late_replies == 1
     # a garbage line before the reply
     emu.send_garbage(b"\x00\xfe junk\r\n")
@@ -321,11 +309,11 @@ def test_stray_late_garbage_and_split_replies_through_the_driver(emu_port):
     assert decode_string(drv.exchange(5004).values[0]) == "TCRP1201 R300"
     # a dropped reply: timeout, then the link works again
     emu.faults.drop_next = 1
-    assert drv.exchange(0).rc_com == GRC_COM_TIMEDOUT
-    assert drv.exchange(0).rc == 0
+    assert drv.exchange(0).com_return_code == GRC_COM_TIMEDOUT
+    assert drv.exchange(0).return_code == 0
     # a corrupted TrId: the reply is a stray, the request times out
     emu.faults.corrupt_next, emu.faults.corrupt_where = 1, "trid"
-    assert drv.exchange(0).rc_com == GRC_COM_TIMEDOUT
+    assert drv.exchange(0).com_return_code == GRC_COM_TIMEDOUT
     assert drv.exchange(0).ok
     ser.close()
 
@@ -337,11 +325,8 @@ def test_instrument_going_silent_raises_after_silent_error_s(tracked):
     emu.faults.asleep = True
     t0 = time.monotonic()
     assert wait_until(lambda: drv.lock_state() == LockState.LOST, 2.0)
-    with pytest.raises(InstrumentError, match=rf"{drv.port} stopped answering"):
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            drv.poll(time.monotonic())
-            time.sleep(0.01)
+    exc = raised_within(lambda: drv.poll(time.monotonic()), InstrumentError, 5.0)
+    assert exc is not None and f"{drv.port} stopped answering" in str(exc)
     assert time.monotonic() - t0 < 4.0
     drv.stop()
 
@@ -365,10 +350,8 @@ def test_port_vanishing_gives_a_clear_error_without_thread_traceback(tracked, mo
     assert positions_arrive(drv)
     emu.unplug()
     t0 = time.monotonic()
-    with pytest.raises(InstrumentError, match=rf"port {drv.port} vanished.*cable"):
-        while time.monotonic() - t0 < 3.0:
-            drv.poll(time.monotonic())
-            time.sleep(0.01)
+    exc = raised_within(lambda: drv.poll(time.monotonic()), InstrumentError, 3.0)
+    assert exc is not None and re.search(rf"port {drv.port} vanished.*cable", str(exc))
     assert time.monotonic() - t0 < 1.5
     assert drv.lock_state() == LockState.LOST
     drv.stop()
@@ -411,7 +394,7 @@ def test_cli_track_bad_port_is_one_line_error(capsys):
 def test_scripted_prism_stands_until_the_first_lock():
     from types import SimpleNamespace
 
-    from drivers.geocom_emulator import circle_path, hold_until_locked
+    from drivers.prism_paths import hold_until_locked
 
     emu = SimpleNamespace(status=0)
     path = circle_path()

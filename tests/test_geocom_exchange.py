@@ -1,4 +1,5 @@
-"""Byte-exact exchanges of the GeoCOM driver against a scripted fake transport (7.3, 7.8).
+"""Byte-exact exchanges of the GeoCOM driver against a scripted fake transport (exchange rules,
+the tracking sequence, the clock map).
 
 The fake fails on any byte the driver writes that the script does not expect, and the test fails
 if scripted requests or reply bytes are left over at the end.
@@ -11,67 +12,9 @@ import pytest
 
 from core.interfaces import InstrumentError, LockState, PositionSource
 from drivers.geocom import GRC_COM_TIMEDOUT, GeoComSetup, GeoComTotalStation
-
-
-class FakeTransport:
-    """A pyserial-like port driven by [(expected_tx, rx[, hook]), ...] (PyMeasure style)."""
-
-    def __init__(self, script, timeout=0.01):
-        self.script = list(script)
-        self.timeout = timeout
-        self.rx = bytearray()
-        self.tx = bytearray()
-        self.failures = []
-        self.closed = False
-        self.cv = threading.Condition()
-
-    def _fail(self, msg):
-        self.failures.append(msg)
-        raise AssertionError(msg)
-
-    def write(self, data):
-        with self.cv:
-            self.tx += data
-            while self.tx:
-                if not self.script:
-                    self._fail(f"unexpected bytes written: {bytes(self.tx)!r}")
-                expected = self.script[0][0]
-                n = min(len(expected), len(self.tx))
-                if bytes(self.tx[:n]) != expected[:n]:
-                    self._fail(f"wrote {bytes(self.tx)!r}, expected {expected!r}")
-                if n < len(expected):
-                    break
-                step = self.script.pop(0)
-                del self.tx[:n]
-                if len(step) > 2:
-                    step[2]()
-                self.rx += step[1]
-                self.cv.notify_all()
-        return len(data)
-
-    def read(self, size=1):
-        with self.cv:
-            if not self.rx:
-                self.cv.wait(self.timeout)
-            out = bytes(self.rx[:size])
-            del self.rx[:size]
-            return out
-
-    @property
-    def in_waiting(self):
-        return len(self.rx)
-
-    def reset_input_buffer(self):
-        pass
-
-    def close(self):
-        self.closed = True
-
-    def assert_done(self):
-        assert not self.failures, self.failures
-        assert not self.script, f"scripted requests never sent: {self.script[:3]}"
-        assert not self.rx, f"reply bytes never read: {bytes(self.rx)!r}"
-        assert not self.tx, f"partial request left: {bytes(self.tx)!r}"
+from drivers.serial_lines import read_raw_log
+from scripted_port import ScriptedPort
+from waits import wait_until
 
 
 def Q(text):
@@ -124,15 +67,6 @@ def shutdown(first):
     ]
 
 
-def wait_until(pred, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
-
-
 def test_full_sequence_open_setup_acquire_poll_shutdown_byte_exact():
     holder = {}
     clock = {"t": 1.0}
@@ -155,7 +89,7 @@ def test_full_sequence_open_setup_acquire_poll_shutdown_byte_exact():
         (Q("%R1Q,6021,24:"), Q("%R1P,0,24:0,1")),  # status read on ANGLES_ONLY
         poll(25, 1284, 101.0, 95482, 95490, stop=True),
     ]
-    fake = FakeTransport(IDENTIFY + CONFIGURE + ACQUIRE + polls + shutdown(26))
+    fake = ScriptedPort(IDENTIFY + CONFIGURE + ACQUIRE + polls + shutdown(26))
     drv = GeoComTotalStation("fake0", 19200, SETUP, transport=fake, clock=lambda: clock["t"])
     holder["drv"] = drv
     assert isinstance(drv, PositionSource)
@@ -164,7 +98,7 @@ def test_full_sequence_open_setup_acquire_poll_shutdown_byte_exact():
                      "firmware": "8.50.0", "port": "fake0", "geocom_version": "1.50.0",
                      "baud": 19200}
     drv.start(0.0)
-    assert wait_until(lambda: drv._done.is_set())
+    assert drv._done.wait(3.0)
     ms = drv.poll(0.0)
     drv.stop()
     drv.stop()  # twice is fine
@@ -198,20 +132,20 @@ def test_minimal_setup_uses_prism_correction_and_skips_station():
     ]
     holder = {}
     script.append((Q("%R1Q,6021,16:"), Q("%R1P,0,16:0,1"), lambda: holder["d"]._stop_req.set()))
-    fake = FakeTransport(script + shutdown(17))
+    fake = ScriptedPort(script + shutdown(17))
     drv = GeoComTotalStation("fake1", 19200, setup, transport=fake)
     holder["d"] = drv
     drv.open()
     drv._start_req.set()
-    assert wait_until(lambda: drv._done.is_set())
+    assert drv._done.wait(3.0)
     drv.stop()
     fake.assert_done()
 
 
-def test_setup_error_is_reported_with_port_and_rc_name():
+def test_setup_error_is_reported_with_port_and_return_code_name():
     script = IDENTIFY + [(Q("%R1Q,2008,7:3,1"), Q("%R1P,0,7:0")),
                          (Q("%R1Q,2010,8:100.0,200.0,10.5,1.55"), Q("%R1P,0,8:1293"))]
-    fake = FakeTransport(script)
+    fake = ScriptedPort(script)
     drv = GeoComTotalStation("fake2", 19200, SETUP, transport=fake)
     with pytest.raises(InstrumentError, match=r"fake2: TMC_SetStation failed: GRC_TMC_BUSY \(1293\)"):
         drv.start(0.0)
@@ -222,7 +156,7 @@ def test_setup_error_is_reported_with_port_and_rc_name():
 
 def test_licence_missing_is_a_clear_error():
     script = IDENTIFY + CONFIGURE + [(Q("%R1Q,9037,15:0.05,0.05,0"), Q("%R1P,0,15:27"))]
-    fake = FakeTransport(script)
+    fake = ScriptedPort(script)
     drv = GeoComTotalStation("fake3", 19200, SETUP, transport=fake)
     with pytest.raises(InstrumentError, match="robotics licence"):
         drv.start(0.0)
@@ -232,7 +166,7 @@ def test_licence_missing_is_a_clear_error():
 # ---- exchange rules on a bare transport (no I/O thread) ----------------------------------------
 
 def _bare(script, **kw):
-    fake = FakeTransport(script)
+    fake = ScriptedPort(script)
     drv = GeoComTotalStation("fake", 19200, GeoComSetup(timeout_scale=0.05, **kw), transport=fake)
     return fake, drv
 
@@ -243,10 +177,11 @@ def test_late_reply_with_old_trid_is_discarded():
         (Q("%R1Q,0,2:"), Q("%R1P,0,1:0") + Q("%R1P,0,2:0")),  # late id 1 first, then id 2
     ])
     r1 = drv.exchange(0)
-    assert (r1.rc_com, r1.synthetic, r1.trid) == (GRC_COM_TIMEDOUT, True, 1)
+    assert (r1.com_return_code, r1.synthetic, r1.trid) == (GRC_COM_TIMEDOUT, True, 1)
     r2 = drv.exchange(0)
-    assert (r2.rc_com, r2.rc, r2.trid, r2.synthetic) == (0, 0, 2, False)
+    assert (r2.com_return_code, r2.return_code, r2.trid, r2.synthetic) == (0, 0, 2, False)
     assert drv.stats.late_replies == 1 and drv.stats.timeouts == 1
+    drv.stop()
     fake.assert_done()
 
 
@@ -257,6 +192,7 @@ def test_garbage_lines_and_prefix_noise_are_discarded():
     r = drv.exchange(5003)
     assert r.values == ("42",)
     assert drv.stats.garbage_lines == 3
+    drv.stop()
     fake.assert_done()
 
 
@@ -264,6 +200,7 @@ def test_reply_time_is_corrected_by_wire_time():
     fake, drv = _bare([(Q("%R1Q,0,1:"), Q("%R1P,0,1:0"))])
     r = drv.exchange(0)
     assert r.t_rx_s - r.t_rx_corr_s == pytest.approx(10 * 12 / 19200)
+    drv.stop()
     fake.assert_done()
 
 
@@ -272,6 +209,7 @@ def test_trid_wraps_from_32767_to_1():
     drv._trid = 32766
     assert drv.exchange(0).trid == 32767
     assert drv.exchange(0).trid == 1
+    drv.stop()
     fake.assert_done()
 
 
@@ -280,26 +218,29 @@ def test_per_rpc_timeout_override_and_scale():
     t0 = time.monotonic()
     r = drv.exchange(9037, (0.1, 0.1, 0))
     dt = time.monotonic() - t0
-    assert r.rc_com == GRC_COM_TIMEDOUT
+    assert r.com_return_code == GRC_COM_TIMEDOUT
     assert 0.09 <= dt < 0.5  # 2.0 s * 0.05
+    drv.stop()
     fake.assert_done()
 
 
 def test_raw_log_records_tx_rx_and_discards(tmp_path):
     path = tmp_path / "raw.tsv"
-    fake = FakeTransport([(Q("%R1Q,0,1:"), Q("%R1P,0,9:0") + Q("%R1P,0,1:0"))])
+    fake = ScriptedPort([(Q("%R1Q,0,1:"), Q("%R1P,0,9:0") + Q("%R1P,0,1:0"))])
     drv = GeoComTotalStation("fake", 19200, transport=fake, raw_log_path=str(path))
     drv._open_port()
     drv.exchange(0)
     drv._close_port()
-    rows = [line.rstrip("\n").split("\t") for line in path.read_text().splitlines()[1:]]
-    assert [r[1:3] for r in rows] == [["TX", "%R1Q,0,1:"], ["RX", "%R1P,0,9:0"], ["RX", "%R1P,0,1:0"]]
-    assert "discarded" in rows[1][3]
-    assert all(float(r[0]) > 0 for r in rows)
+    assert path.read_text().splitlines()[0] == "# t_s\tdir\tline\tnote"
+    rows = read_raw_log(path)
+    assert [(r.direction, r.line) for r in rows] == [
+        ("TX", "%R1Q,0,1:"), ("RX", "%R1P,0,9:0"), ("RX", "%R1P,0,1:0")]
+    assert rows[1].note == "discarded: TrId 9 != 1" and rows[2].note == ""
+    assert all(r.t_s > 0 for r in rows) and rows[0].t_s <= rows[1].t_s <= rows[2].t_s
 
 
 def test_instrument_that_never_answers_open_fails_with_port_and_hint():
-    fake = FakeTransport([(b"\n", b""), (Q("%R1Q,0,1:"), b""), (Q("%R1Q,0,2:"), b""),
+    fake = ScriptedPort([(b"\n", b""), (Q("%R1Q,0,1:"), b""), (Q("%R1Q,0,2:"), b""),
                           (Q("%R1Q,0,3:"), b"")])
     drv = GeoComTotalStation("/dev/ttyUSB9", 19200, GeoComSetup(timeout_scale=0.05), transport=fake)
     with pytest.raises(InstrumentError, match=r"/dev/ttyUSB9.*GeoCOM mode"):

@@ -1,4 +1,4 @@
-"""RC interface box: codec vectors, byte-exact driver exchanges, driver vs emulator over a pty."""
+"""The interface box: codec vectors, byte-exact driver exchanges, driver vs emulator over a pty."""
 
 from __future__ import annotations
 
@@ -11,11 +11,13 @@ import serial
 
 from core.config import VoltageConfig, VoltageMap
 from core.interfaces import InstrumentError, TrackCommand, TrackCommandSink
-from drivers import rcbox
-from drivers.rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG, Ack,
-                           FrameError, IdReply, Nak, RcBox, build_frame, checksum, parse_frame,
-                           parse_reply, set_frame, speed_for_volts)
-from drivers.rcbox_emulator import RcBoxEmulator, serve_on_pty
+from drivers import interface_box as rcbox
+from drivers.interface_box import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG,
+                                   Ack, FrameError, IdReply, InterfaceBox, Nak, build_frame,
+                                   checksum, parse_frame, parse_reply, set_frame, speed_for_volts)
+from drivers.interface_box_emulator import InterfaceBoxEmulator, serve_on_pty
+from drivers.serial_lines import read_raw_log
+from scripted_port import ScriptedPort
 
 LAB = VoltageConfig()
 # Over a pty the ACK wait is generous: a loaded test machine can stall a thread for tens of ms.
@@ -97,7 +99,7 @@ def test_speed_for_volts_is_zero_at_standstill():
 
 
 def test_emulator_vectors():
-    emu = RcBoxEmulator(LAB)
+    emu = InterfaceBoxEmulator(LAB)
     vectors = [
         (b"$ID,1*10\r\n", b"$IDR,1,DOZER-RCBOX,1.0.0,RCB-0001,0.000,2.500,300,0.538,0.538*17\r\n"),
         (b"$SET,12,0.860,1.075*60\r\n", b"$ACK,12,0.860,1.075,00*47\r\n"),
@@ -112,7 +114,7 @@ def test_emulator_vectors():
 
 
 def test_emulator_split_input_and_range_errors():
-    emu = RcBoxEmulator(LAB)
+    emu = InterfaceBoxEmulator(LAB)
     frame = set_frame(3, 0.9, 0.9)
     assert emu.receive(frame[:7]) == b""
     assert emu.receive(frame[7:]).startswith(b"$ACK,3,0.900,0.900,00*")
@@ -124,7 +126,7 @@ def test_emulator_split_input_and_range_errors():
 def test_emulator_watchdog_with_virtual_clock():
     t = [0.0]
     applied = []
-    emu = RcBoxEmulator(LAB, apply=lambda *a: applied.append(a), watchdog_ms=300, clock=lambda: t[0])
+    emu = InterfaceBoxEmulator(LAB, apply=lambda *a: applied.append(a), watchdog_ms=300, clock=lambda: t[0])
     emu.receive(set_frame(1, 1.075, 0.860))
     assert applied[-1] == pytest.approx((0.0, 0.10, 0.06))
     t[0] = 0.29
@@ -150,65 +152,6 @@ class FakeClock:
         return self.t
 
 
-class ScriptedTransport:
-    """pyserial-like: `script` is [(expected_tx, rx), ...]. Each expected TX, once fully written,
-    releases its RX bytes. A wrong byte is recorded (the driver may swallow exceptions on its stop
-    path) and re-raised by `assert_done()`, which also fails on unsent or unread script left-overs.
-    An empty read advances the fake clock by `timeout`, as a real read timeout would."""
-
-    def __init__(self, script, clock: FakeClock, timeout: float = 0.005) -> None:
-        self.script = list(script)
-        self.clock = clock
-        self.timeout = timeout
-        self.tx = bytearray()
-        self.rx = bytearray()
-        self.errors: list[str] = []
-
-    def write(self, data: bytes) -> int:
-        self.tx += data
-        while self.script and self.tx:
-            expected, reply = self.script[0]
-            n = min(len(self.tx), len(expected))
-            if bytes(self.tx[:n]) != expected[:n]:
-                self.errors.append(f"unexpected TX {bytes(self.tx)!r}, expected {expected!r}")
-                raise AssertionError(self.errors[-1])
-            if n < len(expected):
-                break
-            del self.tx[:n]
-            self.script.pop(0)
-            self.rx += reply
-        if self.tx:
-            self.errors.append(f"TX beyond the script: {bytes(self.tx)!r}")
-            raise AssertionError(self.errors[-1])
-        return len(data)
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self.rx)
-
-    def read(self, size: int = 1) -> bytes:
-        if not self.rx:
-            self.clock.t += self.timeout
-            return b""
-        data = bytes(self.rx[:size])
-        del self.rx[:size]
-        return data
-
-    def flush(self) -> None:
-        pass
-
-    def reset_input_buffer(self) -> None:
-        self.rx.clear()
-
-    def close(self) -> None:
-        pass
-
-    def assert_done(self) -> None:
-        assert not self.errors, self.errors
-        assert not self.script, f"script left over: {self.script}"
-        assert not self.rx, f"unread RX: {bytes(self.rx)!r}"
-
-
 OPEN_SCRIPT = [
     (b"$ID,1*10\r\n", b"$IDR,1,DOZER-RCBOX,1.0.0,RCB-0001,0.000,2.500,300,0.538,0.538*17\r\n"),
     (b"$NEU,2,0.538,0.538*40\r\n", b"$NER,2,0.538,0.538*47\r\n"),
@@ -218,8 +161,8 @@ OPEN_SCRIPT = [
 
 def fake_box(script, **kwargs):
     clock = FakeClock()
-    port = ScriptedTransport(OPEN_SCRIPT + list(script), clock)
-    box = RcBox("fake://rcbox", LAB, clock=clock, transport=port, **kwargs).open()
+    port = ScriptedPort(OPEN_SCRIPT + list(script), timeout=0.005)
+    box = InterfaceBox("fake://rcbox", LAB, clock=clock, transport=port, **kwargs).open()
     return box, port, clock
 
 
@@ -267,9 +210,9 @@ def test_stale_and_garbled_lines_are_skipped():
 def test_one_late_ack_is_tolerated_the_second_in_a_row_raises_naming_the_port():
     box, port, clock = fake_box([(b"$SET,4,0.860,0.860*5A\r\n", b""),
                                  (b"$SET,5,0.860,0.860*5B\r\n", b"")])
-    t0 = clock.t
+    t0 = time.monotonic()
     cmd = box.send(0.0, 0.06, 0.06)  # the first miss: carried on, not acknowledged
-    assert clock.t - t0 == pytest.approx(0.05, abs=0.006)
+    assert 0.05 <= time.monotonic() - t0 < 0.5  # the 50 ms ACK wait, on the host clock
     assert (cmd.u_left_v, cmd.u_right_v) == (0.86, 0.86) and box.missed_acks == 1
     with pytest.raises(InstrumentError, match="fake://rcbox.*SET seq 5.*2 in a row"):
         box.send(0.1, 0.06, 0.06)
@@ -335,11 +278,10 @@ def test_raw_log_records_tx_and_rx(tmp_path):
     box.send(0.0, 0.06, 0.06)
     box.close()
     port.assert_done()
-    rows = [line.split("\t") for line in log.read_text().splitlines()[1:]]
-    rows = [r for r in rows if r[2] != "EV"]
-    assert [r[2] for r in rows] == ["TX", "RX"] * 5
-    assert rows[6][3] == "$SET,4,0.860,0.860*5A" and float(rows[6][0]) >= 100.0
-    assert rows[7][3] == "$ACK,4,0.860,0.860,00*7D"
+    rows = [r for r in read_raw_log(log) if r.direction != "EV"]
+    assert [r.direction for r in rows] == ["TX", "RX"] * 5
+    assert rows[6].line == "$SET,4,0.860,0.860*5A" and rows[6].t_s >= 100.0
+    assert rows[7].line == "$ACK,4,0.860,0.860,00*7D" and rows[7].note == ""
 
 
 def test_close_stops_moving_tracks():
@@ -371,7 +313,7 @@ def emulated():
 
 def test_pty_identify_set_clamp_stop(emulated):
     emu, path, applied = emulated
-    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
+    with InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         assert box.identity()["name"] == "DOZER-RCBOX"
         cmd = box.send(0.0, 0.10, 0.06)
         assert (cmd.u_left_v, cmd.u_right_v) == (1.075, 0.86)
@@ -386,7 +328,7 @@ def test_pty_identify_set_clamp_stop(emulated):
 
 def test_pty_box_watchdog_stops_tracks(emulated):
     emu, path, applied = emulated
-    with RcBox(path, LAB, watchdog_ms=100, ack_timeout_s=PTY_ACK_S) as box:
+    with InterfaceBox(path, LAB, watchdog_ms=100, ack_timeout_s=PTY_ACK_S) as box:
         assert emu.watchdog_ms == 100
         box.send(0.0, 0.10, 0.10)
         t_last = time.monotonic()
@@ -401,7 +343,7 @@ def test_pty_box_watchdog_stops_tracks(emulated):
 
 def test_pty_steady_commands_keep_the_watchdog_quiet(emulated):
     emu, path, _ = emulated
-    with RcBox(path, LAB, watchdog_ms=300, ack_timeout_s=PTY_ACK_S) as box:
+    with InterfaceBox(path, LAB, watchdog_ms=300, ack_timeout_s=PTY_ACK_S) as box:
         for i in range(10):
             box.send(i * 0.02, 0.08, 0.08)
             time.sleep(0.02)
@@ -411,7 +353,7 @@ def test_pty_steady_commands_keep_the_watchdog_quiet(emulated):
 @pytest.mark.parametrize("fault", ["silent", "garble", "wrong_seq"])
 def test_pty_box_not_acknowledging(emulated, fault):
     emu, path, _ = emulated
-    with RcBox(path, LAB, ack_timeout_s=0.05) as box:
+    with InterfaceBox(path, LAB, ack_timeout_s=0.05) as box:
         emu.fault = fault
         box.send(0.0, 0.06, 0.06)  # one late acknowledgement is tolerated
         with pytest.raises(InstrumentError) as info:
@@ -424,7 +366,7 @@ def test_pty_box_not_acknowledging(emulated, fault):
 
 def test_pty_nak_fault(emulated):
     emu, path, _ = emulated
-    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
+    with InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         emu.fault = "nak"
         with pytest.raises(InstrumentError, match="refused"):
             box.send(0.0, 0.06, 0.06)
@@ -432,7 +374,7 @@ def test_pty_nak_fault(emulated):
 
 def test_pty_port_vanishing(emulated):
     emu, path, _ = emulated
-    box = RcBox(path, LAB, ack_timeout_s=PTY_ACK_S).open()
+    box = InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S).open()
     box.send(0.0, 0.06, 0.06)
     emu.vanish()
     with pytest.raises(InstrumentError, match=f"port {path}.*vanished"):
@@ -445,15 +387,15 @@ def test_pty_port_vanishing(emulated):
 
 def test_open_missing_port_is_clear(tmp_path):
     missing = str(tmp_path / "no-such-tty")
-    with pytest.raises(InstrumentError, match=f"cannot open RC box port {missing}"):
-        RcBox(missing, LAB).open()
+    with pytest.raises(InstrumentError, match=f"cannot open interface box port {missing}"):
+        InterfaceBox(missing, LAB).open()
 
 
 def test_open_silent_box_fails_naming_the_port(emulated):
     emu, path, _ = emulated
     emu.fault = "silent"
     with pytest.raises(InstrumentError, match=f"{path}: no acknowledgement of ID"):
-        RcBox(path, LAB, open_timeout_s=0.05).open()
+        InterfaceBox(path, LAB, open_timeout_s=0.05).open()
 
 
 def test_dtr_rts_are_left_alone(emulated, monkeypatch):
@@ -461,7 +403,7 @@ def test_dtr_rts_are_left_alone(emulated, monkeypatch):
     touched = []
     monkeypatch.setattr(serial.Serial, "dtr", property(lambda s: True, lambda s, v: touched.append(v)),
                         raising=False)
-    with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
+    with InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
         box.send(0.0, 0.06, 0.06)
     assert touched == []
 
@@ -475,16 +417,16 @@ def test_slave_is_a_tty(emulated):
         os.close(fd)
 
 
-# -- `dozer-tui emulate rc` as a process ----------------------------------------------------------
+# -- `dozer-tui emulate box` as a process ----------------------------------------------------------
 
 
-def test_cli_emulate_rc_drives_the_plant():
+def test_cli_emulate_box_drives_the_plant():
     import queue
     import signal
     import subprocess
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", "rc", "--seconds", "20"],
+    proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", "box", "--seconds", "20"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
@@ -492,7 +434,7 @@ def test_cli_emulate_rc_drives_the_plant():
         first = lines.get(timeout=10)
         assert first.startswith("port: ")
         path = first.split(": ", 1)[1].strip()
-        with RcBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
+        with InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S) as box:
             deadline = time.monotonic() + 1.5
             while time.monotonic() < deadline:
                 box.send(0.0, 0.10, 0.10)
@@ -515,7 +457,7 @@ def test_cli_emulate_rc_drives_the_plant():
 def test_first_send_opens_the_box(emulated):
     """The TrackCommandSink protocol has no open(): the first command connects."""
     emu, path, applied = emulated
-    box = RcBox(path, voltage=LAB, ack_timeout_s=PTY_ACK_S)
+    box = InterfaceBox(path, voltage=LAB, ack_timeout_s=PTY_ACK_S)
     try:
         assert box.identity()["name"] == ""  # nothing opened by the constructor
         cmd = box.send(0.0, 0.10, 0.10)
@@ -531,7 +473,7 @@ def test_first_send_opens_the_box(emulated):
 def test_stop_before_anything_else_opens_and_stops(emulated):
     emu, path, _ = emulated
     emu.receive(set_frame(900, 1.0, 1.0))  # somebody left the tracks running
-    box = RcBox(path, LAB, ack_timeout_s=PTY_ACK_S)
+    box = InterfaceBox(path, LAB, ack_timeout_s=PTY_ACK_S)
     box.stop_tracks(0.0)
     assert emu.at_standstill and box.identity()["serial"] == "RCB-0001"
     assert box.stopped and box.last_ack.flags & FLAG_STANDSTILL

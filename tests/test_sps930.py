@@ -11,6 +11,8 @@ from core.interfaces import ConfigError, InstrumentError, LockState, PositionSou
 from drivers.sps930 import (InstrumentClock, RecordParser, Sps930Settings, Sps930Stream,
                             enh_to_polar, format_time_of_day, parse_line, parse_time_of_day_s,
                             polar_to_enh, record_position)
+from drivers.prism_paths import circle_path
+from drivers.serial_lines import read_raw_log
 from drivers.sps930_emulator import format_record, serve_on_pty
 
 XYZ = Sps930Settings()
@@ -38,9 +40,7 @@ def check_against_sent(emu, got, pos_tol_m: float = 3e-4, median_tol_s: float = 
     assert errors[-1] < 0.5, errors
 
 
-def circle(t_s: float) -> tuple[float, float, float]:
-    w = 0.1  # rad/s: 0.1 m/s on a 1 m radius
-    return 1.0 + math.cos(w * t_s), 2.0 + math.sin(w * t_s), 0.05
+circle = circle_path(center_e_m=1.0, center_n_m=2.0, radius_m=1.0, speed_mps=0.1, h_m=0.05)
 
 
 # -- parsing ---------------------------------------------------------------------------------------
@@ -329,15 +329,16 @@ def test_raw_log_has_one_row_per_line(tmp_path):
     src.start(0.0)
     assert wait_until(lambda: src.records == 1)
     src.stop()
-    rows = [r.split("\t")[3] for r in log.read_text().splitlines()[1:]]
-    assert rows == ["0", "37=2.0", "38=1.0", "39=0.5"]
+    rows = read_raw_log(log)
+    assert [r.line for r in rows] == ["0", "37=2.0", "38=1.0", "39=0.5"]
+    assert {r.direction for r in rows} == {"RX"}
 
 
 def test_cli_emulate_sps930_streams_a_circle():
     import subprocess
     import sys
 
-    from dozer_tui.commands.emulate import circle_path
+    from dozer_tui.commands.emulate import SPS930_PATH
 
     proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", "sps930", "--rate", "20",
                              "--seconds", "10"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -356,7 +357,7 @@ def test_cli_emulate_sps930_streams_a_circle():
         for m in got:  # on the circle (its phase is the emulator's own clock)
             ce, cn = 0.0, 0.7638
             assert math.hypot(m.e_m - ce, m.n_m - cn) == pytest.approx(1.0, abs=1e-3)
-        assert circle_path(0.0) == pytest.approx((1.0, 0.7638, 0.05))
+        assert SPS930_PATH(0.0) == pytest.approx((1.0, 0.7638, 0.05))
         proc.terminate()
         assert proc.wait(timeout=5) == 0
     finally:

@@ -20,3 +20,27 @@ async def wait_until_ui(pilot, predicate, timeout: float = 5.0) -> None:
         if time.monotonic() > deadline:
             raise AssertionError(f"condition not met within {timeout} s")
         await pilot.pause(0.02)
+
+
+def collect_until(poll, done, timeout_s: float = 3.0, step_s: float = 0.005) -> list:
+    """Items of repeated `poll()` calls (each returns a list) until `done(items)` holds or
+    `timeout_s` has passed; the caller asserts on what came."""
+    items: list = []
+    wait_until(lambda: items.extend(poll()) or done(items), timeout_s, step_s)
+    return items
+
+
+def raised_within(call, exc_type, timeout_s: float = 3.0):
+    """The first `exc_type` that `call()` raises within `timeout_s` (called repeatedly), or None."""
+    caught = []
+
+    def raised() -> bool:
+        try:
+            call()
+        except exc_type as exc:
+            caught.append(exc)
+            return True
+        return False
+
+    wait_until(raised, timeout_s)
+    return caught[0] if caught else None

@@ -256,13 +256,11 @@ def epoch_to_command_s(session_path: Path) -> list[float]:
     import bisect
 
     from core.session import load_session
+    from drivers.serial_lines import read_raw_log
 
     samples = load_session(session_path).samples
-    tx = []
-    for line in (session_path / "rc_box_raw.log").read_text(encoding="ascii").splitlines():
-        cells = line.split("\t")
-        if len(cells) == 4 and cells[2] == "TX" and cells[3].startswith("$SET,"):
-            tx.append(float(cells[0]))
+    tx = [row.t_s for row in read_raw_log(session_path / "rc_box_raw.log")
+          if row.direction == "TX" and row.line.startswith("$SET,")]
     out = []
     for t_s, age in zip(samples["t_s"].tolist(), samples["meas_age_s"].tolist()):
         i = bisect.bisect_left(tx, t_s)
@@ -304,12 +302,83 @@ def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
 def bench_geocom(tmp: Path) -> dict:
     """Per baud: the poll and position rate against the emulator as a fraction of the wire
     limit, and epoch -> command frame in a 20 s closed loop through both drivers."""
-    from drivers.geocom_emulator import bench_geocom_rate
-
     out = {}
     for baud in (19200, 115200):
         out[str(baud)] = bench_geocom_rate(baud, 5.0)
         out[str(baud)]["closed_loop"] = bench_closed_loop_latency(tmp, baud)
+    return out
+
+
+def wire_limited_rate_hz(request_bytes: float, reply_bytes: float, baud: int, t_proc_s: float) -> float:
+    """Polls per second allowed by the link: 1 / (10*(request+reply)/baud + t_proc)."""
+    return 1.0 / (10.0 * (request_bytes + reply_bytes) / baud + t_proc_s)
+
+
+def bench_geocom_rate(baud: int = 19200, seconds: float = 5.0, profile: str = "tcrp1201",
+                      verbose: bool = True) -> dict:
+    """Track the emulator on a pty for `seconds`; achieved rates vs the wire limit, and latency.
+
+    wire_limited_hz = 1 / (10*(mean GetCoordinate request + reply bytes)/baud + t_proc_meas):
+    the back-to-back poll rate the link allows. poll_fraction = achieved polls / wire_limited_hz.
+    position_fraction = new epochs per second / min(wire_limited_hz, 1/T_edm).
+    latency: true distance epoch (emulator) -> reply fully received, p50/p99; time_map_error:
+    mapped t_meas minus the true epoch.
+    """
+    from drivers.geocom import GeoComSetup, GeoComTotalStation
+    from drivers.geocom_emulator import EmulatorConfig, serve_on_pty
+    from drivers.prism_paths import circle_path
+
+    cfg = EmulatorConfig().scaled(0.05)
+    emu, path = serve_on_pty(profile, baud, circle_path(), cfg)
+    drv = GeoComTotalStation(path, baud, GeoComSetup(station=(0.0, 0.0, 0.0, 0.0)))
+    try:
+        drv.start(time.monotonic())
+        t_end = time.monotonic() + seconds
+        n = 0
+        while time.monotonic() < t_end:
+            n += len(drv.poll(time.monotonic()))
+            time.sleep(0.02)
+        n += len(drv.poll(time.monotonic()))
+        st = drv.stats_dict()
+        log_rows = list(drv.delivery_log)
+    finally:
+        drv.stop()
+        emu.close()
+    wire = wire_limited_rate_hz(st["mean_coord_request_bytes"], st["mean_coord_reply_bytes"], baud,
+                                cfg.t_proc_meas_s)
+    epoch_limit = min(wire, 1.0 / emu.t_edm_s)
+    lat, err = [], []
+    for ms, t_meas, t_rx in log_rows[1:]:
+        t_true = emu.clock_time(emu.time_of_systime(ms))
+        lat.append(t_rx - t_true)
+        err.append(t_meas - t_true)
+
+    def pct(xs, q):
+        if not xs:
+            return math.nan
+        s = sorted(xs)
+        return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+    out = {
+        "baud": baud, "seconds": st["tracking_s"], "polls": st["coord_replies"], "positions": n,
+        "poll_rate_hz": st["poll_rate_hz"], "position_rate_hz": st["position_rate_hz"],
+        "wire_limited_hz": wire, "poll_fraction": st["poll_rate_hz"] / wire,
+        "epoch_limited_hz": epoch_limit, "position_fraction": st["position_rate_hz"] / epoch_limit,
+        "request_bytes": st["mean_coord_request_bytes"], "reply_bytes": st["mean_coord_reply_bytes"],
+        "latency_p50_s": pct(lat, 0.5), "latency_p99_s": pct(lat, 0.99),
+        "time_map_error_p50_s": pct(err, 0.5), "time_map_error_p99_s": pct(err, 0.99),
+        "timeouts": st["timeouts"], "duplicates": st["duplicates"],
+    }
+    if verbose:  # on stderr with the other progress lines: stdout carries the JSON
+        _progress(f"GeoCOM {profile} @ {baud} baud, {out['seconds']:.1f} s: "
+              f"polls {out['poll_rate_hz']:.2f}/s of wire-limited {wire:.2f}/s "
+              f"(fraction {out['poll_fraction']:.3f}; request {out['request_bytes']:.1f} B + reply "
+              f"{out['reply_bytes']:.1f} B + t_proc {cfg.t_proc_meas_s * 1000:.0f} ms); positions "
+              f"{out['position_rate_hz']:.2f}/s of {epoch_limit:.2f}/s "
+              f"(fraction {out['position_fraction']:.3f}); latency epoch->available p50 "
+              f"{out['latency_p50_s'] * 1000:.1f} ms p99 {out['latency_p99_s'] * 1000:.1f} ms; "
+              f"time-map error p50 {out['time_map_error_p50_s'] * 1000:.1f} ms "
+              f"p99 {out['time_map_error_p99_s'] * 1000:.1f} ms")
     return out
 
 

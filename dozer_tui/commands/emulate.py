@@ -1,21 +1,32 @@
-"""`dozer-tui emulate rc | sps930 | geocom`: the instruments' wire protocols on a pseudo-terminal.
+"""`dozer-tui emulate box | sps930 | geocom | lab`: the instruments' wire protocols on a pseudo-terminal.
 
-Each prints `port: <path>` (flushed) on stdout first; point the real driver (or a terminal program)
-at that path. Runs until SIGINT/SIGTERM or --seconds. No textual here.
+Each prints its port(s) on stdout first (flushed; `port: <path>` for a single device); point the
+real driver (or a terminal program) at that path. Runs until SIGINT/SIGTERM or --seconds.
+`emulate rc` is the old name of `emulate box`. No textual here.
 """
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import threading
 import time
+from typing import Callable
 
-CIRCLE_CENTRE_EN_M = (0.0, 0.7638)  # on the oval's axis, 3 m from the default station
-CIRCLE_RADIUS_M = 1.0
-CIRCLE_SPEED_MPS = 0.10
-PRISM_H_M = 0.05
+from core.config import Config, TotalStationConfig, build_config
+from core.interfaces import ConfigError
+from core.plant import Plant
+from core.trajectory import load_trajectory
+from drivers.geocom_emulator import serve_on_pty as serve_geocom_on_pty
+from drivers.interface_box_emulator import InterfaceBoxEmulator
+from drivers.lab_emulator import EmulatedLab
+from drivers.prism_paths import circle_path, hold_until_locked, scripted_path
+from drivers.sps930 import Sps930Settings
+from drivers.sps930_emulator import Sps930Emulator
+
+SPS930_CIRCLE_M = dict(center_e_m=0.0, center_n_m=0.7638,  # on the oval's axis, 3 m from the
+                       radius_m=1.0, speed_mps=0.10, h_m=0.05)  # default station
+SPS930_PATH = circle_path(**SPS930_CIRCLE_M)  # the prism the `emulate sps930` stream describes
 
 
 def register(subparsers) -> None:
@@ -24,7 +35,8 @@ def register(subparsers) -> None:
                                                "for trying the drivers without hardware.")
     sub = parser.add_subparsers(dest="emulate_command", metavar="DEVICE", required=True)
 
-    p = sub.add_parser("rc", help="the remote-control interface box, driving the plant simulator",
+    p = sub.add_parser("box", aliases=["rc"],
+                       help="the remote-control interface box, driving the plant simulator",
                        description="The interface box of docs/rc-box-protocol.md on a pty. Applied "
                                    "voltages drive the plant simulator; one status line a second.")
     p.add_argument("--baud", type=int, default=115200, help="simulated wire speed (default 115200)")
@@ -32,11 +44,12 @@ def register(subparsers) -> None:
                    help="box watchdog at power-up (default 300)")
     p.add_argument("--config", metavar="FILE", help="TOML config for the voltage map and the plant")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
-    p.set_defaults(func=_rc)
+    p.set_defaults(func=_box)
 
     p = sub.add_parser("sps930", help="a Trimble controller streaming SPS930 records",
                        description="GDM-label records (drivers/sps930.py) of a prism going round "
-                                   f"a {CIRCLE_RADIUS_M} m circle at {CIRCLE_SPEED_MPS} m/s.")
+                                   f"a {SPS930_CIRCLE_M['radius_m']} m circle at "
+                                   f"{SPS930_CIRCLE_M['speed_mps']} m/s.")
     p.add_argument("--baud", type=int, default=38400, help="controller output baud (default 38400)")
     p.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="records per second (10)")
     p.add_argument("--format", choices=("xyz", "havasd"), default="xyz", help="record format")
@@ -46,9 +59,12 @@ def register(subparsers) -> None:
     p.set_defaults(func=_sps930)
 
     p = sub.add_parser("geocom", help="a Leica total station speaking GeoCOM",
-                       description="GeoCOM ASCII (protocols/geocom.md section 7) on a pty.")
+                       description="GeoCOM ASCII (docs/geocom.md) on a pty; the prism stands at "
+                                   "the path's start until the first lock, then moves along it.")
     p.add_argument("--profile", choices=("tcrp1201", "ts30"), default="tcrp1201")
     p.add_argument("--baud", type=int, default=19200, help="simulated wire speed (default 19200)")
+    p.add_argument("--path", choices=("circle", "line"), default="circle",
+                   help="scripted prism path (default circle)")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.set_defaults(func=_geocom)
 
@@ -66,8 +82,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=_lab)
 
 
-def _run_until_stopped(seconds: float | None, every_s: float, status) -> None:
-    """Call `status()` every `every_s` until SIGINT/SIGTERM or `seconds` have passed."""
+def serve_until_stopped(seconds: float | None, status: Callable[[], None] | None = None,
+                        every_s: float = 1.0) -> None:
+    """Block until SIGINT/SIGTERM (handlers installed from the main thread only, and restored)
+    or until `seconds` have passed (None: no limit); call `status()` every `every_s` meanwhile."""
     stop = threading.Event()
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -81,7 +99,7 @@ def _run_until_stopped(seconds: float | None, every_s: float, status) -> None:
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 break
-            if now >= next_status:
+            if status is not None and now >= next_status:
                 status()
                 next_status += every_s
             wake = next_status if deadline is None else min(next_status, deadline)
@@ -91,73 +109,45 @@ def _run_until_stopped(seconds: float | None, every_s: float, status) -> None:
             signal.signal(sig, handler)
 
 
-def _rc(args) -> int:
-    from core.config import Config, build_config
-    from drivers.rcbox_emulator import RcBoxEmulator
-
+def _box(args) -> int:
     cfg = build_config(config_file=args.config) if args.config else Config()
     t0 = time.monotonic()
 
     def clock() -> float:
         return time.monotonic() - t0
 
-    try:
-        from core.plant import Plant
-    except ModuleNotFoundError as exc:
-        if exc.name != "core.plant":
-            raise
-        Plant = None
-    plant = None
+    plant = Plant(cfg.plant, start_pose=(0.0, 0.0, 0.0), seed=0)
     last = [0.0, 0.0]
-    if Plant is not None:
-        plant = Plant(cfg.plant, start_pose=(0.0, 0.0, 0.0), seed=0)
 
     def apply(t_s: float, v_left_mps: float, v_right_mps: float) -> None:
         last[:] = [v_left_mps, v_right_mps]
-        if plant is not None:
-            plant.command(t_s, v_left_mps, v_right_mps)
+        plant.command(t_s, v_left_mps, v_right_mps)
 
-    emu = RcBoxEmulator(cfg.voltage, apply, args.watchdog_ms, clock=clock,
-                        simulate_wire_s_per_byte=10.0 / args.baud)
+    emu = InterfaceBoxEmulator(cfg.voltage, apply, args.watchdog_ms, clock=clock,
+                               simulate_wire_s_per_byte=10.0 / args.baud)
     path = emu.serve_pty()
     print(f"port: {path}", flush=True)
-    print(f"RC box emulator at {args.baud} baud, watchdog {args.watchdog_ms} ms, "
-          f"{'plant simulator' if plant else 'no plant (core.plant missing): speeds only'}; "
-          "Ctrl-C to stop", file=sys.stderr, flush=True)
+    print(f"interface box emulator at {args.baud} baud, watchdog {args.watchdog_ms} ms, "
+          "plant simulator; Ctrl-C to stop", file=sys.stderr, flush=True)
 
     def status() -> None:
         t = clock()
         u_l, u_r = emu.outputs()
-        line = (f"t={t:7.1f} s  u={u_l:.3f}/{u_r:.3f} V  v={last[0]:.4f}/{last[1]:.4f} m/s  "
-                f"{'STANDSTILL' if emu.at_standstill else 'driving   '}  "
-                f"watchdog trips {emu.watchdog_trips}  frames {emu.frames_ok} ok/{emu.frames_bad} bad")
-        if plant is not None:
-            plant.advance_to(t)
-            e, n = plant.prism_at(t)
-            line += f"  prism E {e:.3f} N {n:.3f} m"
-        print(line, flush=True)
+        plant.advance_to(t)
+        e, n = plant.prism_at(t)
+        print(f"t={t:7.1f} s  u={u_l:.3f}/{u_r:.3f} V  v={last[0]:.4f}/{last[1]:.4f} m/s  "
+              f"{'STANDSTILL' if emu.at_standstill else 'driving   '}  "
+              f"watchdog trips {emu.watchdog_trips}  frames {emu.frames_ok} ok/{emu.frames_bad} bad"
+              f"  prism E {e:.3f} N {n:.3f} m", flush=True)
 
     try:
-        _run_until_stopped(args.seconds, 1.0, status)
+        serve_until_stopped(args.seconds, status)
     finally:
         emu.close()
     return 0
 
 
-def circle_path(t_s: float) -> tuple[float, float, float]:
-    """Prism on the scripted circle, counter-clockwise, [m]."""
-    w = CIRCLE_SPEED_MPS / CIRCLE_RADIUS_M
-    ce, cn = CIRCLE_CENTRE_EN_M
-    return (ce + CIRCLE_RADIUS_M * math.cos(w * t_s), cn + CIRCLE_RADIUS_M * math.sin(w * t_s),
-            PRISM_H_M)
-
-
 def _sps930(args) -> int:
-    from core.config import TotalStationConfig
-    from core.interfaces import ConfigError
-    from drivers.sps930 import Sps930Settings
-    from drivers.sps930_emulator import Sps930Emulator
-
     if not args.rate > 0:
         raise ConfigError(f"--rate must be positive, got {args.rate}")
     ts = TotalStationConfig()
@@ -165,7 +155,7 @@ def _sps930(args) -> int:
                               station_e_m=ts.station_e_m, station_n_m=ts.station_n_m,
                               station_h_m=ts.station_h_m, time_label=args.time_label)
     t0 = time.monotonic()
-    emu = Sps930Emulator(lambda t: circle_path(t - t0), settings, rate_hz=args.rate)
+    emu = Sps930Emulator(lambda t: SPS930_PATH(t - t0), settings, rate_hz=args.rate)
     path = emu.serve_pty()
     print(f"port: {path}", flush=True)
     where = (f"; station E {ts.station_e_m} N {ts.station_n_m} H {ts.station_h_m} m, "
@@ -174,27 +164,44 @@ def _sps930(args) -> int:
           file=sys.stderr, flush=True)
 
     def status() -> None:
-        e, n, h = circle_path(time.monotonic() - t0)
+        e, n, h = SPS930_PATH(time.monotonic() - t0)
         print(f"t={time.monotonic() - t0:7.1f} s  records {emu.records_sent}  "
               f"prism E {e:.3f} N {n:.3f} H {h:.3f} m", flush=True)
 
     try:
-        _run_until_stopped(args.seconds, 1.0, status)
+        serve_until_stopped(args.seconds, status)
     finally:
         emu.close()
     return 0
 
 
 def _geocom(args) -> int:
+    emu, path = serve_geocom_on_pty(args.profile, args.baud, None)
+    emu.prism_at = hold_until_locked(emu, scripted_path(args.path))
+    print(f"port: {path}", flush=True)
+    print(f"GeoCOM emulator {emu.profile.instrument_name} at {args.baud} baud (wire time "
+          "simulated); Ctrl-C to stop", file=sys.stderr, flush=True)
     try:
-        from drivers.geocom_emulator import main_emulate_geocom
-    except ImportError as exc:
-        print(f"dozer-tui: error: the GeoCOM emulator is not available ({exc})", file=sys.stderr)
-        return 1
-    return int(main_emulate_geocom(args) or 0)
+        serve_until_stopped(args.seconds)
+    finally:
+        emu.close()
+    return 0
 
 
 def _lab(args) -> int:
-    from drivers.lab_emulator import main_emulate_lab
-
-    return main_emulate_lab(args)
+    cfg = build_config(profile=args.sim_profile, config_file=args.config,
+                       overrides={"run": {"seed": args.seed}} if args.seed is not None else None)
+    traj = load_trajectory(args.trajectory or cfg.run.trajectory)
+    e, n, heading = traj.start_pose()
+    start = Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m)
+    lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud,
+                      instrument_model=args.instrument_model)
+    print(f"total station (GeoCOM {args.profile}, {args.baud} baud): {lab.geocom_port}", flush=True)
+    print(f"interface box: {lab.box_port}", flush=True)
+    print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --rc {lab.box_port} "
+          f"--baud {args.baud} --trajectory {traj.name}", flush=True)
+    try:
+        serve_until_stopped(args.seconds or None)
+    finally:
+        lab.close()
+    return 0

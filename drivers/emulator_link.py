@@ -1,4 +1,5 @@
-"""Byte links for instrument emulators: a pseudo-terminal pair, or any pair of file descriptors.
+"""The emulators' side of a serial line: a pseudo-terminal pair (or any pair of file descriptors)
+with a reader thread that hands received bytes to the emulator.
 
 The emulator owns the master side; the driver under test opens `PtyLink.slave_path` with a normal
 `serial.Serial`. A reader thread hands received bytes to `on_data(data)` and, if given, calls
