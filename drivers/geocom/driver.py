@@ -3,7 +3,8 @@ acquisition and recovery, the coordinate polling loop, and the shutdown sequence
 
 `GeoComTotalStation` is a `core.interfaces.PositionSource`. One sequencing thread sends the
 requests (one outstanding at a time); the port's `ReaderThread` (drivers.serial_lines) hands it
-the replies and writes the raw log. What it sends and why: docs/geocom.md.
+the replies and writes the raw log. What it sends and why: docs/geocom.md. One idea at some
+length: the tracking sequence and its failure handling, which read best in one place.
 """
 
 from __future__ import annotations
