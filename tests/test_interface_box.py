@@ -196,15 +196,26 @@ def test_send_reports_clamped_values():
     assert box.last_ack.flags == FLAG_CLAMP_L
 
 
-def test_stale_and_garbled_lines_are_skipped():
+def test_stale_and_garbled_lines_are_skipped(tmp_path):
+    log = tmp_path / "box.log"
     box, port, _ = fake_box([
         (b"$SET,4,0.860,0.860*5A\r\n",
          b"$ACK,3,0.1,0.1,00*00\r\n"  # garbled
          b"$ACK,2,0.860,0.860,00*7B\r\n"  # stale seq
          b"$ACK,4,0.860,0.860,00*7D\r\n"),
-    ])
+    ], raw_log_path=log)
     assert box.send(0.0, 0.06, 0.06).u_left_v == 0.86
     port.assert_done()
+    notes = [r.note for r in read_raw_log(log) if r.direction == "RX"][-3:]
+    assert notes[0].startswith("skipped: garbled") and notes[1] == "skipped: waiting for seq 4"
+    assert notes[2] == ""
+
+
+def test_emulate_rc_is_the_old_name_of_emulate_box(capsys):
+    from dozer_tui.cli import main
+
+    assert main(["emulate", "rc", "--seconds", "0"]) == 0
+    assert capsys.readouterr().out.startswith("port: ")
 
 
 def test_one_late_ack_is_tolerated_the_second_in_a_row_raises_naming_the_port():
