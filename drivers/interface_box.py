@@ -502,6 +502,8 @@ class InterfaceBox(LineReader):
                 self._reply_cv.wait(left)
             reply, self._reply, self._waiting = self._reply, None, None
             skipped = list(self._skipped)
+        if reply is not None and self._lines is not None:
+            self._lines.settle()
         if reply is None:
             detail = f" (ignored: {'; '.join(skipped)})" if skipped else ""
             raise AckTimeout(f"interface box on {self.url}: no acknowledgement of {what} seq {seq} "

@@ -240,6 +240,12 @@ class ReaderThread:
                 raise PortLost(f"{self.what} port {self.url} failed on write (vanished?): "
                                f"{exc}") from None
 
+    def settle(self) -> None:
+        """Return once the line being handled (if any) is in the raw log: a driver calls this
+        after `handle_line` handed it a reply, so that its caller sees the reply's RX row."""
+        with self._write_lock:
+            pass
+
     def log_event(self, text: str) -> None:
         if self.raw_log is not None:
             self.raw_log.write("EV", text)

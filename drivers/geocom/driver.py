@@ -392,6 +392,8 @@ class GeoComTotalStation(LineReader):
             return Reply(com_return_code=GRC_COM_TIMEDOUT, trid=trid, return_code=0,
                          synthetic=True, t_rx_s=t, t_rx_corr_s=t)
         reply, t_rx, n_bytes = got
+        if self._lines is not None:
+            self._lines.settle()
         self.stats.replies += 1
         self._last_reply_mono = time.monotonic()
         self.last_return_code = reply.code
