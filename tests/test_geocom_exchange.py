@@ -5,7 +5,6 @@ The fake fails on any byte the driver writes that the script does not expect, an
 if scripted requests or reply bytes are left over at the end.
 """
 
-import threading
 import time
 
 import pytest
@@ -14,7 +13,6 @@ from core.interfaces import InstrumentError, LockState, PositionSource
 from drivers.geocom import GRC_COM_TIMEDOUT, GeoComSetup, GeoComTotalStation
 from drivers.serial_lines import read_raw_log
 from scripted_port import ScriptedPort
-from waits import wait_until
 
 
 def Q(text):
