@@ -9,6 +9,7 @@ import bisect
 from pathlib import Path
 
 from core.session import load_session
+from drivers.serial_lines import read_raw_log
 
 
 def epoch_to_command_s(session_path: Path) -> list[float]:
@@ -16,11 +17,8 @@ def epoch_to_command_s(session_path: Path) -> list[float]:
     the cycle's SET frame was written to the interface box (its TX line in rc_box_raw.log; the
     log and the samples share the run's clock)."""
     samples = load_session(session_path).samples
-    tx = []
-    for line in (session_path / "rc_box_raw.log").read_text(encoding="ascii").splitlines():
-        cells = line.split("\t")
-        if len(cells) == 4 and cells[2] == "TX" and cells[3].startswith("$SET,"):
-            tx.append(float(cells[0]))
+    tx = [row.t_s for row in read_raw_log(session_path / "rc_box_raw.log")
+          if row.direction == "TX" and row.line.startswith("$SET,")]
     out = []
     for t_s, age in zip(samples["t_s"].tolist(), samples["meas_age_s"].tolist()):
         i = bisect.bisect_left(tx, t_s)

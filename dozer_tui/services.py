@@ -29,7 +29,7 @@ from core.plant import Plant
 from core.session import SessionWriter, recover_crashed, software_version
 from core.trajectory import Trajectory, export_csv, load_trajectory
 from drivers.geocom import GeoComSetup, GeoComTotalStation
-from drivers.rcbox import RcBox
+from drivers.interface_box import InterfaceBox
 from drivers.simulated import simulated_rig
 from drivers.sps930 import Sps930Settings, Sps930Stream
 
@@ -79,9 +79,9 @@ def open_total_station(kind: str, port: str, cfg: Config, baud: int | None,
 
 
 def open_box(port: str, cfg: Config, clock: Callable[[], float],
-             raw_log_path: str | None = None) -> RcBox:
+             raw_log_path: str | None = None) -> InterfaceBox:
     """The interface-box driver on `port`, with the configured voltage map."""
-    return RcBox(port, voltage=cfg.voltage, clock=clock, raw_log_path=raw_log_path)
+    return InterfaceBox(port, voltage=cfg.voltage, clock=clock, raw_log_path=raw_log_path)
 
 
 @dataclass

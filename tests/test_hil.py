@@ -31,7 +31,7 @@ def lab():
 def test_hil_session_through_the_real_drivers(lab, tmp_path):
     cfg, traj, lab = lab
     setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp_path,
-                  total_station=f"geocom:{lab.geocom_port}", box_port=lab.rc_port, baud=115200)
+                  total_station=f"geocom:{lab.geocom_port}", box_port=lab.box_port, baud=115200)
     runner, writer, inst = prepare_run(setup, RealClock())
     runner.start_thread()
     try:
@@ -58,7 +58,7 @@ def test_hil_session_through_the_real_drivers(lab, tmp_path):
     dev = s["lat_dev_mm"][s["station_m"] > 0.2]
     assert np.sqrt(np.mean(dev ** 2)) < 5.0  # and stayed on it
     # the tracks were stopped at the end: the box sits at standstill and the dozer stands
-    assert lab.rc.at_standstill
+    assert lab.box.at_standstill
     time.sleep(1.0)  # the actuator lag lets it coast about v * tau = 15 mm
     p1 = lab.plant.pose_at(lab.clock())
     time.sleep(0.3)
@@ -73,20 +73,20 @@ def test_hil_session_through_the_real_drivers(lab, tmp_path):
 
 
 def test_box_watchdog_stops_the_dozer_when_the_pc_goes_silent(lab, tmp_path):
-    from drivers.rcbox import RcBox
+    from drivers.interface_box import InterfaceBox
 
     cfg, _, lab = lab
-    box = RcBox(lab.rc_port, voltage=cfg.voltage, ack_timeout_s=0.5, watchdog_ms=200)
+    box = InterfaceBox(lab.box_port, voltage=cfg.voltage, ack_timeout_s=0.5, watchdog_ms=200)
     box.send(0.0, 0.1, 0.1)
-    assert not lab.rc.at_standstill
+    assert not lab.box.at_standstill
     time.sleep(0.2)
     lab.plant.advance_to(lab.clock())
     moving = lab.plant.track_speeds()
     assert min(moving) > 0.05
     deadline = time.monotonic() + 3  # the PC sends nothing more: the watchdog must trip
-    while time.monotonic() < deadline and not lab.rc.at_standstill:
+    while time.monotonic() < deadline and not lab.box.at_standstill:
         time.sleep(0.02)
-    assert lab.rc.at_standstill and lab.rc.watchdog_trips >= 1
+    assert lab.box.at_standstill and lab.box.watchdog_trips >= 1
     time.sleep(1.0)
     lab.plant.advance_to(lab.clock())
     assert max(lab.plant.track_speeds()) < 0.005

@@ -190,12 +190,12 @@ async def test_live_screen_idle_and_help(tmp_path):
 async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
     """Real drivers against the wire-protocol emulators on pseudo-terminals, via the Connect test."""
     from drivers.geocom_emulator import serve_on_pty as geocom_on_pty, static_point
-    from drivers.rcbox_emulator import serve_on_pty as rcbox_on_pty
+    from drivers.interface_box_emulator import serve_on_pty as box_on_pty
     from dozer_tui.screens.connect import ConnectScreen
 
     monkeypatch.setattr(ConnectScreen, "LISTEN_S", 0.5)
     ts_emu, ts_path = geocom_on_pty(prism_at=static_point())
-    rc_emu, rc_path = rcbox_on_pty()
+    box_emu, box_path = box_on_pty()
     try:
         app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
         async with app.run_test(size=(80, 24)) as pilot:
@@ -203,8 +203,8 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
             app.screen.query_one("#src-geocom").value = True
             await wait_until(pilot, lambda: app.options.source == "geocom")
             app.screen.query_one("#ts-url").value = ts_path
-            app.screen.query_one("#box-url").value = rc_path
-            await wait_until(pilot, lambda: app.options.box_port == rc_path)
+            app.screen.query_one("#box-url").value = box_path
+            await wait_until(pilot, lambda: app.options.box_port == box_path)
             app.screen.query_one("#source").focus()
             await pilot.press("t")
             await wait_until(pilot, lambda: "OK" in static_text(app, "#result")
@@ -215,7 +215,7 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
             assert "DOZER-RCBOX" in text
     finally:
         ts_emu.close()
-        rc_emu.close()
+        box_emu.close()
 
 
 async def test_a_run_ending_while_quitting_does_not_switch_screens(tmp_path):

@@ -1,6 +1,6 @@
-"""The interface box's side of docs/rc-box-protocol.md, for tests and `dozer-tui emulate rc`.
+"""The interface box's side of docs/rc-box-protocol.md, for tests and `dozer-tui emulate box`.
 
-`RcBoxEmulator.receive(bytes) -> bytes` is the whole box: it can sit on any pair of byte streams.
+`InterfaceBoxEmulator.receive(bytes) -> bytes` is the whole box: it can sit on any pair of byte streams.
 `serve_on_pty()` puts it on a pseudo-terminal so the real driver talks to it through serial.Serial.
 Applied voltages are turned back into track speeds with the same VoltageConfig (inverse map) and
 handed to the plant callback `apply(t_s, v_left_mps, v_right_mps)`; standstill is exactly (0, 0).
@@ -14,11 +14,12 @@ from typing import Callable
 
 from core.config import VoltageConfig
 
-from .rcbox import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG, MAX_LINE_BYTES,
-                    NAK_RANGE, NAK_SYNTAX, NAK_UNKNOWN, FrameError, build_frame, format_volts,
-                    parse_frame, parse_seq, parse_volts, quantise_volts, speed_for_volts,
-                    standstill_volts)
-from .pty_link import PtyServed
+from .emulator_link import PtyServed
+from .interface_box import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG,
+                            MAX_LINE_BYTES, NAK_RANGE, NAK_SYNTAX, NAK_UNKNOWN, FrameError,
+                            build_frame, format_volts, parse_frame, parse_seq, parse_volts,
+                            quantise_volts, speed_for_volts, standstill_volts)
+from .serial_lines import LineSplitter
 
 ApplyFn = Callable[[float, float, float], None]
 
@@ -27,7 +28,7 @@ WATCHDOG_MIN_MS = 50
 WATCHDOG_MAX_MS = 5000
 
 
-class RcBoxEmulator(PtyServed):
+class InterfaceBoxEmulator(PtyServed):
     """A stateful interface box.
 
     fault: None (normal), "silent" (read but never answer), "garble" (answers with a wrong
@@ -58,7 +59,7 @@ class RcBoxEmulator(PtyServed):
         self.frames_ok = 0
         self.frames_bad = 0
         self._last_valid_s = clock()
-        self._buf = bytearray()
+        self._rx = LineSplitter(4 * MAX_LINE_BYTES)  # noise without line ends is dropped
         self._lock = threading.RLock()
 
     # -- the box -----------------------------------------------------------------------------------
@@ -67,15 +68,7 @@ class RcBoxEmulator(PtyServed):
         """Bytes from the PC -> bytes the box sends back (zero or more complete frames)."""
         out = bytearray()
         with self._lock:
-            self._buf += data
-            while True:
-                nl = self._buf.find(b"\n")
-                if nl < 0:
-                    if len(self._buf) > 4 * MAX_LINE_BYTES:  # noise without line ends
-                        self._buf.clear()
-                    break
-                line = bytes(self._buf[:nl]).rstrip(b"\r")
-                del self._buf[:nl + 1]
+            for line, _ in self._rx.feed(data, 0.0):
                 if line.strip():
                     out += self._handle_line(line)
         return bytes(out)
@@ -215,7 +208,9 @@ def _field_text(text: str) -> str:
 
 
 def serve_on_pty(voltage_cfg: VoltageConfig = VoltageConfig(), apply: ApplyFn | None = None,
-                 watchdog_ms: int = 300, **kwargs) -> tuple[RcBoxEmulator, str]:
+                 watchdog_ms: int = 300, **kwargs) -> tuple[InterfaceBoxEmulator, str]:
     """A running emulator on a new pty and the slave path to open. Call `emulator.close()`."""
-    emu = RcBoxEmulator(voltage_cfg, apply, watchdog_ms, **kwargs)
+    emu = InterfaceBoxEmulator(voltage_cfg, apply, watchdog_ms, **kwargs)
     return emu, emu.serve_pty()
+
+
