@@ -28,7 +28,7 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """The simulator's true dozer (reference/control.md 2.5 and 8.1); the software never reads it."""
+    """The simulator's true dozer (noise, lag, slip, skid); the software never reads it."""
 
     track_gauge_m: float = 0.16
     prism_offset_m: float = 0.07
@@ -66,8 +66,8 @@ class TotalStationConfig:
 
 @dataclass(frozen=True)
 class Sps930Config:
-    """How the Trimble controller streams (protocols/geocom.md section 4; label numbers and
-    the time label are [unverified] there). The station is the [total_station] one."""
+    """How the Trimble controller streams its GDM records (the label numbers and the time label
+    are not yet checked against a real controller). The station is the [total_station] one."""
 
     record_format: str = "xyz"  # "xyz" (labels 37/38/39) or "havasd" (7/8/9)
     angle_unit: str = "deg"  # "deg" or "gon", the controller's display unit
@@ -187,7 +187,7 @@ class Config:
         return c.gains_precontrol if c.precontrol else c.gains_feedback_only
 
 
-# Simulator profiles of reference/control.md 8.1-8.2 and 2.5: overrides on top of the defaults.
+# Simulator profiles: overrides on top of the defaults ("stress": noisier, laggier, more slip).
 SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "nominal": {},
     "stress": {

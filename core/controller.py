@@ -9,27 +9,10 @@ saturates. The derivative is taken on the deviation through a first-order filter
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from .config import ControllerConfig, PidGains
-from .vehicle import p_from_curvature, track_speeds_from_p
-
-POfKappa = Callable[[float, float], float]  # (curvature [1/m], speed [m/s]) -> p
-
-
-def ideal_p_of_kappa(effective_gauge_m: float) -> POfKappa:
-    """Pre-control map from the ideal eq. (9) with an effective gauge (no calibration loaded)."""
-    g = effective_gauge_m
-
-    def p_of_kappa(kappa: float, speed_mps: float) -> float:
-        kb = kappa * g
-        if abs(kb) >= 2.0:
-            return p_from_curvature(kappa, g)  # raises with the value in the message
-        return 100.0 * (2.0 + kb) / (2.0 - kb)  # eq. (9) inverse, scalar fast path
-    return p_of_kappa
-
+from .vehicle import POfKappa, track_speeds_from_p
 
 @dataclass(frozen=True)
 class ControlOutput:
@@ -91,11 +74,3 @@ class LateralController:
         v_l, v_r, clipped = track_speeds_from_p(speed_mps, p, self.vmax)
         return ControlOutput(p, p, 0.0, v_l, v_r, clipped)
 
-
-def kappa_of_p_ideal(effective_gauge_m: float):
-    """Filter process model from the ideal eq. (9): curvature for a p (speed ignored)."""
-    g = effective_gauge_m
-
-    def kappa_of_p(p: float, speed_mps: float) -> float:
-        return 2.0 * (p - 100.0) / (g * (100.0 + p))  # eq. (9), scalar fast path
-    return kappa_of_p

@@ -1,4 +1,4 @@
-"""Extended Kalman filter on the tracked-vehicle model (reference/control.md 6).
+"""Extended Kalman filter on the tracked-vehicle model.
 
 State: CG position and heading (x = E, y = N, theta CCW) at the filter epoch. Process input: the
 commanded track speeds, passed through a first-order lag (the actuator, which the filter must
@@ -7,24 +7,21 @@ model or it does worse than no filter), turned into curvature through the steeri
 the prism, `prism_offset_m` ahead of the CG, at its measurement epoch.
 
 Latency: each measurement is fused at its own epoch (predict there with the command history,
-update), and the control law reads a copy predicted to "now" (6.3). Gate: Mahalanobis distance
+update), and the control law reads a copy predicted to "now". Gate: Mahalanobis distance
 against chi-square; after `max_consecutive_rejects` rejections in a row the next measurement is
-accepted with inflated covariance, so the filter cannot lock itself out (6.4).
+accepted with inflated covariance, so the filter cannot lock itself out.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable
-
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from .config import FilterConfig
 from .interfaces import Measurement
-
-KappaOfP = Callable[[float, float], float]  # (p, speed_mps) -> curvature [1/m]
+from .vehicle import KappaOfP, arc_increment, cg_from_prism, mean_speed, p_from_speeds, prism_position
 
 MAX_SUBSTEP_S = 0.05
 
@@ -59,8 +56,7 @@ class DozerFilter:
     def initialise(self, m: Measurement, heading_rad: float) -> None:
         """Start at the first measurement, with the heading taken from the path at the start."""
         c = self.cfg
-        x = m.e_m - self.d * math.cos(heading_rad)
-        y = m.n_m - self.d * math.sin(heading_rad)
+        x, y = cg_from_prism(m.e_m, m.n_m, heading_rad, self.d)
         self.ekf.x = np.array([x, y, heading_rad])
         self.ekf.P = np.diag([c.init_sigma_pos_m ** 2, c.init_sigma_pos_m ** 2,
                               c.init_sigma_heading_rad ** 2])
@@ -109,15 +105,11 @@ class DozerFilter:
                 nr = cr + (vmr - cr) * decay
                 vl, vr = (vml + nl) / 2.0, (vmr + nr) / 2.0
                 vml, vmr = nl, nr
-                v_mean = (vl + vr) / 2.0
-                kappa = self.kappa_of_p(100.0 * vr / vl, v_mean) if vl > 1e-6 else 0.0
+                v_mean = mean_speed(vl, vr)
+                kappa = self.kappa_of_p(p_from_speeds(vl, vr), v_mean) if vl > 1e-6 else 0.0
                 v = v_mean * (1.0 - c.slip_mean)
                 omega = kappa * v
-                h = omega * dt
-                sc = 1.0 - h * h / 24.0  # sin(h/2)/(h/2); |h| < 0.05 rad per sub-step
-                mid = th + h / 2
-                dx = dt * sc * v * math.cos(mid)
-                dy = dt * sc * v * math.sin(mid)
+                dx, dy, h = arc_increment(th, v, omega, dt)  # |h| < 0.05 rad per sub-step
                 px, py, th = px + dx, py + dy, th + h
                 if with_cov:
                     sum_dx += dx
@@ -135,7 +127,7 @@ class DozerFilter:
         return np.array([px, py, th]), (vml, vmr)
 
     def _hx(self, x):
-        return np.array([x[0] + self.d * math.cos(x[2]), x[1] + self.d * math.sin(x[2])])
+        return np.array(prism_position(x[0], x[1], float(x[2]), self.d))
 
     def _H(self, x):
         return np.array([[1.0, 0.0, -self.d * math.sin(x[2])],
@@ -183,4 +175,4 @@ class DozerFilter:
 
     def prism_of(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         x, y, th = pose
-        return x + self.d * math.cos(th), y + self.d * math.sin(th)
+        return prism_position(x, y, th, self.d)

@@ -1,15 +1,15 @@
-"""The simulator's true dozer: what the tracks really do with a command (reference/control.md 2.4-2.5).
+"""The simulator's true dozer: what the tracks really do with a command.
 
 Per track: dead band and quantisation of the command, first-order actuator lag, multiplicative
 Ornstein-Uhlenbeck speed noise, longitudinal slip that grows with the turning rate (outer track
 slips more), saturation at the maximum track speed. Body: yaw rate from the speed difference over
 an expanded effective gauge (chi * B), lateral skid from the ICR shift, exact arc integration on a
-fixed step grid. The software side never reads this module's parameters; it only sees the
-simulated instruments built on top of it.
+fixed step grid (the vehicle model's `track_arc_increment`). The software side never reads this
+module's parameters; it only sees the simulated instruments built on top of it.
 
 The plant advances lazily: whoever needs its state at time t (the simulated total station, the
 simulated interface box, the truth recorder) calls `advance_to(t)`. Steps between command changes
-are integrated in one vectorised chunk. A short history of poses answers `pose_at(t)` for past
+are integrated in one loop over the chunk. A short history of poses answers `pose_at(t)` for past
 epochs, which is what a total station with latency needs.
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from .config import PlantConfig
 from .interfaces import TruthSample
-from .vehicle import prism_position
+from .vehicle import body_velocities, cg_from_prism, prism_position, track_arc_increment
 
 
 class Plant:
@@ -59,8 +59,7 @@ class Plant:
     def start_pose_for_prism(prism_e_m: float, prism_n_m: float, heading_rad: float,
                              prism_offset_m: float) -> tuple[float, float, float]:
         """CG pose that puts the prism on (prism_e_m, prism_n_m) facing heading_rad."""
-        return (prism_e_m - prism_offset_m * math.cos(heading_rad),
-                prism_n_m - prism_offset_m * math.sin(heading_rad), heading_rad)
+        return (*cg_from_prism(prism_e_m, prism_n_m, heading_rad, prism_offset_m), heading_rad)
 
     def command(self, t_s: float, v_left_mps: float, v_right_mps: float) -> None:
         """Apply a new track-speed command from time t_s on (at the next step boundary)."""
@@ -80,50 +79,43 @@ class Plant:
         dt = cfg.step_s
         decay, a = self._lag_decay, self._ou_a
         noisy = cfg.speed_noise_rel > 0
-        i0, gain = cfg.slip_mean, cfg.slip_turning_gain
+        grip, gain = 1.0 - cfg.slip_mean, cfg.slip_turning_gain  # 1 - i0: the mean slip's share kept
         inv_gauge, icr = self._inv_gauge, cfg.icr_shift_m
         cl, cr = self._cmd_l, self._cmd_r
         al, ar = self._act_l, self._act_r
         nl, nr = self._noise_l, self._noise_r
         x, y, th, t = self._x, self._y, self._theta, self.t_s
         ht, hp = self._ht, self._hp
-        cos, sin = math.cos, math.sin
+        ht_append, hp_append = ht.append, hp.append
         if noisy and self._w_pos + 2 * n > len(self._w):
             fresh = (self._rng.standard_normal(max(8192, 2 * n)) * self._ou_b).tolist()
             self._w = self._w[self._w_pos:] + fresh
             self._w_pos = 0
         w, wi = self._w, self._w_pos
-        for _ in range(n):
+        for j in range(wi, wi + 2 * n, 2):  # j: this step's pair of noise draws
             al = cl + (al - cl) * decay  # first-order lag, exact per step
             ar = cr + (ar - cr) * decay
             if noisy:  # multiplicative Ornstein-Uhlenbeck speed noise per track
-                nl = a * nl + w[wi]
-                nr = a * nr + w[wi + 1]
-                wi += 2
+                nl = a * nl + w[j]
+                nr = a * nr + w[j + 1]
             vl = al * (1.0 + nl)
             vr = ar * (1.0 + nr)
             vs = vl + vr
-            sigma = (vr - vl) / vs if abs(vs) > 1e-9 else 0.0
+            sigma = (vr - vl) / vs if vs > 1e-9 or vs < -1e-9 else 0.0
             sigma = -1.0 if sigma < -1.0 else (1.0 if sigma > 1.0 else sigma)
             # the outer track (right in a left turn) slips more, the inner less: it turns less
             turn = gain * sigma
-            vl *= 1.0 - i0 + turn
-            vr *= 1.0 - i0 - turn
-            omega = (vr - vl) * inv_gauge
-            v_x = (vl + vr) * 0.5
-            v_y = -icr * omega
-            h = omega * dt
-            c = dt * (1.0 - h * h / 24.0)  # dt * sin(h/2)/(h/2): exact arc, |h| << 1 per step
-            mid = th + 0.5 * h
-            cm, sm = cos(mid), sin(mid)
-            x += c * (v_x * cm - v_y * sm)
-            y += c * (v_x * sm + v_y * cm)
+            vl *= grip + turn
+            vr *= grip - turn
+            dx, dy, h = track_arc_increment(th, vl, vr, inv_gauge, icr, dt)
+            x += dx
+            y += dy
             th += h
             t += dt
-            ht.append(t)
-            hp.append((x, y, th))
+            ht_append(t)
+            hp_append((x, y, th))
         if noisy:
-            self._w_pos = wi
+            self._w_pos = wi + 2 * n
         self._act_l, self._act_r = al, ar
         self._noise_l, self._noise_r = nl, nr
         self._x, self._y, self._theta, self.t_s = x, y, th, t
@@ -149,13 +141,12 @@ class Plant:
 
     def prism_at(self, t_s: float) -> tuple[float, float]:
         x, y, th = self.pose_at(t_s)
-        d = self.cfg.prism_offset_m
-        return x + d * math.cos(th), y + d * math.sin(th)
+        return prism_position(x, y, th, self.cfg.prism_offset_m)
 
     def truth(self, t_s: float) -> TruthSample:
         x, y, th = self.pose_at(t_s)
         pe, pn = prism_position(x, y, th, self.cfg.prism_offset_m)
-        return TruthSample(t_s, x, y, th, float(pe), float(pn))
+        return TruthSample(t_s, x, y, th, pe, pn)
 
     def track_speeds(self) -> tuple[float, float]:
         """Current actual track speeds after the lag (before noise and slip)."""
@@ -191,9 +182,7 @@ def steady_state_curvature(cfg: PlantConfig, v_left_mps: float, v_right_mps: flo
     if vl + vr == 0:
         return 0.0
     sigma = max(-1.0, min(1.0, (vr - vl) / (vl + vr)))
-    vl_eff = vl * (1.0 - (cfg.slip_mean - cfg.slip_turning_gain * sigma))
-    vr_eff = vr * (1.0 - (cfg.slip_mean + cfg.slip_turning_gain * sigma))
-    omega = (vr_eff - vl_eff) / (cfg.gauge_expansion * cfg.track_gauge_m)
-    v_x = (vl_eff + vr_eff) / 2.0
-    v_y = -cfg.icr_shift_m * omega
+    grip, turn = 1.0 - cfg.slip_mean, cfg.slip_turning_gain * sigma
+    v_x, v_y, omega = body_velocities(vl * (grip + turn), vr * (grip - turn),
+                                      1.0 / (cfg.gauge_expansion * cfg.track_gauge_m), cfg.icr_shift_m)
     return float(omega / math.hypot(v_x, v_y))

@@ -16,16 +16,25 @@ import traceback
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .config import Config
-from .controller import LateralController, ideal_p_of_kappa, kappa_of_p_ideal
-from .interfaces import Clock, LockState, Measurement, PositionSource, TrackCommandSink, TruthProvider
+from .analysis import summary_from_columns
+from .controller import LateralController
+from .interfaces import LockState
 from .kalman import DozerFilter
-from .trajectory import Projector, Trajectory
+from .numeric import percentile_ms  # noqa: F401  (moved to core.numeric; dozer_tui.commands.bench imports it from here)
+from .trajectory.geometry import SEGMENT_TYPES
+from .trajectory.projection import Projector
+from .vehicle import cg_from_prism, ideal_kappa_of_p, ideal_p_of_kappa
 
-SEGMENTS = ("straight", "clothoid", "circle")
+if TYPE_CHECKING:
+    from .config import Config
+    from .interfaces import Clock, Measurement, PositionSource, TrackCommand, TrackCommandSink, TruthProvider
+    from .session import SessionWriter
+    from .trajectory.path import Trajectory
+    from .vehicle import KappaOfP, POfKappa
 
 
 @dataclass(frozen=True)
@@ -79,10 +88,10 @@ class Runner:
     PATH_BUFFER = 4000
 
     def __init__(self, cfg: Config, trajectory: Trajectory, source: PositionSource,
-                 sink: TrackCommandSink, clock: Clock, writer=None,
+                 sink: TrackCommandSink, clock: Clock, writer: SessionWriter | None = None,
                  truth: TruthProvider | None = None,
-                 p_of_kappa: Callable[[float, float], float] | None = None,
-                 kappa_of_p: Callable[[float, float], float] | None = None,
+                 p_of_kappa: POfKappa | None = None,
+                 kappa_of_p: KappaOfP | None = None,
                  progress: Callable[[str], None] | None = None) -> None:
         self.cfg = cfg
         self.traj = trajectory
@@ -97,7 +106,7 @@ class Runner:
                                             p_of_kappa or ideal_p_of_kappa(gauge),
                                             cfg.vehicle.max_track_speed_mps)
         self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m,
-                                   kappa_of_p or kappa_of_p_ideal(gauge))
+                                   kappa_of_p or ideal_kappa_of_p(gauge))
                        if cfg.filter.enabled else None)
         self._kappa_lookup = CurvatureLookup(trajectory)
         self.meas_projector = Projector(trajectory)
@@ -121,7 +130,7 @@ class Runner:
         self._path = deque(maxlen=self.PATH_BUFFER)
         self._dev = deque(maxlen=self.PATH_BUFFER)
         self._arrivals = deque(maxlen=50)
-        self._lap_sq = {s: [0.0, 0] for s in SEGMENTS}
+        self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
         self._finished = threading.Event()
         self.result: RunResult | None = None
 
@@ -308,7 +317,7 @@ class Runner:
             # the measurement, without a filter the path's at the last station
             heading = (flt.predict_to(m.t_meas_s)[2] if flt is not None
                        else self.traj.pose_at(self.meas_projector.station_m)[2])
-            me, mn = m.e_m - d * math.cos(heading), m.n_m - d * math.sin(heading)
+            me, mn = cg_from_prism(m.e_m, m.n_m, heading, d)
         # mp: the measured guided point (what the RMS tables report); cp: what the PID acts on
         mp = self.meas_projector.update(me, mn)
         laps_now = self.meas_projector.laps_completed
@@ -352,7 +361,7 @@ class Runner:
         self._record(now, m, mp, out, row, lap, filt_pose)
         return {"laps_done": laps_now, "_io_s": io_s}
 
-    def _send(self, now: float, v_left: float, v_right: float):
+    def _send(self, now: float, v_left: float, v_right: float) -> TrackCommand:
         with self._sink_lock:
             cmd = self.sink.send(now, v_left, v_right)
         self._last_cmd = (v_left, v_right)
@@ -365,7 +374,7 @@ class Runner:
         """Keep what the UI shows; the snapshot dataclass is only built when someone asks."""
         seg = mp.segment
         if lap != self._live.get("lap"):
-            self._lap_sq = {s: [0.0, 0] for s in SEGMENTS}
+            self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
         acc = self._lap_sq.setdefault(seg, [0.0, 0])
         acc[0] += row["lat_dev_mm"] ** 2
         acc[1] += 1
@@ -409,8 +418,6 @@ class Runner:
             tuple(warnings), self._reason, dozer_pose=live["dozer_pose"])
 
     def _summary(self) -> dict:
-        from .analysis import summary_from_columns
-
         cols = {k: np.asarray(v) for k, v in self._rows.items()}
         if self.truth is None:
             del cols["true_lat_dev_mm"]
@@ -484,8 +491,3 @@ class CurvatureLookup:
         f = (s_m - self.s[i]) / (self.s[i + 1] - self.s[i])
         return self.k[i] + f * (self.k[i + 1] - self.k[i])
 
-
-def percentile_ms(values_s: list[float], q: float) -> float:
-    if not values_s:
-        return math.nan
-    return float(np.percentile(np.asarray(values_s) * 1000.0, q))

@@ -1,25 +1,34 @@
 """Tracked-vehicle model of the paper, eq. (1)-(11): the one place for the p <-> track-speed relations.
 
-Sign convention (reference/control.md 1.4): plane frame x = Easting, y = Northing, heading theta
+Sign convention: plane frame x = Easting, y = Northing, heading theta
 counter-clockwise from +x. Curvature kappa and radius R are positive for LEFT turns, i.e. when the
 right track is faster (v_r > v_l, p > 100). The paper's eq. (4) counts the angle clockwise
 (geodetic azimuth); here d_theta = +(v_r - v_l) * dt / B, the same magnitude with the CCW sign.
 
 Units: metres, seconds, radians; p is in percent (p = 100 * v_r / v_l).
+
+Array functions take and give numpy arrays (floats give floats); the scalar forms at the end
+(`body_velocities`, `arc_increment`, `track_arc_increment`) are plain float arithmetic for the
+plant's 200 Hz step and the filter's sub-steps.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from math import cos as _cos, sin as _sin
 
 import numpy as np
 
-from .interfaces import ConfigError
+POfKappa = Callable[[float, float], float]  # (curvature [1/m], speed [m/s]) -> p [%]
+KappaOfP = Callable[[float, float], float]  # (p [%], speed [m/s]) -> curvature [1/m]
 
 
 def mean_speed(v_left_mps, v_right_mps):
-    """Mean speed of the vehicle [m/s]."""
-    return (np.asarray(v_left_mps) + np.asarray(v_right_mps)) / 2.0  # eq. (1)
+    """Mean speed of the vehicle [m/s]; floats give a float, arrays an array."""
+    if type(v_left_mps) is float and type(v_right_mps) is float:
+        return (v_left_mps + v_right_mps) / 2.0  # eq. (1)
+    return (np.asarray(v_left_mps) + np.asarray(v_right_mps)) / 2.0
 
 
 def distance_travelled(v_mps, dt_s):
@@ -84,19 +93,46 @@ def radius_from_p(p, gauge_m):
 
 
 def curvature_from_p(p, gauge_m):
-    """Curvature [1/m] from p by the ideal eq. (9): kappa = 2 (p - 100) / (B (100 + p))."""
-    p = np.asarray(p, dtype=float)
-    k = 2.0 * (p - 100.0) / (gauge_m * (100.0 + p))
-    return k if k.ndim else float(k)
+    """Curvature [1/m] from p by the ideal eq. (9): kappa = 2 (p - 100) / (B (100 + p)).
+
+    A float p gives a float by plain float arithmetic (the loops' path), an array an array."""
+    if type(p) is not float:
+        p = np.asarray(p, dtype=float)
+        if p.ndim == 0:
+            p = float(p)
+    return 2.0 * (p - 100.0) / (gauge_m * (100.0 + p))  # eq. (9)
 
 
 def p_from_curvature(kappa, gauge_m):
-    """Inverse of eq. (9): p = 100 (2 + kappa B) / (2 - kappa B). Needs |kappa B| < 2."""
-    kb = np.asarray(kappa, dtype=float) * gauge_m
+    """Inverse of eq. (9): p = 100 (2 + kappa B) / (2 - kappa B). Needs |kappa B| < 2.
+
+    A float kappa gives a float by plain float arithmetic (the loops' path), an array an array."""
+    if type(kappa) is not float:
+        kappa = np.asarray(kappa, dtype=float)
+        if kappa.ndim == 0:
+            kappa = float(kappa)
+    kb = kappa * gauge_m
+    if type(kb) is float and -2.0 < kb < 2.0:
+        return 100.0 * (2.0 + kb) / (2.0 - kb)  # eq. (9) inverse
     if np.any(np.abs(kb) >= 2.0):
         raise ValueError(f"curvature {kappa} 1/m is beyond a pivot turn for gauge {gauge_m} m")
-    p = 100.0 * (2.0 + kb) / (2.0 - kb)
-    return p if p.ndim else float(p)
+    return 100.0 * (2.0 + kb) / (2.0 - kb)
+
+
+def ideal_p_of_kappa(effective_gauge_m: float) -> POfKappa:
+    """The pre-control map of the ideal eq. (9) inverse with an effective gauge (used until a
+    steering calibration is loaded); the speed is ignored."""
+    def p_of_kappa(kappa: float, speed_mps: float) -> float:
+        return p_from_curvature(kappa, effective_gauge_m)
+    return p_of_kappa
+
+
+def ideal_kappa_of_p(effective_gauge_m: float) -> KappaOfP:
+    """The filter's process model of the ideal eq. (9) with an effective gauge (used until a
+    steering calibration is loaded); the speed is ignored."""
+    def kappa_of_p(p: float, speed_mps: float) -> float:
+        return curvature_from_p(p, effective_gauge_m)
+    return kappa_of_p
 
 
 def track_speeds_from_p(v_mps, p, max_track_speed_mps=math.inf):
@@ -117,18 +153,25 @@ def track_speeds_from_p(v_mps, p, max_track_speed_mps=math.inf):
 
 
 def prism_position(cg_e_m, cg_n_m, heading_rad, prism_offset_m):
-    """Prism position: `prism_offset_m` ahead of the CG along the heading."""
+    """Prism position (e, n) [m]: `prism_offset_m` ahead of the CG along the heading.
+
+    A float heading gives floats (math module), an array arrays."""
+    if type(heading_rad) is float:
+        return cg_e_m + prism_offset_m * _cos(heading_rad), cg_n_m + prism_offset_m * _sin(heading_rad)
     return (cg_e_m + prism_offset_m * np.cos(heading_rad),
             cg_n_m + prism_offset_m * np.sin(heading_rad))
 
 
 def cg_from_prism(prism_e_m, prism_n_m, heading_rad, prism_offset_m):
+    """CG position (e, n) [m] of a prism `prism_offset_m` ahead of it; as `prism_position`."""
+    if type(heading_rad) is float:
+        return prism_e_m - prism_offset_m * _cos(heading_rad), prism_n_m - prism_offset_m * _sin(heading_rad)
     return (prism_e_m - prism_offset_m * np.cos(heading_rad),
             prism_n_m - prism_offset_m * np.sin(heading_rad))
 
 
 def arc_step(x, y, theta, v_x, omega, dt, v_y=0.0):
-    """Exact pose update for constant body velocities over dt (reference/control.md 2.4).
+    """Exact pose update for constant body velocities over dt.
 
     v_x forward, v_y to the left (lateral skid) in the body frame, omega CCW. Works on numpy
     arrays element-wise. Never Euler: the chord of the arc is used, sinc avoids 0/0 at omega = 0.
@@ -140,3 +183,50 @@ def arc_step(x, y, theta, v_x, omega, dt, v_y=0.0):
     x_new = x + dt * c * (v_x * cm - v_y * sm)
     y_new = y + dt * c * (v_x * sm + v_y * cm)
     return x_new, y_new, theta + h
+
+
+
+# -- scalar forms for the loops: plain floats and the math module (numpy per scalar costs ~20x)
+
+
+def body_velocities(v_left_mps: float, v_right_mps: float, inv_gauge_1pm: float,
+                    icr_shift_m: float = 0.0) -> tuple[float, float, float]:
+    """Body velocities (v_x forward, v_y to the left [m/s], omega CCW [rad/s]) from the track
+    speeds, for a gauge given as its inverse 1/B [1/m] (an effective gauge, chi * B, in the plant).
+
+    v_x is the mean speed of eq. (1); omega = (v_r - v_l) / B is eq. (4) per unit time; an
+    instantaneous centre of rotation x_ICR ahead of the CG makes the body skid sideways,
+    v_y = -x_ICR * omega.
+    """
+    omega = (v_right_mps - v_left_mps) * inv_gauge_1pm
+    return (v_left_mps + v_right_mps) * 0.5, -icr_shift_m * omega, omega
+
+
+def arc_increment(theta_rad: float, v_mps: float, omega_radps: float,
+                  dt_s: float) -> tuple[float, float, float]:
+    """Pose increment (dx, dy, dtheta) [m, m, rad] over dt_s at constant forward speed v_mps
+    and yaw rate: the chord of the arc, as in `arc_step`, with sin(h/2)/(h/2) = 1 - h^2/24
+    (h = omega dt; relative error h^4/1920, 3e-9 at h = 0.05 rad). For |h| well below 1.
+    """
+    h = omega_radps * dt_s
+    mid = theta_rad + 0.5 * h
+    cv = dt_s * (1.0 - h * h / 24.0) * v_mps
+    return cv * _cos(mid), cv * _sin(mid), h
+
+
+def track_arc_increment(theta_rad: float, v_left_mps: float, v_right_mps: float, inv_gauge_1pm: float,
+                        icr_shift_m: float, dt_s: float) -> tuple[float, float, float]:
+    """Pose increment (dx, dy, dtheta) over dt_s from constant track speeds: `body_velocities`
+    followed by the chord of `arc_increment` with the sideways skid v_y.
+
+    The two written out in one function, operation for operation, because this is the plant's
+    200 Hz step, where a second call costs 10 % of its time.
+    """
+    omega = (v_right_mps - v_left_mps) * inv_gauge_1pm
+    v_x = (v_left_mps + v_right_mps) * 0.5
+    v_y = -icr_shift_m * omega
+    h = omega * dt_s
+    mid = theta_rad + 0.5 * h
+    c = dt_s * (1.0 - h * h / 24.0)
+    cm, sm = _cos(mid), _sin(mid)
+    return c * (v_x * cm - v_y * sm), c * (v_x * sm + v_y * cm), h

@@ -5,8 +5,8 @@ import dataclasses
 import pytest
 
 from core.config import ControllerConfig, PidGains
-from core.controller import LateralController, ideal_p_of_kappa
-from core.vehicle import p_from_curvature
+from core.controller import LateralController
+from core.vehicle import ideal_p_of_kappa, p_from_curvature
 
 
 def _ctl(precontrol=True, gains=PidGains(6400.0, 0.0, 200.0), **kw):  # gains fixed here, not the defaults

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.config import FilterConfig
-from core.controller import kappa_of_p_ideal
+from core.vehicle import ideal_kappa_of_p
 from core.interfaces import Measurement
 from core.kalman import DozerFilter
 from core.vehicle import arc_step, prism_position, track_speeds_from_p
@@ -37,7 +37,7 @@ def _measurements(vl, vr, n=100, rate=10.0, sigma=0.0015, latency=0.1, seed=0):
 
 def _filter(**kw):
     cfg = dataclasses.replace(FilterConfig(), model_lag_s=1e-6, slip_mean=0.0, **kw)
-    return DozerFilter(cfg, D, kappa_of_p_ideal(GAUGE))
+    return DozerFilter(cfg, D, ideal_kappa_of_p(GAUGE))
 
 
 @pytest.mark.parametrize("p", [100.0, 130.0, 75.0])
@@ -91,7 +91,7 @@ def test_gate_rejects_an_outlier():
 def test_lock_out_guard_recovers_from_model_mismatch():
     # the model believes it drives straight while the vehicle turns: after a few rejections the
     # filter must accept the data again instead of diverging for ever
-    # with an optimistic process noise, as in the lock-out seen in reference/control.md 6.4
+    # with an optimistic process noise: the filter grows overconfident and gates out good data
     vl, vr, _ = track_speeds_from_p(0.1, 140.0)
     f = _filter(max_consecutive_rejects=3, sigma_omega_base_radps=0.005, sigma_omega_rel=0.0,
                 sigma_speed_rel=0.005)

@@ -109,15 +109,15 @@ class SampleTable:
         lx, ly, lth, lk = self._lx, self._ly, self._lth, self._lk
         for _ in range(6):
             m = i % N
-            c, sn = math.cos(lth[m]), math.sin(lth[m])
-            ex, ny = e - lx[m], n - ly[m]
+            x0, y0, th, k = lx[m], ly[m], lth[m], lk[m]
+            c, sn = math.cos(th), math.sin(th)
+            ex, ny = e - x0, n - y0
             dx = ex * c + ny * sn
             dy = -ex * sn + ny * c
-            k = lk[m]
             u = math.atan2(k * dx, 1.0 - k * dy) / k if abs(k) > KAPPA_ZERO_1PM else dx
             j = i + int(round(u / h))
-            if j == i:
-                return self.refine(e, n, i, lo, hi) if lo < i < hi else None
+            if j == i:  # settled: what `refine` would find from here, without its first step again
+                return self._foot(i, lo, hi, x0, y0, th, k, c, sn, dx, dy, u) if lo < i < hi else None
             if not lo < j < hi:
                 return None
             i = j
@@ -142,6 +142,13 @@ class SampleTable:
             if j == i:
                 break
             i = j
+        return self._foot(i, lo, hi, x0, y0, th, k, c, sn, dx, dy, u)
+
+    def _foot(self, i: int, lo: int, hi: int, x0: float, y0: float, th: float, k: float, c: float,
+              sn: float, dx: float, dy: float, u: float) -> Projection:
+        """The projection from sample i = (x0, y0, th, k), cos and sin of th, the position
+        (dx, dy) in the sample's tangent frame and the foot point's arc length u from it."""
+        h, N = self.h, self.N
         r2 = dx * dx + dy * dy
         q = 1.0 - 2.0 * k * dy + k * k * r2
         lat = (2.0 * dy - k * r2) / (1.0 + math.sqrt(max(q, 0.0)))  # = (1 - sqrt(q)) / k, stable at k = 0
