@@ -267,16 +267,16 @@ def apply_overrides(obj, data: dict, where: str):
 
 
 def load_toml(path: str | Path) -> dict:
-    p = Path(path)
+    file = Path(path)
     try:
-        with p.open("rb") as fh:
+        with file.open("rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"config file {p} does not exist") from None
+        raise ConfigError(f"config file {file} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {p}: {exc}") from None
+        raise ConfigError(f"config file {file}: {exc}") from None
     except OSError as exc:
-        raise ConfigError(f"config file {p}: {exc.strerror}") from None
+        raise ConfigError(f"config file {file}: {exc.strerror}") from None
 
 
 def build_config(profile: str | None = None, config_file: str | Path | None = None,

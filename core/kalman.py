@@ -36,7 +36,7 @@ class _Ekf(ExtendedKalmanFilter):
 class DozerFilter:
     def __init__(self, cfg: FilterConfig, prism_offset_m: float, kappa_of_p: KappaOfP) -> None:
         self.cfg = cfg
-        self.d = prism_offset_m
+        self.prism_offset_m = prism_offset_m
         self.kappa_of_p = kappa_of_p
         self.ekf = _Ekf(dim_x=3, dim_z=2)
         self.ekf.R = np.eye(2) * cfg.sigma_meas_m ** 2
@@ -56,7 +56,7 @@ class DozerFilter:
     def initialise(self, m: Measurement, heading_rad: float) -> None:
         """Start at the first measurement, with the heading taken from the path at the start."""
         c = self.cfg
-        x, y = cg_from_prism(m.e_m, m.n_m, heading_rad, self.d)
+        x, y = cg_from_prism(m.e_m, m.n_m, heading_rad, self.prism_offset_m)
         self.ekf.x = np.array([x, y, heading_rad])
         self.ekf.P = np.diag([c.init_sigma_pos_m ** 2, c.init_sigma_pos_m ** 2,
                               c.init_sigma_heading_rad ** 2])
@@ -127,11 +127,11 @@ class DozerFilter:
         return np.array([px, py, th]), (vml, vmr)
 
     def _hx(self, x):
-        return np.array(prism_position(x[0], x[1], float(x[2]), self.d))
+        return np.array(prism_position(x[0], x[1], float(x[2]), self.prism_offset_m))
 
     def _H(self, x):
-        return np.array([[1.0, 0.0, -self.d * math.sin(x[2])],
-                         [0.0, 1.0, self.d * math.cos(x[2])]])
+        return np.array([[1.0, 0.0, -self.prism_offset_m * math.sin(x[2])],
+                         [0.0, 1.0, self.prism_offset_m * math.cos(x[2])]])
 
     def update(self, m: Measurement) -> bool:
         """Fuse a measurement at its epoch. Returns False if the gate rejected it."""
@@ -175,4 +175,4 @@ class DozerFilter:
 
     def prism_of(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         x, y, th = pose
-        return prism_position(x, y, th, self.d)
+        return prism_position(x, y, th, self.prism_offset_m)

@@ -153,9 +153,9 @@ def test_pose_and_curvature_accept_arrays():
 
 def test_chord_error_is_not_in_the_projection():
     t = load_trajectory("oval")
-    p = t.points(0.1)
-    e_poly, n_poly = p["e_m"], p["n_m"]
-    circle_s = p["s_m"][(p["segment"] == "circle")][:-1] + 0.05  # midway between two 0.1 m points
+    pts = t.points(0.1)
+    e_poly, n_poly = pts["e_m"], pts["n_m"]
+    circle_s = pts["s_m"][(pts["segment"] == "circle")][:-1] + 0.05  # midway between two 0.1 m points
     poly_dev, ours = [], []
     for s in circle_s:
         e, n, _ = t.pose_at(s)
@@ -191,16 +191,16 @@ def test_signed_offsets_on_all_shapes(shape, off_m):
     rng = np.random.default_rng(3)
     for s in rng.uniform(0.0, shape.length_m, 150):
         e, n = _normal_offset(shape, s, off_m)
-        p = shape.project(e, n, near_station_m=s)
-        assert isinstance(p, Projection)
-        assert p.lat_dev_m == pytest.approx(off_m, abs=1e-7)
-        ds = (p.station_m - s + shape.length_m / 2) % shape.length_m - shape.length_m / 2
+        foot = shape.project(e, n, near_station_m=s)
+        assert isinstance(foot, Projection)
+        assert foot.lat_dev_m == pytest.approx(off_m, abs=1e-7)
+        ds = (foot.station_m - s + shape.length_m / 2) % shape.length_m - shape.length_m / 2
         assert abs(ds) < 1e-6
         e0, n0, th0 = shape.pose_at(s)
-        assert (p.e_m, p.n_m) == pytest.approx((e0, n0), abs=1e-7)
-        assert p.heading_rad == pytest.approx(th0, abs=1e-5)
-        assert p.curvature_1pm == pytest.approx(shape.curvature_at(s), abs=1e-2)
-        assert p.segment == shape.segment_at(p.station_m)
+        assert (foot.e_m, foot.n_m) == pytest.approx((e0, n0), abs=1e-7)
+        assert foot.heading_rad == pytest.approx(th0, abs=1e-5)
+        assert foot.curvature_1pm == pytest.approx(shape.curvature_at(s), abs=1e-2)
+        assert foot.segment == shape.segment_at(foot.station_m)
 
 
 def test_global_projection_oval_and_kidney():
@@ -210,9 +210,9 @@ def test_global_projection_oval_and_kidney():
         for s in rng.uniform(0.0, t.length_m, 100):
             off = rng.uniform(-0.05, 0.05)
             e, n = _normal_offset(t, s, off)
-            p = t.project(e, n)
-            assert p.lat_dev_m == pytest.approx(off, abs=1e-7)
-            assert 0.0 <= p.station_m < t.length_m
+            foot = t.project(e, n)
+            assert foot.lat_dev_m == pytest.approx(off, abs=1e-7)
+            assert 0.0 <= foot.station_m < t.length_m
 
 
 def test_window_limits_the_search():
@@ -239,10 +239,10 @@ def test_projector_does_not_jump_branches_at_the_eight_crossing():
     jumps = 0
     for s in s_true:
         e, n = _normal_offset(t, s, rng.normal(0.0, 0.002))
-        p = pj.update(e, n)
-        assert abs(p.station_m - s % t.length_m) < 1e-3 or abs(abs(p.station_m - s % t.length_m) - t.length_m) < 1e-3
+        foot = pj.update(e, n)
+        assert abs(foot.station_m - s % t.length_m) < 1e-3 or abs(abs(foot.station_m - s % t.length_m) - t.length_m) < 1e-3
         glob = t.project(e, n)
-        jumps += abs(glob.station_m - p.station_m) > 1.0
+        jumps += abs(glob.station_m - foot.station_m) > 1.0
     assert pj.laps_completed == 1
     assert jumps > 0  # a global search does jump at the crossing: the windowed tracker is needed
 
@@ -256,8 +256,8 @@ def test_projector_laps_and_wrap():
     assert pj.station_m == pytest.approx(t.length_m - 0.01) and pj.laps_completed == 0
     for s in np.arange(0.0, 2.5 * t.length_m, 0.05):
         e, n, _ = t.pose_at(s)
-        p = pj.update(e, n)
-        assert 0.0 <= p.station_m < t.length_m
+        foot = pj.update(e, n)
+        assert 0.0 <= foot.station_m < t.length_m
     assert pj.laps_completed == 2
     assert pj.station_m == pytest.approx((2.5 * t.length_m - 0.05) % t.length_m, abs=1e-6)
     for s in np.arange(2.5 * t.length_m, 3 * t.length_m + 0.3, 0.05):
@@ -288,10 +288,10 @@ def test_export_round_trip_byte_identical(shape, tmp_path):
     assert a.read_bytes() == b.read_bytes()
     assert back.closed and back.source == str(a)
     assert back.length_m == pytest.approx(shape.length_m, abs=1e-6)
-    p, q = shape.points(0.1), back.points(0.1)
+    pts, q = shape.points(0.1), back.points(0.1)
     for key in ("s_m", "e_m", "n_m", "heading_rad", "curvature_1pm"):
-        np.testing.assert_allclose(q[key], p[key], rtol=0, atol=1e-9)
-    assert list(q["segment"]) == list(p["segment"])
+        np.testing.assert_allclose(q[key], pts[key], rtol=0, atol=1e-9)
+    assert list(q["segment"]) == list(pts["segment"])
     # between the points the read-back path stays on the original
     s = np.linspace(0.0, shape.length_m, 997, endpoint=False)
     e0, n0, _ = shape.pose_at(s)
@@ -335,8 +335,8 @@ def test_point_file_formats(tmp_path, fmt):
     s = np.linspace(0, t.length_m, 50, endpoint=False)
     assert np.allclose(t.curvature_at(s), 1.0, atol=5e-3)  # left turn, R 1 m, 40 points
     assert set(t.points()["segment"]) == {"circle"}
-    p = t.project(0.0, 1.0 - 0.98)  # 2 cm inside the circle near the start
-    assert p.lat_dev_m == pytest.approx(0.02, abs=1e-4)
+    foot = t.project(0.0, 1.0 - 0.98)  # 2 cm inside the circle near the start
+    assert foot.lat_dev_m == pytest.approx(0.02, abs=1e-4)
 
 
 def test_point_file_segment_column_and_open_path(tmp_path):
@@ -356,13 +356,13 @@ def test_point_file_segment_column_and_open_path(tmp_path):
 
 def test_point_file_derives_labels_of_the_oval(tmp_path):
     oval = load_trajectory("oval")
-    p = oval.points(0.1)
-    text = "\n".join(f"{e:.6f} {n:.6f}" for e, n in zip(p["e_m"], p["n_m"]))
+    pts = oval.points(0.1)
+    text = "\n".join(f"{e:.6f} {n:.6f}" for e, n in zip(pts["e_m"], pts["n_m"]))
     t = load_trajectory(_write(tmp_path, "oval_en.txt", text))
     assert t.closed
     assert t.length_m == pytest.approx(11.0, abs=1e-4)
     q = t.points(0.1)
-    assert np.mean(q["segment"] == p["segment"]) > 0.9
+    assert np.mean(q["segment"] == pts["segment"]) > 0.9
     assert [r["kind"] for r in t.segment_table()] == [r["kind"] for r in oval.segment_table()]
     s = np.linspace(0, 11.0, 500, endpoint=False)
     assert np.max(np.abs(t.curvature_at(s) - oval.curvature_at(s))) < 0.1

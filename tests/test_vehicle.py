@@ -109,8 +109,8 @@ def test_scalar_arc_increments_match_the_exact_arc_step():
         x, y, th = vm.arc_step(0.2, -0.1, 0.7, 0.1, omega, 0.05)
         dx, dy, dth = vm.arc_increment(0.7, 0.1, omega, 0.05)
         # the series 1 - h^2/24 leaves v dt h^4 / 1920 = 5e-11 m at h = 0.065 rad
-        assert (0.2 + dx, -0.1 + dy, 0.7 + dth) == (pytest.approx(x, abs=5e-11), pytest.approx(y, abs=5e-11),
-                                                   pytest.approx(th, abs=1e-15))
+        assert 0.2 + dx == pytest.approx(x, abs=5e-11) and -0.1 + dy == pytest.approx(y, abs=5e-11)
+        assert 0.7 + dth == pytest.approx(th, abs=1e-15)
     # from track speeds with an effective gauge and a sideways skid: body_velocities, then the chord
     vl, vr, inv_gauge, icr = 0.08, 0.12, 1.0 / (1.15 * 0.16), 0.01
     v_x, v_y, omega = vm.body_velocities(vl, vr, inv_gauge, icr)

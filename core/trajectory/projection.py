@@ -90,8 +90,7 @@ class SampleTable:
                           offsets: np.ndarray) -> tuple[int, int, int]:
         """Index of the nearest sample within the window and the window's first and last index
         (not wrapped: they may run past either end of a closed path)."""
-        c = int(round(near_station_m / self.h))
-        idx = offsets + c
+        idx = offsets + int(round(near_station_m / self.h))
         if self.closed:
             xs = self.x.take(idx, mode="wrap")
             ys = self.y.take(idx, mode="wrap")
@@ -199,20 +198,20 @@ class Projector:
         self._wraps = 0
 
     def update(self, e_m: float, n_m: float) -> Projection:
-        t = self._table
+        table = self._table
         # Between two control cycles the foot point moves a few samples: walk to it from the last
         # station (osculating-circle steps, bounded by the window) instead of scanning the whole
         # window. A walk that does not settle falls back to the nearest sample in the window.
-        c = int(round(self._s / t.h))
-        lo, hi = c + int(self._offsets[0]), c + int(self._offsets[-1])
-        foot = t.walk(e_m, n_m, c, lo, hi)
+        i = int(round(self._s / table.h))
+        lo, hi = i + int(self._offsets[0]), i + int(self._offsets[-1])
+        foot = table.walk(e_m, n_m, i, lo, hi)
         if foot is None:
-            foot = t.project_near(e_m, n_m, self._s, self._offsets)
-        if t.closed:
+            foot = table.project_near(e_m, n_m, self._s, self._offsets)
+        if table.closed:
             ds = foot.station_m - self._s
-            if ds < -0.5 * t.length_m:
+            if ds < -0.5 * table.length_m:
                 self._wraps += 1
-            elif ds > 0.5 * t.length_m:
+            elif ds > 0.5 * table.length_m:
                 self._wraps -= 1
         self._s = foot.station_m
         return foot
