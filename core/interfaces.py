@@ -38,7 +38,7 @@ class Measurement:
     n_m: float
     h_m: float = 0.0
     instrument_time_ms: float | None = None
-    rc: int = 0
+    rc: int = 0  # GeoCOM return code of the reading (0 = GRC_OK; other sources leave 0)
     source: str = ""
 
 
