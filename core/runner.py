@@ -24,7 +24,6 @@ from .analysis import summary_from_columns
 from .controller import LateralController
 from .interfaces import LockState
 from .kalman import DozerFilter
-from .numeric import percentile_ms  # noqa: F401  (now in core.numeric; bench still imports it from here)
 from .trajectory.geometry import SEGMENT_TYPES
 from .trajectory.projection import Projector
 from .vehicle import cg_from_prism, ideal_kappa_of_p, ideal_p_of_kappa

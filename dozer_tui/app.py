@@ -28,6 +28,7 @@ from textual.app import App
 from textual.binding import Binding
 
 from core.interfaces import Clock, RealClock
+from core.numeric import percentile_ms
 from core.session import SessionWriter, resolve_sessions_dir
 from core.trajectory import load_trajectory
 
@@ -364,8 +365,9 @@ class DozerApp(App):
         ctx = self.run_ctx
         if ctx is not None:
             await self._close_instruments(ctx)
-        self.last_status = f"run {message.status}: {message.reason}"
-        self.notify(self.last_status, severity="information" if message.status == "completed"
+        # the same words as the safe stop's, which this message may arrive after
+        self.last_status = f"run {message.status}: {message.reason}; session {message.session_path}"
+        self.notify(f"run {message.status}: {message.reason}", severity="information" if message.status == "completed"
                     else "error", timeout=8)
         if not self._stopping:
             self.show_summary(message.session_path)
@@ -452,18 +454,14 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
         summary = json.loads((path / "summary.json").read_text())
     except (OSError, ValueError):
         pass
-    late_ms = sorted(x * 1000.0 / speed_factor for x in res.lateness_s)  # wall-clock ms
-
-    def pct(q: float) -> float:
-        if not late_ms:
-            return math.nan
-        return late_ms[min(len(late_ms) - 1, int(round(q / 100 * (len(late_ms) - 1))))]
+    late_wall_s = [x / speed_factor for x in res.lateness_s]
 
     return {"lateness_s": list(res.lateness_s), "status": res.status, "reason": res.reason,
             "session_path": str(path), "summary": summary, "sim_time_s": res.sim_time_s,
             "cycles": res.cycles, "plot_updates": plot_updates, "speed_factor": speed_factor,
-            "p50_wall_ms": pct(50), "p99_wall_ms": pct(99),
-            "max_wall_ms": late_ms[-1] if late_ms else math.nan}
+            "p50_wall_ms": percentile_ms(late_wall_s, 50),
+            "p99_wall_ms": percentile_ms(late_wall_s, 99),
+            "max_wall_ms": percentile_ms(late_wall_s, 100)}
 
 
 def measure_live_jitter_sync(seconds_sim: float = 60.0, speed_factor: float = 1.0,

@@ -68,7 +68,7 @@ class ComparisonLoaded(Message):
 
 @dataclass
 class CalibrationProgress(Message):
-    """One progress dict of `core.calibration_run.run_calibration` (throttled to ~5 a second;
+    """One progress dict of `core.calibration.drives.run_calibration` (throttled to ~5 a second;
     every fitted drive, the ones with a "result", is posted)."""
 
     info: dict

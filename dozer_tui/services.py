@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 from core.calibration import (Calibration, default_calibration_name, plot_calibration,
                               save_calibration, save_to_library)
-from core.calibration_run import (PlannedDrive, plan_calibration, run_calibration,
+from core.calibration.drives import (PlannedDrive, plan_calibration, run_calibration,
                                   trajectory_kappa_range)
 from core.config import Config, to_dict
 from core.interfaces import (Clock, ConfigError, DozerError, PositionSource, RealClock,
@@ -374,7 +374,7 @@ class CalibrationJob:
     `run()` drives it in the calling thread and returns the Calibration (DozerError if it ends
     early); `start()` drives it in a thread of its own, and `result`, `error`, `aborted` tell how
     it ended. The callbacks run in the driving thread: `progress(info)` per update of
-    `core.calibration_run.run_calibration` (`latest` keeps the newest), `reposition(request)`
+    `core.calibration.drives.run_calibration` (`latest` keeps the newest), `reposition(request)`
     before each drive when `ask` is set or the rig cannot move the dozer itself (then the job
     waits for `request.answer`), `finished(job)` once at the end of a started job.
     """

@@ -1,4 +1,4 @@
-"""Circle and line fits on synthetic arcs of known centre and radius (reference/control.md 5)."""
+"""Circle and line fits on synthetic arcs of known centre and radius."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def test_geometric_fit_on_a_noisy_quarter_circle():
     fit = fit_circle_geometric(xy)
     assert abs(fit.r - 1.0) < 4 * fit.sigma_r
     assert abs(fit.xc - XC) < 4 * fit.sigma_xc and abs(fit.yc - YC) < 4 * fit.sigma_yc
-    assert 1.2e-3 < fit.sigma_r < 2.2e-3  # reference/control.md 5.2: sd 1.62 mm at 90 deg
+    assert 1.2e-3 < fit.sigma_r < 2.2e-3  # short-arc bias study: sd 1.62 mm at 90 deg
     assert fit.residual_rms_m == pytest.approx(0.002, rel=0.2)  # radial part of the noise
     assert fit.n_used == fit.n_total == 150 and fit.inliers.all()
 
@@ -125,7 +125,7 @@ def test_prism_circle_to_cg_circle():
     fit = fit_circle_geometric(prism)
     assert fit.r == pytest.approx(math.hypot(r_cg, d), abs=1e-9)
     assert prism_to_cg_radius(fit.r, d) == pytest.approx(r_cg, abs=1e-9)
-    assert fit.r - r_cg == pytest.approx(0.0033, abs=1e-4)  # reference/control.md 5.2
+    assert fit.r - r_cg == pytest.approx(0.0033, abs=1e-4)  # the short-arc bias of a CG circle fit
     with pytest.raises(ValueError, match="smaller than the prism offset"):
         prism_to_cg_radius(0.05, d)
 

@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "core.controller",
             "core.plant", "core.runner", "core.session", "core.analysis", "core.calibration",
-            "core.calibration_run", "core.circlefit", "drivers.simulated", "drivers.geocom",
+            "core.circlefit", "drivers.simulated", "drivers.geocom",
             "drivers.geocom_emulator", "drivers.interface_box", "drivers.interface_box_emulator",
             "drivers.serial_lines", "drivers.prism_paths", "drivers.sps930",
             "dozer_tui.cli", "dozer_tui.options", "dozer_tui.services", "dozer_tui.latency",
@@ -30,7 +30,7 @@ def test_headless_module_does_not_import_textual(module):
 
 
 def test_core_does_not_import_drivers_or_tui():
-    code = ("import sys, core.runner, core.calibration_run, core.session; "
+    code = ("import sys, core.runner, core.calibration.drives, core.session; "
             "print([m for m in sys.modules if m.startswith(('drivers', 'dozer_tui'))])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert out.stdout.strip() == "[]"

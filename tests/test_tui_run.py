@@ -3,20 +3,18 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 from pathlib import Path
 
-import functools
-
+import numpy as np
 import pytest
+from waits import wait_until_ui
 
 from core.session import load_session
 from dozer_tui.app import DozerApp, measure_live_jitter
 from dozer_tui.options import RunOptions
-
-
-from waits import wait_until_ui  # noqa: E402
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)  # whole runs: longer waits
 
@@ -137,9 +135,9 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
     assert len(result["lateness_s"]) > 20
     # the percentiles are those of the lateness list, in wall ms (control-clock s / 10x)
     late_ms = sorted(x * 1000.0 / 10.0 for x in result["lateness_s"])
-    assert result["max_wall_ms"] == late_ms[-1]
-    assert late_ms[0] <= result["p50_wall_ms"] <= result["p99_wall_ms"] <= late_ms[-1]
-    assert result["p99_wall_ms"] == late_ms[round(0.99 * (len(late_ms) - 1))]
+    assert result["max_wall_ms"] == pytest.approx(late_ms[-1])
+    assert late_ms[0] <= result["p50_wall_ms"] <= result["p99_wall_ms"] <= result["max_wall_ms"]
+    assert result["p99_wall_ms"] == pytest.approx(float(np.percentile(late_ms, 99)))
     assert Path(result["session_path"]).is_dir()
     assert result["summary"] is not None
 
@@ -164,8 +162,9 @@ async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_pa
                 original()
 
             setattr(screen, name, recording)
-        await wait_until(pilot, lambda: sum(n == "refresh_plots" for n, _ in seen) >= 3,
-                         timeout=15)
+        # wait on the very counts asserted below: 3 plot redraws and 10 redraws in all
+        await wait_until(pilot, lambda: sum(n == "refresh_plots" for n, _ in seen) >= 3
+                         and sum(s is not None for _, s in seen) >= 10, timeout=30)
         app.runner.request_stop("test: enough")
         await wait_until(pilot, lambda: app.runner.wait(0))
         await wait_for_summary(app, pilot)

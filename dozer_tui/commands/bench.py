@@ -22,9 +22,10 @@ import threading
 import time
 from pathlib import Path
 
-from core.calibration_run import trajectory_kappa_range, true_curvature_response
+from core.calibration.drives import trajectory_kappa_range, true_curvature_response
 from core.config import PlantConfig, build_config
 from core.interfaces import ConfigError, RealClock
+from core.numeric import percentile_ms
 from core.plant import Plant
 from core.trajectory import load_trajectory
 from drivers.lab_emulator import EmulatedLab
@@ -52,9 +53,6 @@ def _progress(msg: str) -> None:
 
 
 def _ms(values_s, q) -> float:
-    # core.runner loads the Kalman filter (filterpy, over a second): not at every CLI start
-    from core.runner import percentile_ms
-
     return round(percentile_ms(values_s, q), 4)
 
 
@@ -318,11 +316,8 @@ def bench_geocom_rate(baud: int = 19200, seconds: float = 5.0, profile: str = "t
         lat.append(t_rx - t_true)
         err.append(t_meas - t_true)
 
-    def pct(xs, q):
-        if not xs:
-            return math.nan
-        s = sorted(xs)
-        return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+    def pct(xs, q):  # seconds
+        return percentile_ms(xs, q * 100.0) / 1000.0
 
     out = {
         "baud": baud, "seconds": st["tracking_s"], "polls": st["coord_replies"], "positions": n,

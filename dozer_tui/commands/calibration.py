@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from core.calibration import (default_calibration_name, format_calibration, load_calibration,
                               resolve_calibration)
-from core.calibration_run import trajectory_kappa_range
+from core.calibration.drives import trajectory_kappa_range
 from core.config import build_config
 from core.session import resolve_sessions_dir
 from core.trajectory import builtin_names, load_trajectory

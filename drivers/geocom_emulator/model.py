@@ -14,9 +14,9 @@ import time
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from ..prism_paths import PrismPath, circle_path
+from core.numeric import TWO_PI, wrap_pi
 
-TWO_PI = 2.0 * math.pi
+from ..prism_paths import PrismPath, circle_path
 
 # --------------------------------------------------------------------------------------------------
 # Profiles and configuration
@@ -122,8 +122,6 @@ class Faults:
 
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % TWO_PI - math.pi
 
 
 @dataclass
@@ -238,13 +236,13 @@ class InstrumentModel:
 
     def _in_window(self, hz, v, d, t, hz0, v0, half_hz, half_v) -> bool:
         fov = self.config.fov_half_rad
-        ok_angle = abs(_wrap_pi(hz - hz0)) * math.sin(v) <= half_hz + fov and \
+        ok_angle = abs(wrap_pi(hz - hz0)) * math.sin(v) <= half_hz + fov and \
             abs(v - v0) <= half_v + fov
         return ok_angle and self.config.d_min_lock_m <= d <= self.config.d_max_lock_m and \
             not self._occluded(t)
 
     def _pointing_error(self, hz, v) -> float:
-        return math.hypot(_wrap_pi(hz - self.tel_hz) * math.sin(v), v - self.tel_v)
+        return math.hypot(wrap_pi(hz - self.tel_hz) * math.sin(v), v - self.tel_v)
 
     def _lose_lock(self) -> None:
         self.status = 0
@@ -269,7 +267,7 @@ class InstrumentModel:
         if self.status == 1:
             rate_before = self._tel_rate  # the smooth tracking rate, before this tick's chase
             step = cfg.omega_max_rad_s * dt
-            dhz = max(-step, min(step, _wrap_pi(hz - self.tel_hz)))
+            dhz = max(-step, min(step, wrap_pi(hz - self.tel_hz)))
             dv = max(-step, min(step, v - self.tel_v))
             self.tel_hz = (self.tel_hz + dhz) % TWO_PI
             self.tel_v += dv

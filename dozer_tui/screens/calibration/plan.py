@@ -7,7 +7,7 @@ import dataclasses
 import math
 
 from core.calibration import DriveResult
-from core.calibration_run import SETTLE_S, PlannedDrive, trajectory_kappa_range
+from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
 from core.config import CalibrationConfig, Config
 from core.trajectory import builtin_names, load_trajectory
 

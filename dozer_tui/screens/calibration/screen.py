@@ -24,7 +24,7 @@ from textual.widgets import (Button, Checkbox, DataTable, Footer, Input, Label, 
                              ProgressBar, Select, Static, TabbedContent, TabPane)
 
 from core.calibration import Calibration, default_calibration_name, format_calibration
-from core.calibration_run import plan_calibration
+from core.calibration.drives import plan_calibration
 from core.config import Config
 
 from ...messages import (CalibrationFinished, CalibrationProgress, CalibrationSaved,
