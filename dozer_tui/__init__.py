@@ -1,0 +1,1 @@
+"""The lab program: the `dozer-tui` command line, the services it composes, and the Textual app."""

@@ -198,7 +198,7 @@ def _lab(args) -> int:
                       instrument_model=args.instrument_model)
     print(f"total station (GeoCOM {args.profile}, {args.baud} baud): {lab.geocom_port}", flush=True)
     print(f"interface box: {lab.box_port}", flush=True)
-    print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --rc {lab.box_port} "
+    print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --box {lab.box_port} "
           f"--baud {args.baud} --trajectory {traj.name}", flush=True)
     try:
         serve_until_stopped(args.seconds or None)
