@@ -350,3 +350,20 @@ def test_core_modules_import_without_ui_or_plotting():
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_inverse_beyond_the_table_stays_finite_where_pchip_flattens_at_the_end():
+    """A drifting calibration (stress profile) gave a table whose last interval steepens less
+    than the one before: PCHIP's end derivative is then ~0 (3.6e-15 seen), and the inverse beyond
+    the table reached 1.4e16 1/m, which sent the filter's heading to NaN mid-run. The end slope is
+    at least half the end interval's chord slope."""
+    table = [(-1.838, 60.0), (-1.367, 70.0), (-0.913, 80.0), (-0.470, 90.0), (-0.172, 95.0),
+             (0.182, 105.0), (0.325, 110.0), (0.759, 120.0), (1.078, 130.0), (1.207, 140.0),
+             (1.586, 150.0)]
+    curve = SpeedCurve(0.10, tuple(CurvePoint(k, p, 0.01, 2, 0.01) for k, p in table))
+    chord = (150.0 - 140.0) / (1.586 - 1.207)
+    for p in (160.0, 200.0, 500.0):
+        k = curve.kappa_of_p(p)
+        assert 1.586 < k <= 1.586 + (p - 150.0) / (0.5 * chord) + 1e-12
+        assert curve.p_of_kappa(k) == pytest.approx(p)
+    assert curve.kappa_of_p(20.0) < -1.838

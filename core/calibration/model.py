@@ -124,8 +124,11 @@ class SpeedCurve:
         d = pchip.derivative()
         slopes = []
         for end, (i, j) in zip((k[0], k[-1]), ((0, 1), (-2, -1))):
-            s = float(d(end))
-            slopes.append(s if s > 0 else float((p[j] - p[i]) / (k[j] - k[i])))
+            # PCHIP sets an end derivative to (nearly) zero where the table's slope changes sign
+            # of curvature there; as an extrapolation slope that sends kappa_of_p beyond the table
+            # to 1e16 1/m. At least half the end interval's chord slope keeps the inverse sane.
+            chord = float((p[j] - p[i]) / (k[j] - k[i]))
+            slopes.append(max(float(d(end)), 0.5 * chord))
         object.__setattr__(self, "_pchip", pchip)
         object.__setattr__(self, "_spline", CubicSpline(k, p, extrapolate=False))
         object.__setattr__(self, "_end_slopes", (slopes[0], slopes[1]))
