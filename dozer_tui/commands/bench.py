@@ -18,10 +18,20 @@ import math
 import resource
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
-from core.config import build_config
+from core.calibration.drives import trajectory_kappa_range, true_curvature_response
+from core.config import PlantConfig, build_config
+from core.interfaces import ConfigError, RealClock
+from core.numeric import percentile_ms
+from core.plant import Plant
+from core.trajectory import load_trajectory
+from drivers.lab_emulator import EmulatedLab
+
+from ..latency import epoch_to_command_s
+from ..services import Setup, calibrate_simulated, prepare_run, run_simulated
 
 SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
 SLOW_SECTIONS = ("hil",)  # real time: 4 laps take 7.5 minutes; only with --only hil
@@ -29,13 +39,13 @@ SEEDS = (11, 12)
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
-    p.add_argument("--only", default=",".join(SECTIONS),
-                   help=f"comma-separated sections (default: {','.join(SECTIONS)}; also: "
-                        f"{','.join(SLOW_SECTIONS)}, which runs in real time)")
-    p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
-    p.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
-    p.set_defaults(func=handler)
+    parser = subparsers.add_parser("bench", help="print speed, timing and accuracy figures as JSON")
+    parser.add_argument("--only", default=",".join(SECTIONS),
+                        help=f"comma-separated sections (default: {','.join(SECTIONS)}; also: "
+                             f"{','.join(SLOW_SECTIONS)}, which runs in real time)")
+    parser.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="seeds of the RMS scenarios")
+    parser.add_argument("--out", metavar="FILE.json", help="also write the JSON here")
+    parser.set_defaults(func=handler)
 
 
 def _progress(msg: str) -> None:
@@ -43,8 +53,6 @@ def _progress(msg: str) -> None:
 
 
 def _ms(values_s, q) -> float:
-    from core.runner import percentile_ms
-
     return round(percentile_ms(values_s, q), 4)
 
 
@@ -58,9 +66,6 @@ def _cells(table: dict | None) -> dict | None:
 def _machine_probe_us(steps: int = 20000) -> float:
     """A fixed pure-Python workload (the plant stepping straight ahead), in us per step: how fast
     this machine is right now, to read the realtime factor against (shared hosts vary 2x)."""
-    from core.config import PlantConfig
-    from core.plant import Plant
-
     plant = Plant(PlantConfig(), (0.0, 0.0, 0.0), seed=1)
     plant.command(0.0, 0.1, 0.1)
     t0 = time.perf_counter()
@@ -71,8 +76,6 @@ def _machine_probe_us(steps: int = 20000) -> float:
 def bench_realtime(tmp: Path, runs: int = 3) -> dict:
     """The 4-lap batch run with its session files, `runs` times: the median run is the figure,
     every run is listed, with the machine probe before each."""
-    from ..compose import run_simulated
-
     cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 4}})
     rows = []
     for k in range(runs):
@@ -105,8 +108,6 @@ def bench_realtime(tmp: Path, runs: int = 3) -> dict:
 
 def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None, gauge=None,
               filter_on: bool = True) -> dict:
-    from ..compose import run_simulated
-
     totals, tables, trues = [], [], []
     for seed in seeds:
         over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol},
@@ -131,11 +132,6 @@ _CALIBRATIONS: dict = {}
 def fitted_calibration(profile: str):
     """A calibration driven and fitted on the simulator (seed 99), once per profile and run."""
     if profile not in _CALIBRATIONS:
-        from core.calibration_run import trajectory_kappa_range
-        from core.trajectory import load_trajectory
-
-        from .calibration import calibrate_simulated
-
         cfg = build_config(profile, overrides={"run": {"seed": 99}})
         t0 = time.perf_counter()
         cal = calibrate_simulated(cfg, "bench-" + profile,
@@ -177,8 +173,6 @@ def calibration_accuracy(cal, cfg) -> dict:
     """Worst error of the fitted table against the simulator plant's true steady-state
     curvature at the driven p values, per speed, as a multiple of the tolerance
     max(2 % of kappa, 0.01 1/m) (<= 1 meets it)."""
-    from core.calibration_run import true_curvature_response
-
     out = {}
     for curve in cal.curves:
         worst = (0.0, None, None, None)
@@ -216,22 +210,13 @@ def bench_calibration(tmp: Path, seeds) -> dict:
 def _run_hil(tmp: Path, cfg, baud: int, seconds: float | None = None):
     """One lap session through the real drivers against the emulated lab (GeoCOM at `baud`),
     in real time; stopped after `seconds` if given. Returns (result, session path)."""
-    import threading
-
-    from core.interfaces import RealClock
-    from core.plant import Plant
-    from core.trajectory import load_trajectory
-    from drivers.lab_emulator import EmulatedLab
-
-    from ..compose import Setup, prepare_run
-
     traj = load_trajectory(cfg.run.trajectory)
     e, n, heading = traj.start_pose()
     lab = EmulatedLab(cfg, Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m),
                       baud=baud)
     try:
         setup = Setup(cfg=cfg, trajectory=traj, sessions_dir=tmp, baud=baud,
-                      total_station=f"geocom:{lab.geocom_port}", rc_port=lab.rc_port)
+                      total_station=f"geocom:{lab.geocom_port}", box_port=lab.box_port)
         runner, writer, inst = prepare_run(setup, RealClock(), _progress)
         timer = None
         if seconds is not None:
@@ -249,28 +234,6 @@ def _run_hil(tmp: Path, cfg, baud: int, seconds: float | None = None):
     return result, writer.path
 
 
-def epoch_to_command_s(session_path: Path) -> list[float]:
-    """Per control cycle: measurement epoch (t_s - meas_age_s in samples.csv) to the moment the
-    cycle's SET frame was written to the interface box (its TX line in rc_box_raw.log; the log
-    and the samples share the run's clock)."""
-    import bisect
-
-    from core.session import load_session
-
-    samples = load_session(session_path).samples
-    tx = []
-    for line in (session_path / "rc_box_raw.log").read_text(encoding="ascii").splitlines():
-        cells = line.split("\t")
-        if len(cells) == 4 and cells[2] == "TX" and cells[3].startswith("$SET,"):
-            tx.append(float(cells[0]))
-    out = []
-    for t_s, age in zip(samples["t_s"].tolist(), samples["meas_age_s"].tolist()):
-        i = bisect.bisect_left(tx, t_s)
-        if age == age and i < len(tx):
-            out.append(tx[i] - (t_s - age))
-    return out
-
-
 def bench_closed_loop_latency(tmp: Path, baud: int, seconds: float = 20.0) -> dict:
     """Epoch -> command frame through the GeoCOM and interface-box drivers in a live loop."""
     cfg = build_config("nominal", overrides={"run": {"seed": SEEDS[0], "laps": 1}})
@@ -283,8 +246,6 @@ def bench_closed_loop_latency(tmp: Path, baud: int, seconds: float = 20.0) -> di
 def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
     """The same lap session through the real drivers against the emulated lab, in real time,
     beside the pure-simulator run on the same seed and profile."""
-    from ..compose import run_simulated
-
     cfg = build_config("nominal", overrides={"run": {"seed": seed, "laps": laps}})
     _, sim_summary, _ = run_simulated(cfg, tmp / "hil-sim")
     result, path = _run_hil(tmp / "hil", cfg, 115200)
@@ -304,12 +265,80 @@ def bench_hil(tmp: Path, seed: int = SEEDS[0], laps: int = 4) -> dict:
 def bench_geocom(tmp: Path) -> dict:
     """Per baud: the poll and position rate against the emulator as a fraction of the wire
     limit, and epoch -> command frame in a 20 s closed loop through both drivers."""
-    from drivers.geocom_emulator import bench_geocom_rate
-
     out = {}
     for baud in (19200, 115200):
         out[str(baud)] = bench_geocom_rate(baud, 5.0)
         out[str(baud)]["closed_loop"] = bench_closed_loop_latency(tmp, baud)
+    return out
+
+
+def wire_limited_rate_hz(request_bytes: float, reply_bytes: float, baud: int, t_proc_s: float) -> float:
+    """Polls per second allowed by the link: 1 / (10*(request+reply)/baud + t_proc)."""
+    return 1.0 / (10.0 * (request_bytes + reply_bytes) / baud + t_proc_s)
+
+
+def bench_geocom_rate(baud: int = 19200, seconds: float = 5.0, profile: str = "tcrp1201",
+                      verbose: bool = True) -> dict:
+    """Track the emulator on a pty for `seconds`; achieved rates vs the wire limit, and latency.
+
+    wire_limited_hz = 1 / (10*(mean GetCoordinate request + reply bytes)/baud + t_proc_meas):
+    the back-to-back poll rate the link allows. poll_fraction = achieved polls / wire_limited_hz.
+    position_fraction = new epochs per second / min(wire_limited_hz, 1/T_edm).
+    latency: true distance epoch (emulator) -> reply fully received, p50/p99; time_map_error:
+    mapped t_meas minus the true epoch.
+    """
+    from drivers.geocom import GeoComSetup, GeoComTotalStation
+    from drivers.geocom_emulator import EmulatorConfig, serve_on_pty
+    from drivers.prism_paths import circle_path
+
+    cfg = EmulatorConfig().scaled(0.05)
+    emu, path = serve_on_pty(profile, baud, circle_path(), cfg)
+    drv = GeoComTotalStation(path, baud, GeoComSetup(station=(0.0, 0.0, 0.0, 0.0)))
+    try:
+        drv.start(time.monotonic())
+        t_end = time.monotonic() + seconds
+        n = 0
+        while time.monotonic() < t_end:
+            n += len(drv.poll(time.monotonic()))
+            time.sleep(0.02)
+        n += len(drv.poll(time.monotonic()))
+        st = drv.stats_dict()
+        log_rows = list(drv.delivery_log)
+    finally:
+        drv.stop()
+        emu.close()
+    wire = wire_limited_rate_hz(st["mean_coord_request_bytes"], st["mean_coord_reply_bytes"], baud,
+                                cfg.t_proc_meas_s)
+    epoch_limit = min(wire, 1.0 / emu.t_edm_s)
+    lat, err = [], []
+    for ms, t_meas, t_rx in log_rows[1:]:
+        t_true = emu.clock_time(emu.time_of_systime(ms))
+        lat.append(t_rx - t_true)
+        err.append(t_meas - t_true)
+
+    def pct(xs, q):  # seconds
+        return percentile_ms(xs, q * 100.0) / 1000.0
+
+    out = {
+        "baud": baud, "seconds": st["tracking_s"], "polls": st["coord_replies"], "positions": n,
+        "poll_rate_hz": st["poll_rate_hz"], "position_rate_hz": st["position_rate_hz"],
+        "wire_limited_hz": wire, "poll_fraction": st["poll_rate_hz"] / wire,
+        "epoch_limited_hz": epoch_limit, "position_fraction": st["position_rate_hz"] / epoch_limit,
+        "request_bytes": st["mean_coord_request_bytes"], "reply_bytes": st["mean_coord_reply_bytes"],
+        "latency_p50_s": pct(lat, 0.5), "latency_p99_s": pct(lat, 0.99),
+        "time_map_error_p50_s": pct(err, 0.5), "time_map_error_p99_s": pct(err, 0.99),
+        "timeouts": st["timeouts"], "duplicates": st["duplicates"],
+    }
+    if verbose:  # on stderr with the other progress lines: stdout carries the JSON
+        _progress(f"GeoCOM {profile} @ {baud} baud, {out['seconds']:.1f} s: "
+              f"polls {out['poll_rate_hz']:.2f}/s of wire-limited {wire:.2f}/s "
+              f"(fraction {out['poll_fraction']:.3f}; request {out['request_bytes']:.1f} B + reply "
+              f"{out['reply_bytes']:.1f} B + t_proc {cfg.t_proc_meas_s * 1000:.0f} ms); positions "
+              f"{out['position_rate_hz']:.2f}/s of {epoch_limit:.2f}/s "
+              f"(fraction {out['position_fraction']:.3f}); latency epoch->available p50 "
+              f"{out['latency_p50_s'] * 1000:.1f} ms p99 {out['latency_p99_s'] * 1000:.1f} ms; "
+              f"time-map error p50 {out['time_map_error_p50_s'] * 1000:.1f} ms "
+              f"p99 {out['time_map_error_p99_s'] * 1000:.1f} ms")
     return out
 
 
@@ -327,19 +356,14 @@ def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> 
     """Control-loop lateness at 10 Hz in real time (1x) with the Live screen drawing at its
     normal rates, against the same real-time run without a UI; lap-2 RMS of both against the
     virtual-clock batch run on the same seed (2 laps at `speed_mps` take about 110 s)."""
-    try:
-        from ..app import measure_live_jitter_sync
-    except ImportError as exc:
-        return {"status": "not available", "reason": str(exc)}
-    from core.interfaces import RealClock
-
-    from ..compose import Setup, prepare_run, resolve_trajectory, run_simulated
+    # the one command that measures the TUI itself: textual loads only for this section
+    from ..app import measure_live_jitter_sync
 
     cfg = build_config("nominal", overrides={"run": {"laps": 2, "speed_mps": speed_mps}})
     _progress(f"tui: real-time run with the Live screen ({seconds_sim:g} s)")
     ui = measure_live_jitter_sync(seconds_sim, 1.0, sessions_dir=tmp / "tui", speed_mps=speed_mps)
     _progress("tui: the same run in real time without a UI")
-    setup = Setup(cfg=cfg, trajectory=resolve_trajectory("oval"), sessions_dir=tmp / "tui-rt")
+    setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp / "tui-rt")
     runner, writer, inst = prepare_run(setup, RealClock())
     try:
         rt = runner.run()
@@ -373,8 +397,6 @@ def handler(args) -> int:
     wanted = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in wanted if s not in SECTIONS + SLOW_SECTIONS]
     if unknown:
-        from core.interfaces import ConfigError
-
         raise ConfigError(f"unknown bench section(s) {', '.join(unknown)} (known: {', '.join(SECTIONS)})")
     seeds = tuple(int(s) for s in args.seeds.split(","))
     report: dict = {"seeds": list(seeds)}

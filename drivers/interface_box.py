@@ -1,4 +1,5 @@
-"""Remote-control interface box: frame codec (pure functions) and the PC-side driver `RcBox`.
+"""The remote-control interface box: frame codec (pure functions) and the PC-side driver
+`InterfaceBox` (a `core.interfaces.TrackCommandSink`).
 
 The protocol is specified in docs/rc-box-protocol.md: ASCII lines `$BODY*CS\\r\\n`, CS = XOR of the
 BODY bytes as two hex digits; `$SET,seq,u_l,u_r` answered by `$ACK,seq,u_l,u_r,flags`.
@@ -11,13 +12,15 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
 from core.config import VoltageConfig, VoltageMap
 from core.interfaces import DozerError, Identity, InstrumentError, TrackCommand
+
+from .serial_lines import LineReader, PortLost, RawLog, ReaderThread, open_serial
 
 log = logging.getLogger(__name__)
 
@@ -254,46 +257,21 @@ def standstill_volts(voltage_cfg: VoltageConfig) -> tuple[float, float]:
 # Driver
 
 
-class PortLostError(InstrumentError):
-    """The serial port failed on read or write: unplugged, or the emulator went away."""
+PortLostError = PortLost  # the serial port failed on read or write (drivers.serial_lines)
 
 
 class AckTimeout(InstrumentError):
     """The box did not acknowledge a frame in time."""
 
 
-class RawLineLog:
-    """Every TX/RX line with host timestamps: `t_clock_s <TAB> utc_iso <TAB> TX|RX|EV <TAB> text`."""
-
-    def __init__(self, path: str | Path, clock: Callable[[], float]) -> None:
-        self._path = Path(path)
-        self._clock = clock
-        new = not self._path.exists() or self._path.stat().st_size == 0
-        self._fh = self._path.open("a", encoding="ascii", errors="backslashreplace", buffering=1)
-        if new:
-            self._fh.write("# t_clock_s\tutc\tdir\tline\n")
-        self._lock = threading.Lock()
-
-    def write(self, direction: str, data: bytes | str) -> None:
-        text = data.decode("ascii", errors="backslashreplace") if isinstance(data, bytes) else data
-        text = text.rstrip("\r\n").replace("\r", "\\r").replace("\n", "\\n")
-        utc = datetime.now(timezone.utc).isoformat(timespec="microseconds")
-        with self._lock:
-            if not self._fh.closed:
-                self._fh.write(f"{self._clock():.6f}\t{utc}\t{direction}\t{text}\n")
-
-    def close(self) -> None:
-        with self._lock:
-            self._fh.close()
-
-
-class RcBox:
+class InterfaceBox(LineReader):
     """The interface box as a `core.interfaces.TrackCommandSink`.
 
     url: any pyserial URL (`/dev/ttyUSB0`, a pty path, `socket://host:port`, `spy://...`).
-    voltage: per-track speed -> voltage maps (core.config.VoltageConfig). ack_timeout_s: wait for each ACK (default 50 ms).
-    open_timeout_s: wait for the identify reply. watchdog_ms: sent to the box at open (None: keep
-    the box's). clock: seconds, for deadlines and the raw log. raw_log_path: TX/RX line log.
+    voltage: per-track speed -> voltage maps (core.config.VoltageConfig). ack_timeout_s: wait
+    for each ACK (default 50 ms, host monotonic time). open_timeout_s: wait for the identify
+    reply. watchdog_ms: sent to the box at open (None: keep the box's). clock: seconds, for the
+    raw log's stamps. raw_log_path: TX/RX line log (drivers.serial_lines format).
     transport: an already open pyserial-like object instead of opening `url` (tests).
 
     No I/O happens in the constructor. `open()` (or the context manager) connects explicitly;
@@ -302,7 +280,7 @@ class RcBox:
     DTR/RTS are never touched.
     """
 
-    kind = "rc_box"
+    kind = "rc_box"  # as recorded in session manifests
 
     def __init__(self, url: str, voltage: VoltageConfig = VoltageConfig(), *,
                  baud: int = DEFAULT_BAUD, ack_timeout_s: float = 0.05, max_missed_acks: int = 1,
@@ -324,8 +302,13 @@ class RcBox:
         self._given_transport = transport
         self._read_poll_s = read_poll_s
         self._port = None
-        self._raw: RawLineLog | None = None
-        self._rx = bytearray()
+        self._lines: ReaderThread | None = None
+        self._raw: RawLog | None = None
+        # the one outstanding frame and its reply, handed over by the reader thread
+        self._reply_cv = threading.Condition()
+        self._waiting: tuple[int, type] | None = None  # (seq, reply type)
+        self._reply = None
+        self._skipped: deque[str] = deque(maxlen=3)
         self._seq = 0
         self._lock = threading.RLock()
         self._closed = False
@@ -337,7 +320,7 @@ class RcBox:
 
     # -- life cycle ------------------------------------------------------------------------------
 
-    def open(self) -> "RcBox":
+    def open(self) -> "InterfaceBox":
         """Open the port, identify the box, set its standstill voltages and watchdog time."""
         with self._lock:
             self._open_port()
@@ -351,18 +334,19 @@ class RcBox:
 
     def _open_port(self) -> None:
         if self._raw_log_path is not None and self._raw is None:
-            self._raw = RawLineLog(self._raw_log_path, self._clock)
+            self._raw = RawLog(self._raw_log_path, self._clock)
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
-            from .transport import open_serial
-
-            self._port = open_serial(self.url, self.baud, self._read_poll_s, "RC box")
-        self._rx.clear()
+            self._port = open_serial(self.url, self.baud, self._read_poll_s, "interface box")
         try:
             self._port.reset_input_buffer()
         except Exception:  # not every URL handler supports it; stale bytes are skipped by SEQ anyway
             pass
+        self._lines = ReaderThread(self._port, self, self._clock, raw_log=self._raw,
+                                   what="interface box", url=self.url,
+                                   max_line_bytes=4 * MAX_LINE_BYTES, flush_writes=True,
+                                   close_port=self._port is not self._given_transport).start()
 
     def _handshake(self) -> None:
         last_exc: InstrumentError | None = None
@@ -396,14 +380,11 @@ class RcBox:
             self._raw = None
 
     def _close_port(self) -> None:
-        port, self._port = self._port, None
-        if port is not None and port is not self._given_transport:
-            try:
-                port.close()
-            except Exception:
-                pass
+        lines, self._lines, self._port = self._lines, None, None
+        if lines is not None:
+            lines.close()
 
-    def __enter__(self) -> "RcBox":
+    def __enter__(self) -> "InterfaceBox":
         return self.open()
 
     def __exit__(self, *exc) -> None:
@@ -434,7 +415,7 @@ class RcBox:
         u_r = quantise_volts(cfg.right.volts(v_right_mps))
         with self._lock:
             if self._closed:
-                raise InstrumentError(f"RC box on {self.url} is closed")
+                raise InstrumentError(f"interface box on {self.url} is closed")
             if self._port is None:
                 self.open()
             try:
@@ -476,11 +457,11 @@ class RcBox:
                     self.stopped = True
                     return
                 except Exception as exc:  # best effort: the caller is already on a stop path
-                    log.warning("RC box on %s: stop attempt %d failed: %s", self.url, attempt, exc)
+                    log.warning("interface box on %s: stop attempt %d failed: %s", self.url, attempt, exc)
                     self._event(f"stop attempt {attempt} failed: {exc}")
                     if isinstance(exc, PortLostError):
                         self._close_port()
-            log.error("RC box on %s: tracks could not be stopped; only the box watchdog (%s ms) "
+            log.error("interface box on %s: tracks could not be stopped; only the box watchdog (%s ms) "
                       "will stop them", self.url, self.watchdog_ms)
         finally:
             if got_lock:
@@ -496,72 +477,78 @@ class RcBox:
         self.last_ack = ack
         if ack.flags & FLAG_WATCHDOG:
             self.watchdog_trips += 1
-            log.warning("RC box on %s: its watchdog stopped the tracks since the previous command",
+            log.warning("interface box on %s: its watchdog stopped the tracks since the previous command",
                         self.url)
             self._event("box reports a watchdog trip since the previous command")
 
     def _transact(self, frame: bytes, expect: type, timeout_s: float, what: str):
         """Write one frame; return the reply of type `expect` with the frame's SEQ."""
         seq = int(frame[1:frame.index(b"*")].split(b",")[1])
+        with self._reply_cv:
+            self._waiting, self._reply = (seq, expect), None
+            self._skipped.clear()
         self._write(frame)
-        deadline = self._clock() + timeout_s
-        skipped: list[str] = []
-        while True:
-            line = self._read_line(deadline)
-            if line is None:
-                detail = f" (ignored: {'; '.join(skipped[-3:])})" if skipped else ""
-                raise AckTimeout(f"RC box on {self.url}: no acknowledgement of {what} seq {seq} "
-                                 f"within {timeout_s * 1000:.0f} ms{detail}")
-            if not line.strip():
-                continue
-            try:
-                rx_frame = parse_frame(line)
-                reply = parse_reply(rx_frame)
-            except FrameError as exc:
-                skipped.append(f"garbled {line.decode('ascii', 'backslashreplace').strip()!r}: {exc}")
-                self._event(f"skipped garbled line: {exc}")
-                continue
-            if isinstance(reply, Nak) and reply.seq in (seq, None):
-                raise InstrumentError(f"RC box on {self.url} refused {what} seq {seq}: "
-                                      f"NAK {reply.code} {reply.text}")
-            if reply.seq != seq or not isinstance(reply, expect):
-                skipped.append(f"{rx_frame.name} seq {reply.seq}")
-                self._event(f"skipped reply with seq {reply.seq} (waiting for {seq})")
-                continue
-            return reply
+        deadline = time.monotonic() + timeout_s
+        with self._reply_cv:
+            while self._reply is None:
+                lines = self._lines
+                if lines is None or lines.error is not None:
+                    self._waiting = None
+                    raise PortLostError(f"interface box port {self.url} failed on read "
+                                        f"(vanished?): {lines.error if lines else 'closed'}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._reply_cv.wait(left)
+            reply, self._reply, self._waiting = self._reply, None, None
+            skipped = list(self._skipped)
+        if reply is not None and self._lines is not None:
+            self._lines.settle()
+        if reply is None:
+            detail = f" (ignored: {'; '.join(skipped)})" if skipped else ""
+            raise AckTimeout(f"interface box on {self.url}: no acknowledgement of {what} seq {seq} "
+                             f"within {timeout_s * 1000:.0f} ms{detail}")
+        if isinstance(reply, Nak):
+            raise InstrumentError(f"interface box on {self.url} refused {what} seq {seq}: "
+                                  f"NAK {reply.code} {reply.text}")
+        return reply
+
+    def handle_line(self, line: bytes, t_rx_s: float) -> str | None:
+        """Reader thread: hand the reply to the outstanding frame, or say why it is skipped."""
+        if not line.strip():
+            return None
+        try:
+            rx_frame = parse_frame(line)
+            reply = parse_reply(rx_frame)
+        except FrameError as exc:
+            with self._reply_cv:
+                self._skipped.append(f"garbled {line.decode('ascii', 'backslashreplace').strip()!r}: "
+                                     f"{exc}")
+            return f"skipped: garbled ({exc})"
+        with self._reply_cv:
+            waiting = self._waiting
+            if waiting is not None:
+                seq, expect = waiting
+                if (isinstance(reply, Nak) and reply.seq in (seq, None)) or \
+                        (reply.seq == seq and isinstance(reply, expect)):
+                    self._reply, self._waiting = reply, None
+                    self._reply_cv.notify_all()
+                    return None
+            self._skipped.append(f"{rx_frame.name} seq {reply.seq}")
+        return (f"skipped: waiting for seq {waiting[0]}" if waiting is not None
+                else "skipped: no frame outstanding")
+
+    def connection_lost(self, exc: Exception) -> None:
+        with self._reply_cv:
+            self._reply_cv.notify_all()
 
     def _write(self, frame: bytes) -> None:
-        if self._raw is not None:
-            self._raw.write("TX", frame)
-        try:
-            self._port.write(frame)
-            self._port.flush()
-        except Exception as exc:
-            raise PortLostError(f"RC box port {self.url} failed on write (vanished?): {exc}") from None
-
-    def _read_line(self, deadline: float) -> bytes | None:
-        """The next line (terminator stripped) or None at the deadline."""
-        while True:
-            nl = self._rx.find(b"\n")
-            if nl >= 0:
-                line = bytes(self._rx[:nl]).rstrip(b"\r")
-                del self._rx[:nl + 1]
-                if self._raw is not None:
-                    self._raw.write("RX", line)
-                return line
-            if len(self._rx) > 4 * MAX_LINE_BYTES:
-                self._event(f"dropped {len(self._rx)} bytes without a line end")
-                self._rx.clear()
-            if self._clock() >= deadline:
-                return None
-            try:
-                data = self._port.read(self._port.in_waiting or 1)
-            except Exception as exc:
-                raise PortLostError(f"RC box port {self.url} failed on read (vanished?): "
-                                      f"{exc}") from None
-            if data:
-                self._rx += data
+        if self._lines is None:
+            raise PortLostError(f"interface box port {self.url} is not open")
+        self._lines.write(frame)
 
     def _event(self, text: str) -> None:
         if self._raw is not None:
             self._raw.write("EV", text)
+
+

@@ -9,15 +9,22 @@ simulator moves the plant, on hardware the operator is asked to carry the dozer 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .calibration import Calibration, DriveResult, build_calibration, process_drive
-from .config import CalibrationConfig, Config
-from .interfaces import Clock, DozerError, PositionSource, TrackCommandSink
-from .vehicle import curvature_from_p, p_from_curvature, track_speeds_from_p
+from ..interfaces import DozerError
+from ..plant import steady_state_curvature
+from ..vehicle import curvature_from_p, p_from_curvature, track_speeds_from_p
+from .fitting import build_calibration, process_drive
+
+if TYPE_CHECKING:
+    from ..config import CalibrationConfig, Config, PlantConfig
+    from ..interfaces import Clock, PositionSource, TrackCommandSink
+    from ..trajectory import Trajectory
+    from .model import Calibration, DriveResult
 
 # The map used only to plan drive lengths and start poses: the ideal eq. (9) with a generously
 # expanded gauge, so the real dozer (which turns less than ideal) still completes its circle.
@@ -38,14 +45,16 @@ class PlannedDrive:
 
 
 def required_p_range(kappa_min: float, kappa_max: float, gauge_m: float) -> tuple[float, float]:
-    """p values that cover a curvature range with margin (the real dozer turns less than eq. (9))."""
+    """p values that cover a curvature range [1/m] with margin (the real dozer turns less than
+    eq. (9) says)."""
     g = gauge_m * PLANNING_GAUGE_FACTOR
     return (p_from_curvature(kappa_min * 1.1, g), p_from_curvature(kappa_max * 1.1, g))
 
 
-def p_set(cal: CalibrationConfig, kappa_range: tuple[float, float] | None, gauge_m: float) -> list[float]:
+def p_set(cal_cfg: CalibrationConfig, kappa_range: tuple[float, float] | None,
+          gauge_m: float) -> list[float]:
     """The configured p values, extended in steps of 10 to cover `kappa_range` (1/m)."""
-    ps = sorted({float(p) for p in cal.p_values if p != 100})
+    ps = sorted({float(p) for p in cal_cfg.p_values if p != 100})
     if kappa_range is not None:
         lo, hi = required_p_range(kappa_range[0], kappa_range[1], gauge_m)
         while ps[0] > lo:
@@ -55,21 +64,23 @@ def p_set(cal: CalibrationConfig, kappa_range: tuple[float, float] | None, gauge
     return [p for p in ps if p > 0]
 
 
-def plan_calibration(cfg: Config, kappa_range: tuple[float, float] | None = None) -> list[PlannedDrive]:
-    cal = cfg.calibration
+def plan_calibration(cfg: Config,
+                     kappa_range: tuple[float, float] | None = None) -> list[PlannedDrive]:
+    cal_cfg = cfg.calibration
     gauge = cfg.vehicle.track_gauge_m
-    floor = (cal.floor_min_e_m, cal.floor_min_n_m, cal.floor_max_e_m, cal.floor_max_n_m)
+    floor = (cal_cfg.floor_min_e_m, cal_cfg.floor_min_n_m, cal_cfg.floor_max_e_m,
+             cal_cfg.floor_max_n_m)
     if floor[2] - floor[0] < 1.0 or floor[3] - floor[1] < 1.0:
         raise DozerError(f"calibration floor {floor} is smaller than 1 x 1 m")
     cx, cy = (floor[0] + floor[2]) / 2, (floor[1] + floor[3]) / 2
     room = min(floor[2] - floor[0], floor[3] - floor[1]) - 2 * FLOOR_MARGIN_M
     drives = []
-    for speed in cal.speeds_mps:
-        for p in p_set(cal, kappa_range, gauge):
+    for speed in cal_cfg.speeds_mps:
+        for p in p_set(cal_cfg, kappa_range, gauge):
             kappa = curvature_from_p(p, gauge * PLANNING_GAUGE_FACTOR)
             radius = abs(1.0 / kappa)
-            transient_s = cal.transient_length_m / speed
-            need_s = max(cal.min_heading_change_rad * radius, cal.min_path_length_m) / speed
+            transient_s = cal_cfg.transient_length_m / speed
+            need_s = max(cal_cfg.min_heading_change_rad * radius, cal_cfg.min_path_length_m) / speed
             left = p > 100
             if 2 * radius <= room:
                 start = (cx, cy - radius if left else cy + radius, 0.0)
@@ -80,14 +91,14 @@ def plan_calibration(cfg: Config, kappa_range: tuple[float, float] | None = None
                          else floor[3] - FLOOR_MARGIN_M, 0.0)
                 full = False
                 duration = transient_s + need_s
-            for rep in range(1, cal.repeats + 1):
+            for rep in range(1, cal_cfg.repeats + 1):
                 drives.append(PlannedDrive(len(drives), speed, p, rep, start, duration, full))
     return drives
 
 
-def inside_floor(cal: CalibrationConfig, e: float, n: float, margin: float = 0.0) -> bool:
-    return (cal.floor_min_e_m + margin <= e <= cal.floor_max_e_m - margin
-            and cal.floor_min_n_m + margin <= n <= cal.floor_max_n_m - margin)
+def inside_floor(cal_cfg: CalibrationConfig, e: float, n: float, margin: float = 0.0) -> bool:
+    return (cal_cfg.floor_min_e_m + margin <= e <= cal_cfg.floor_max_e_m - margin
+            and cal_cfg.floor_min_n_m + margin <= n <= cal_cfg.floor_max_n_m - margin)
 
 
 Progress = Callable[[dict], None]
@@ -95,7 +106,8 @@ Progress = Callable[[dict], None]
 
 def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink, clock: Clock,
                     reposition: Callable[[tuple[float, float, float]], None], name: str,
-                    kappa_range: tuple[float, float] | None = None, progress: Progress | None = None,
+                    kappa_range: tuple[float, float] | None = None,
+                    progress: Progress | None = None,
                     should_stop: Callable[[], bool] | None = None, seed: int = 0) -> Calibration:
     """Drive the plan and fit it. `progress` gets a dict per update (drive, fractions, message);
     `should_stop` is polled and ends the run with the tracks stopped (DozerError)."""
@@ -103,11 +115,11 @@ def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink,
     progress = progress or (lambda info: None)
     should_stop = should_stop or (lambda: False)
     rng = np.random.default_rng(seed)
-    cal = cfg.calibration
+    cal_cfg = cfg.calibration
     d = cfg.vehicle.prism_offset_m
     results: list[DriveResult] = []
     source.start(clock.now())
-    total_s = sum(p.duration_s for p in plan)
+    total_s = sum(drive.duration_s for drive in plan)
     done_s = 0.0
     try:
         for drive in plan:
@@ -122,7 +134,7 @@ def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink,
                                "message": f"drive {drive.index + 1}/{len(plan)}: p = {drive.p:g} "
                                           f"at {drive.speed_mps:.2f} m/s, repeat {drive.repeat}"}))
             done_s += drive.duration_s
-            result = process_drive(t, xy, drive.speed_mps, drive.p, d, cal.transient_length_m,
+            result = process_drive(t, xy, drive.speed_mps, drive.p, d, cal_cfg.transient_length_m,
                                    rng=rng, repeat=drive.repeat)
             results.append(result)
             progress({"drive": drive.index + 1, "drives": len(plan), "p": drive.p,
@@ -136,11 +148,17 @@ def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink,
     return build_calibration(name, results, instrument=source.identity(),
                              vehicle={"track_gauge_m": cfg.vehicle.track_gauge_m,
                                       "prism_offset_m": d},
-                             meta={"plan": [p.__dict__ for p in plan]})
+                             meta={"plan": [drive.__dict__ for drive in plan]})
 
 
-def _drive(cfg: Config, drive: PlannedDrive, source, sink, clock, reposition, should_stop, report):
-    cal = cfg.calibration
+def _drive(cfg: Config, drive: PlannedDrive, source: PositionSource, sink: TrackCommandSink,
+           clock: Clock, reposition: Callable[[tuple[float, float, float]], None],
+           should_stop: Callable[[], bool],
+           report: Callable[[float, list[tuple[float, float]]], None],
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """One planned drive: stop, reposition, settle, then hold p until its time is up or the
+    prism nears the floor edge. Returns the measurement epochs [s] and positions (n, 2) [m]."""
+    cal_cfg = cfg.calibration
     sink.stop_tracks(clock.now())
     reposition(drive.start_pose)
     t_settle = clock.now() + SETTLE_S
@@ -168,7 +186,7 @@ def _drive(cfg: Config, drive: PlannedDrive, source, sink, clock, reposition, sh
         if now - last_arrival > cfg.run.max_measurement_age_s + 2.0:
             raise DozerError(f"calibration drive {drive.index + 1}: no position for "
                              f"{now - last_arrival:.1f} s; tracks stopped. Check the prism lock")
-        off_floor = pts and not inside_floor(cal, pts[-1][0], pts[-1][1], FLOOR_MARGIN_M / 2)
+        off_floor = pts and not inside_floor(cal_cfg, pts[-1][0], pts[-1][1], FLOOR_MARGIN_M / 2)
         if now >= t_end or off_floor:
             break
         sink.send(now, v_l, v_r)  # keeps the interface box's watchdog fed
@@ -182,15 +200,15 @@ def _drive(cfg: Config, drive: PlannedDrive, source, sink, clock, reposition, sh
     return np.asarray(times), np.asarray(pts).reshape(-1, 2)
 
 
-def true_curvature_response(plant_cfg, speed_mps: float, p: float, max_track_speed_mps: float) -> float:
+def true_curvature_response(plant_cfg: PlantConfig, speed_mps: float, p: float,
+                            max_track_speed_mps: float) -> float:
     """The simulator plant's noise-free steady-state CG curvature for a constant p (for tests)."""
-    from .plant import steady_state_curvature
-
     v_l, v_r, _ = track_speeds_from_p(speed_mps, p, max_track_speed_mps)
     return steady_state_curvature(plant_cfg, v_l, v_r)
 
 
-def trajectory_kappa_range(trajectories) -> tuple[float, float]:
+def trajectory_kappa_range(trajectories: Iterable[Trajectory]) -> tuple[float, float]:
+    """The curvature range [1/m] the trajectories need, always including 0 (straights)."""
     lo, hi = 0.0, 0.0
     for traj in trajectories:
         k = traj.points(0.05)["curvature_1pm"]
