@@ -4,6 +4,7 @@ rounded must come back as the same lines, clothoids and arcs; outliers are refus
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -11,7 +12,9 @@ import pytest
 
 from core.alignment import Alignment, AlignmentError, fit_alignment
 from core.interfaces import ConfigError
-from core.trajectory import _chain, _eight, _kidney, _oval, _PieceGeometry, load_trajectory
+from core.trajectory import load_trajectory
+from core.trajectory.pieces import PieceGeometry, chain
+from core.trajectory.shapes import _eight, _kidney, _oval
 
 TRUTH = {"oval": _oval, "eight": _eight, "kidney": _kidney}
 ANGLE_RAD = 0.7  # arbitrary rotation of the survey frame
@@ -59,8 +62,15 @@ def _cyclic_match(fit, truth):
     raise AssertionError(f"no rotation of {[f[0] for f in fit]} matches {kinds} with joints within 0.1 m")
 
 
-@pytest.mark.parametrize("rounding_m", [1e-3, 1e-4])
-@pytest.mark.parametrize("name", ["oval", "eight", "kidney"])
+# The fit of a 1 mm survey of the eight and the kidney, and of a million points, takes 15-80 s on a
+# shared 2-core host: too slow for every run of the suite. DOZER_TUI_FULL_ALIGNMENT=1 adds them.
+FULL = os.environ.get("DOZER_TUI_FULL_ALIGNMENT") == "1"
+heavy = pytest.mark.skipif(not FULL, reason="slow fit: set DOZER_TUI_FULL_ALIGNMENT=1 to run it")
+
+
+@pytest.mark.parametrize("name, rounding_m", [
+    ("oval", 1e-3), ("oval", 1e-4), ("eight", 1e-4), ("kidney", 1e-4),
+    pytest.param("eight", 1e-3, marks=heavy), pytest.param("kidney", 1e-3, marks=heavy)])
 def test_builtin_comes_back(name, rounding_m):
     e, n = _survey(name, rounding_m)
     t0 = time.perf_counter()
@@ -97,7 +107,7 @@ def test_evaluate_matches_the_trajectory_pieces():
     a = Alignment((0.0, 0.0, 0.0), specs, closed=True)
     s = np.linspace(0.0, a.length_m, 2001)[:-1]
     x, y, th, k = a.evaluate(s)
-    xt, yt, tht, kt = _PieceGeometry(pieces).eval(s)
+    xt, yt, tht, kt = PieceGeometry(pieces).eval(s)
     assert np.max(np.hypot(x - xt, y - yt)) < 1e-12
     assert np.max(np.abs(th - tht)) < 1e-12 and np.max(np.abs(k - kt)) < 1e-9
 
@@ -119,12 +129,13 @@ def test_outlier_is_refused_by_index():
     assert f"point {i} " in str(info.value)
 
 
+@heavy
 def test_open_path_of_a_million_points():
     """A 98 m open road-like path every 0.1 mm, rounded to 1 mm: the same nine elements."""
     specs = [("straight", 20.0, 0, 0), ("clothoid", 5.0, 0, 1 / 7.5), ("circle", 15.0, 1 / 7.5, 1 / 7.5),
              ("clothoid", 5.0, 1 / 7.5, 0), ("straight", 15.0, 0, 0), ("clothoid", 4.0, 0, -0.1),
              ("circle", 10.0, -0.1, -0.1), ("clothoid", 4.0, -0.1, 0), ("straight", 20.0, 0, 0)]
-    geo = _PieceGeometry(_chain((0.0, 0.0, 0.7), specs))
+    geo = PieceGeometry(chain((0.0, 0.0, 0.7), specs))
     s = np.linspace(0.0, geo.length, 1_000_000)
     x, y, _, _ = geo.eval(s)
     e, n = np.round((E0 + x) * 1e3) / 1e3, np.round((N0 + y) * 1e3) / 1e3
