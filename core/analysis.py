@@ -79,12 +79,15 @@ def max_abs_table(lap, segment, lat_dev_mm, excluded_laps: Iterable[int] = (1,))
 
 
 def summary_from_columns(columns: Mapping[str, np.ndarray],
-                         excluded_laps: Iterable[int] = (1,)) -> dict:
+                         excluded_laps: Iterable[int] = (1,),
+                         late_limit_s: float | None = None) -> dict:
     """The results summary of a run from its sample columns (as in samples.csv).
 
     Needs `lap`, `segment`, `lat_dev_mm`; uses `true_lat_dev_mm` (simulator truth) when present and
     not all empty. Returns {"rms_mm", "max_abs_mm", "counts", "true_rms_mm", "true_max_abs_mm",
-    "excluded_laps", "samples", "laps"}; the true_* entries are None without truth.
+    "excluded_laps", "samples", "laps"}; the true_* entries are None without truth. With a
+    `late_s` column and `late_limit_s` [s] (half a measurement period), also "late_cycles": the
+    rows whose cycle woke more than that late, and "late_max_s".
     """
     excluded = sorted({int(x) for x in excluded_laps})
     required = ("lap", "segment", "lat_dev_mm")
@@ -99,7 +102,13 @@ def summary_from_columns(columns: Mapping[str, np.ndarray],
     if true is not None and len(true) == n and np.isfinite(np.asarray(true, dtype=float)).any():
         true_rms, true_max, _ = _tables(lap, segment, true, excluded)
     laps = sorted(int(x) for x in np.unique(_lap_numbers(lap)) if x >= 1)
-    return {
+    late: dict = {}
+    late_s = columns.get("late_s")
+    if late_limit_s is not None and late_s is not None and len(late_s) == n:
+        late_s = np.nan_to_num(np.asarray(late_s, dtype=float))
+        late = {"late_cycles": int(np.count_nonzero(late_s > late_limit_s)),
+                "late_max_s": float(late_s.max()) if n else 0.0}
+    return {**late,
         "rms_mm": rms,
         "max_abs_mm": mx,
         "counts": counts,

@@ -43,6 +43,8 @@ class PlantConfig:
     dead_band_mps: float = 0.003
     max_track_speed_mps: float = 0.25
     step_s: float = 0.005
+    track_fault: str = "none"  # fault injection: "none", "left-stuck", "right-stuck" or "runaway"
+    track_fault_at_s: float = 0.0  # simulated time the track fault starts
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,9 @@ class TotalStationConfig:
     dropout_prob: float = 0.01
     lock_loss_per_min: float = 0.0  # optional lock-loss episodes (Poisson rate)
     lock_loss_duration_s: float = 2.0
+    lock_lost_at_s: float = -1.0  # fault injection: the prism is lost for good from then; < 0 never
+    frozen_at_s: float = -1.0  # fault injection: from then the station repeats one position; < 0 never
+    frozen_duration_s: float = 0.0  # how long the positions stay frozen; 0 = for good
 
 
 @dataclass(frozen=True)
@@ -154,6 +159,9 @@ class RunConfig:
     poll_period_s: float = 0.005
     command_keepalive_s: float = 0.1  # resend the last command when no position came this long
     max_duration_factor: float = 3.0  # abort if the laps take this many times their nominal time
+    max_lateral_deviation_m: float = 0.05  # safety stop beyond this |deviation| of the guided point
+    max_heading_error_rad: float = 0.8  # safety stop beyond this heading error against the path
+    floor_margin_m: float = 0.5  # safety stop outside the path's bounding box grown by this margin
 
 
 @dataclass(frozen=True)

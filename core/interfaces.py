@@ -8,6 +8,8 @@ seconds in a simulation); instrument epochs are mapped onto it by the driver.
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -138,6 +140,71 @@ class VirtualClock:
     def sleep_until(self, t_s: float) -> None:
         if t_s > self.t_s:
             self.t_s = t_s
+
+
+class PacedClock:
+    """Virtual time paced against the wall clock: lockstep simulation at a maximum speed factor.
+
+    Like `VirtualClock`, the time jumps to each deadline and moves only when the loop sleeps, so
+    the plant and the simulated instruments see the same times (and the run the same bytes) as
+    on a virtual clock. `sleep_until` also waits until the wall clock has caught up with
+    virtual seconds / `max_factor`. When the host is late it does not sleep: the run runs
+    slower. A lag of more than `CATCH_UP_S` wall seconds (a busy host, a SIGSTOP ... SIGCONT)
+    re-bases the pacing at the present instead of racing to catch up.
+
+    `effective_factor`: virtual seconds per wall second over the last `WINDOW_S` wall seconds
+    (None before two wake-ups). `wall_lateness_s`: per wake-up, how many wall seconds the clock
+    woke after its paced target (0 when it slept), the host's share of the lateness.
+    """
+
+    CATCH_UP_S = 0.05
+    WINDOW_S = 2.0
+
+    def __init__(self, max_factor: float, wall: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not max_factor > 0:
+            raise ConfigError(f"speed factor must be positive, got {max_factor}")
+        self.speed_factor = float(max_factor)
+        self.t_s = 0.0
+        self._wall, self._sleep = wall, sleep
+        self._base = (wall(), 0.0)  # (wall, virtual) the pacing counts from
+        self._recent: deque[tuple[float, float]] = deque()  # (wall, virtual) of recent wake-ups
+        self.effective_factor: float | None = None
+        self.wall_lateness_s: deque[float] = deque(maxlen=100_000)
+        self.rebases = 0
+
+    def now(self) -> float:
+        return self.t_s
+
+    def sleep_until(self, t_s: float) -> None:
+        if t_s <= self.t_s:
+            return
+        wall0, virt0 = self._base
+        target = wall0 + (t_s - virt0) / self.speed_factor
+        w = self._wall()
+        if target > w:
+            self._sleep(target - w)
+            self.wall_lateness_s.append(0.0)
+            w = max(self._wall(), target)
+        else:
+            self.wall_lateness_s.append(w - target)
+            if w - target > self.CATCH_UP_S:
+                self._base = (w, t_s)
+                self.rebases += 1
+        self.t_s = t_s
+        recent = self._recent
+        recent.append((w, t_s))
+        while len(recent) > 2 and w - recent[0][0] > self.WINDOW_S:
+            recent.popleft()
+        span = w - recent[0][0]
+        if span > 0:
+            self.effective_factor = (t_s - recent[0][1]) / span
+
+    def interpolated_now(self) -> float:
+        """Virtual time as far as the wall clock has got towards the next deadline (for a UI's
+        timing only; the loop uses `now`)."""
+        wall0, virt0 = self._base
+        return max(self.t_s, virt0 + (self._wall() - wall0) * self.speed_factor)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,10 @@ Per track: dead band and quantisation of the command, first-order actuator lag, 
 Ornstein-Uhlenbeck speed noise, longitudinal slip that grows with the turning rate (outer track
 slips more), saturation at the maximum track speed. Body: yaw rate from the speed difference over
 an expanded effective gauge (chi * B), lateral skid from the ICR shift, exact arc integration on a
-fixed step grid (the vehicle model's `track_arc_increment`). The software side never reads this
+fixed step grid (the vehicle model's `track_arc_increment`). Fault injection, to rehearse the
+runner's safety stops: from `track_fault_at_s` on, a stuck track stands still and ignores every
+command (a stalled drive: the other track alone cannot hold the path), a runaway sends both
+tracks to the maximum speed whatever they are told (stop included). The software side never reads this
 module's parameters; it only sees the simulated instruments built on top of it.
 
 The plant advances lazily: whoever needs its state at time t (the simulated total station, the
@@ -22,7 +25,7 @@ import threading
 import numpy as np
 
 from .config import PlantConfig
-from .interfaces import TruthSample
+from .interfaces import ConfigError, TruthSample
 from .vehicle import body_velocities, cg_from_prism, prism_position, track_arc_increment
 
 
@@ -34,9 +37,13 @@ class Plant:
     """
 
     HISTORY_S = 10.0
+    TRACK_FAULTS = ("none", "left-stuck", "right-stuck", "runaway")
 
     def __init__(self, cfg: PlantConfig, start_pose: tuple[float, float, float], seed: int = 0,
                  t0_s: float = 0.0) -> None:
+        if cfg.track_fault not in self.TRACK_FAULTS:
+            raise ConfigError(f"plant.track_fault: unknown fault {cfg.track_fault!r} "
+                              f"(known: {', '.join(self.TRACK_FAULTS)})")
         self.cfg = cfg
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 101]))
         self._lock = threading.RLock()
@@ -65,8 +72,12 @@ class Plant:
         """Apply a new track-speed command from time t_s on (at the next step boundary)."""
         with self._lock:
             self.advance_to(t_s)
-            self._cmd_l = _actuator_command(self.cfg, v_left_mps)
-            self._cmd_r = _actuator_command(self.cfg, v_right_mps)
+            fault = self.cfg.track_fault if t_s >= self.cfg.track_fault_at_s else "none"
+            if fault == "runaway":
+                self._cmd_l = self._cmd_r = self.cfg.max_track_speed_mps
+                return
+            self._cmd_l = 0.0 if fault == "left-stuck" else _actuator_command(self.cfg, v_left_mps)
+            self._cmd_r = 0.0 if fault == "right-stuck" else _actuator_command(self.cfg, v_right_mps)
 
     def advance_to(self, t_s: float) -> None:
         with self._lock:

@@ -2,8 +2,17 @@
 
 The loop is clock-agnostic (virtual time in batch runs, real time with hardware or a speed factor
 in the TUI) and cannot tell a simulated instrument from a real one. Every way out (laps done,
-stop request, e-stop, stale measurements, lock lost, exceptions) goes through `_safe_stop`, which
-commands the tracks to stop first and then closes the session with its status and reason.
+the end of an open path, stop request, e-stop, stale measurements, lock lost, the safety envelope,
+exceptions) goes through `_finish`, which commands the tracks to stop first and then closes the
+session with its status and reason.
+
+The safety envelope, checked every control cycle (see `Envelope`): |lateral deviation| beyond
+`[run] max_lateral_deviation_m`, heading error beyond `[run] max_heading_error_rad`, the guided point
+outside the floor rectangle (the path's bounding box grown by `[run] floor_margin_m`), and a total
+station that repeats one position while the dozer is commanded to move. A lap counts only once the
+path's length has been covered forwards (net progress along the path, each cycle's step bounded by
+how far the measured point really moved), not merely when the station wraps; on an open path one
+pass is the lap and the run completes at its end.
 """
 
 from __future__ import annotations
@@ -64,6 +73,10 @@ class RunnerSnapshot:
     dev_t: tuple[float, ...] = ()
     dev_mm: tuple[float, ...] = ()
     dozer_pose: tuple[float, float, float] | None = None
+    effective_factor: float | None = None  # paced simulation: virtual s per wall s, recent
+    speed_factor: float | None = None  # paced simulation: the maximum
+    late_s: float = 0.0  # lateness of the last cycle's wake-up (real time), control-clock s
+    late_cycles: int = 0  # cycles that woke more than half a measurement period late
 
 
 @dataclass
@@ -75,6 +88,68 @@ class RunResult:
     sim_time_s: float
     cycle_compute_s: list[float] = field(default_factory=list)
     lateness_s: list[float] = field(default_factory=list)
+
+
+class Envelope:
+    """The safety limits of one run and the per-cycle check (pure: the runner acts on the answer).
+
+    The deviation is the controller's (`ctrl_lat_dev_mm`): the Kalman-filtered guided point's when
+    the filter is on (less noisy than the measured one, so one outlier does not stop a run; a
+    diverging filter is caught by the heading, floor and frozen checks), else the measured one.
+    The heading is the filter's; without a filter, the chord of the measured path over the last
+    `CHORD_M`. The floor check uses the measured guided point.
+    """
+
+    CHORD_M = 0.05
+    FROZEN_REPEATS = 5  # identical positions in a row while commanded to move
+
+    def __init__(self, cfg: Config, trajectory: Trajectory) -> None:
+        r = cfg.run
+        self.max_dev_m = r.max_lateral_deviation_m
+        self.max_heading_rad = r.max_heading_error_rad
+        pts = trajectory.points(0.05)
+        m = r.floor_margin_m
+        self.floor = (float(pts["e_m"].min()) - m, float(pts["e_m"].max()) + m,
+                      float(pts["n_m"].min()) - m, float(pts["n_m"].max()) + m)
+        self._chord_from: tuple[float, float] | None = None
+        self._chord_heading: float | None = None
+        self._last_pos: tuple[float, float] | None = None
+        self._repeats = 0
+
+    def chord_heading(self, e_m: float, n_m: float) -> float | None:
+        """Heading of the measured path over the last CHORD_M (None until that far)."""
+        if self._chord_from is None:
+            self._chord_from = (e_m, n_m)
+        de, dn = e_m - self._chord_from[0], n_m - self._chord_from[1]
+        if de * de + dn * dn >= self.CHORD_M ** 2:
+            self._chord_heading = math.atan2(dn, de)
+            self._chord_from = (e_m, n_m)
+        return self._chord_heading
+
+    def frozen(self, e_m: float, n_m: float, moving: bool) -> bool:
+        self._repeats = self._repeats + 1 if (e_m, n_m) == self._last_pos and moving else 0
+        self._last_pos = (e_m, n_m)
+        return self._repeats >= self.FROZEN_REPEATS - 1
+
+    def check(self, dev_m: float, heading_err_rad: float | None, e_m: float, n_m: float) -> str:
+        """The reason for a safety stop, or "" while inside the envelope."""
+        if abs(dev_m) > self.max_dev_m:
+            return (f"safety stop: lateral deviation {dev_m * 1000:+.1f} mm beyond the limit "
+                    f"{self.max_dev_m * 1000:.1f} mm ([run] max_lateral_deviation_m)")
+        if heading_err_rad is not None and abs(heading_err_rad) > self.max_heading_rad:
+            return (f"safety stop: heading error {heading_err_rad:+.3f} rad beyond the limit "
+                    f"{self.max_heading_rad:.3f} rad ([run] max_heading_error_rad)")
+        e0, e1, n0, n1 = self.floor
+        if not (e0 <= e_m <= e1 and n0 <= n_m <= n1):
+            return (f"safety stop: the guided point ({e_m:.3f}, {n_m:.3f}) m left the floor "
+                    f"rectangle E {e0:.2f}..{e1:.2f}, N {n0:.2f}..{n1:.2f} m (the path's extent "
+                    f"plus [run] floor_margin_m)")
+        return ""
+
+
+def wrap_angle(a_rad: float) -> float:
+    """An angle difference in [-pi, pi)."""
+    return (a_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 class StopRequested(Exception):
@@ -122,7 +197,7 @@ class Runner:
         # the columns the summary needs, as written (repr floats read back exactly: the
         # summary from these equals the one recomputed from samples.csv, which a test checks)
         self._rows: dict[str, list] = {"lap": [], "segment": [], "lat_dev_mm": [],
-                                       "true_lat_dev_mm": []}
+                                       "true_lat_dev_mm": [], "late_s": []}
         self._last_cmd = (0.0, 0.0)
         self._last_send_t = -math.inf
         self._age = (0.0, math.inf)
@@ -130,6 +205,13 @@ class Runner:
         self._dev = deque(maxlen=self.PATH_BUFFER)
         self._arrivals = deque(maxlen=50)
         self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
+        self.envelope = Envelope(cfg, trajectory)
+        # one pass is the lap on an open path
+        self.laps_total = cfg.run.laps if trajectory.closed else 1
+        self._progress_m = 0.0  # net forward progress of the measured point along the path
+        self._prev_station: tuple[float, float, float] | None = None  # (station, e, n)
+        self._late = {"late_s": 0.0, "cycles": 0}
+        self._late_limit_s = 0.5 / cfg.total_station.rate_hz
         self._finished = threading.Event()
         self.result: RunResult | None = None
 
@@ -154,7 +236,8 @@ class Runner:
         """Control-clock seconds since the last control cycle (None before the first). Cheap
         and lock-free: a UI uses it to put its redraws in the quiet time right after a cycle."""
         t_s = self._live.get("t_s")
-        return None if t_s is None else self.clock.now() - t_s
+        now = getattr(self.clock, "interpolated_now", self.clock.now)()
+        return None if t_s is None else now - t_s
 
     def snapshot(self) -> RunnerSnapshot:
         with self._lock:
@@ -189,7 +272,7 @@ class Runner:
 
     def _initial_snapshot(self) -> RunnerSnapshot:
         c = self.cfg
-        return RunnerSnapshot(0.0, "idle", 0, c.run.laps, "", 0.0, math.nan, 100.0, 0.0, 0.0, 0.0,
+        return RunnerSnapshot(0.0, "idle", 0, self.laps_total, "", 0.0, math.nan, 100.0, 0.0, 0.0, 0.0,
                               math.inf, LockState.UNKNOWN, c.filter.enabled, c.controller.precontrol,
                               False, {}, (), "")
 
@@ -201,7 +284,7 @@ class Runner:
         gc.freeze()
         cfg = self.cfg
         speed = cfg.run.speed_mps
-        laps_total = cfg.run.laps
+        laps_total = self.laps_total
         t_start = self.clock.now()
         nominal_s = laps_total * self.traj.length_m / speed
         deadline_s = t_start + cfg.run.max_duration_factor * nominal_s + 10.0
@@ -217,6 +300,8 @@ class Runner:
                                 lateness)
 
         self._phase = "running"
+        if self.writer is not None:
+            self.writer.update_manifest(late_limit_s=self._late_limit_s)
         self._event("run_start", t_start, laps=laps_total, speed_mps=speed)
         try:
             self.source.start(t_start)
@@ -225,7 +310,8 @@ class Runner:
             wake = t_start
             while True:
                 now = self.clock.now()
-                lateness.append(max(0.0, now - wake))
+                late_s = max(0.0, now - wake)
+                lateness.append(late_s)
                 with self._lock:
                     req = self._stop_request
                 if req is not None:
@@ -237,7 +323,7 @@ class Runner:
                     # CPU time of this thread: what the cycle costs, not how long it waited for
                     # the GIL while the session writer ran
                     t0 = time.thread_time()
-                    cycle = self._cycle(now, meas, speed, first, state["laps_done"])
+                    cycle = self._cycle(now, meas, speed, first, late_s)
                     compute.append(time.thread_time() - t0 - cycle["_io_s"])
                     first = False
                     state["cycles"] += 1
@@ -246,9 +332,15 @@ class Runner:
                             self._lap_end(done, now)
                         state["laps_done"] = cycle["laps_done"]
                         if state["laps_done"] >= laps_total:
+                            if not self.traj.closed:
+                                return stop("completed", "the end of the open path reached "
+                                            "(one pass is the lap)", now)
                             return stop("completed", f"{laps_total} laps driven", now)
                         self.progress(f"lap {state['laps_done']} of {laps_total} done at "
                                       f"t = {now:.1f} s")
+                    if cycle["envelope"]:
+                        self.progress(cycle["envelope"])
+                        return stop("aborted", cycle["envelope"] + "; tracks stopped", now)
                 age = now - last_arrival
                 limit = cfg.run.max_measurement_age_s + (grace_s if first else 0.0)
                 if not first and self.source.lock_state() == LockState.LOST:
@@ -286,7 +378,7 @@ class Runner:
             raise
 
     def _cycle(self, now: float, meas: list[Measurement], speed: float, first: bool,
-               laps_done: int) -> dict:
+               late_s: float) -> dict:
         cfg = self.cfg
         io_s = 0.0
         flt = self.filter
@@ -319,7 +411,7 @@ class Runner:
             me, mn = cg_from_prism(m.e_m, m.n_m, heading, d)
         # mp: the measured guided point (what the RMS tables report); cp: what the PID acts on
         mp = self.meas_projector.update(me, mn)
-        laps_now = self.meas_projector.laps_completed
+        laps_now = self._laps_covered(mp.station_m, me, mn)
         if filt_pose is not None:
             ce, cn = flt.prism_of(filt_pose) if guided_prism else filt_pose[:2]
             cp = self.ctrl_projector.update(ce, cn)
@@ -338,7 +430,7 @@ class Runner:
             "p_ff": out.p_ff, "p_fb": out.p_fb, "v_left_mps": cmd.v_left_mps,
             "v_right_mps": cmd.v_right_mps, "u_left_v": cmd.u_left_v, "u_right_v": cmd.u_right_v,
             "ctrl_lat_dev_mm": cp.lat_dev_m * 1000.0, "meas_age_s": now - m.t_meas_s,
-            "clipped": int(out.clipped),
+            "clipped": int(out.clipped), "late_s": late_s,
         }
         if filt_pose is not None:
             row.update(filt_e_m=filt_pose[0], filt_n_m=filt_pose[1], filt_heading_rad=filt_pose[2],
@@ -349,7 +441,7 @@ class Runner:
                   else self.truth_projector.update(tr.cg_e_m, tr.cg_n_m))
             row.update(true_e_m=tr.prism_e_m, true_n_m=tr.prism_n_m,
                        true_lat_dev_mm=tp.lat_dev_m * 1000.0)
-        if self.writer is not None and laps_now < cfg.run.laps:
+        if self.writer is not None and laps_now < self.laps_total:
             t0 = time.thread_time()
             self.writer.sample(row)
             io_s += time.thread_time() - t0
@@ -357,8 +449,45 @@ class Runner:
             self._rows["segment"].append(mp.segment)
             self._rows["lat_dev_mm"].append(lat_dev_mm)
             self._rows["true_lat_dev_mm"].append(row.get("true_lat_dev_mm", math.nan))
+            self._rows["late_s"].append(late_s)
+        if late_s > self._late_limit_s:
+            self._late["cycles"] += 1
+        self._late["late_s"] = late_s
         self._record(now, m, mp, out, row, lap, filt_pose)
-        return {"laps_done": laps_now, "_io_s": io_s}
+        env = self.envelope
+        if filt_pose is not None:
+            heading = filt_pose[2]
+        else:
+            heading = env.chord_heading(m.e_m, m.n_m)
+        heading_err = None if heading is None else wrap_angle(heading - cp.heading_rad)
+        reason = env.check(cp.lat_dev_m, heading_err, me, mn)
+        if not reason and env.frozen(m.e_m, m.n_m, moving=abs(sum(self._last_cmd)) > 1e-6):
+            reason = (f"safety stop: the total station repeated one position "
+                      f"{env.FROZEN_REPEATS} times while the dozer was commanded to move")
+        return {"laps_done": laps_now, "_io_s": io_s, "envelope": reason}
+
+    def _laps_covered(self, station_m: float, e_m: float, n_m: float) -> int:
+        """Laps (passes, on an open path) whose length the measured point has covered forwards.
+
+        Net progress along the path: each cycle's station step, unwrapped over the end of a closed
+        path and bounded by how far the measured point moved (a projection that jumps to another
+        branch, as on an out-and-back path, gains nothing)."""
+        length = self.traj.length_m
+        prev = self._prev_station
+        self._prev_station = (station_m, e_m, n_m)
+        if prev is not None:
+            ds = station_m - prev[0]
+            if self.traj.closed:
+                if ds < -0.5 * length:
+                    ds += length
+                elif ds > 0.5 * length:
+                    ds -= length
+            bound = 1.5 * math.hypot(e_m - prev[1], n_m - prev[2]) + 0.005
+            self._progress_m += max(-bound, min(bound, ds))
+        covered = int((self._progress_m + 0.01 * length) // length)
+        if self.traj.closed:
+            return max(0, min(self.meas_projector.laps_completed, covered))
+        return 1 if station_m >= length - 0.02 and covered >= 1 else 0
 
     def _send(self, now: float, v_left: float, v_right: float) -> TrackCommand:
         with self._sink_lock:
@@ -410,20 +539,26 @@ class Runner:
             warnings.append(f"STALE position: {age:.1f} s old")
         if live["clipped"]:
             warnings.append("CLIPPING at the maximum track speed or the p limits")
+        late_s = self._late["late_s"]
+        if late_s > self._late_limit_s:
+            warnings.append(f"LATE cycle: woke {late_s * 1000:.0f} ms late (over half a period)")
         return RunnerSnapshot(
-            t_s, self._phase, live["lap"], self.cfg.run.laps, live["segment"], live["station_m"],
+            t_s, self._phase, live["lap"], self.laps_total, live["segment"], live["station_m"],
             live["lat_dev_mm"], live["p"], live["v_left_mps"], live["v_right_mps"], rate, age, lock,
             self.filter is not None, self.cfg.controller.precontrol, live["clipped"], lap_rms,
-            tuple(warnings), self._reason, dozer_pose=live["dozer_pose"])
+            tuple(warnings), self._reason, dozer_pose=live["dozer_pose"],
+            effective_factor=getattr(self.clock, "effective_factor", None),
+            speed_factor=getattr(self.clock, "speed_factor", None), late_s=late_s,
+            late_cycles=self._late["cycles"])
 
     def _summary(self) -> dict:
         cols = {k: np.asarray(v) for k, v in self._rows.items()}
         if self.truth is None:
             del cols["true_lat_dev_mm"]
-        return summary_from_columns(cols, self.cfg.run.excluded_laps)
+        return summary_from_columns(cols, self.cfg.run.excluded_laps, self._late_limit_s)
 
     def _lap_end(self, lap: int, now: float) -> None:
-        self._event("lap_end", now, lap=lap)
+        # the writer records the lap_end event itself (and fsyncs): one event per lap
         if self.writer is not None:
             self.writer.lap_end(lap, now)
 
@@ -450,7 +585,8 @@ class Runner:
         self._event("run_end", now, status=status, reason=reason, laps_completed=laps_done)
         if self.writer is not None:
             try:
-                self.writer.update_manifest(laps_completed=laps_done, cycles=cycles)
+                self.writer.update_manifest(laps_completed=laps_done, cycles=cycles,
+                                            late_cycles=self._late["cycles"])
                 self.writer.close(status, reason, self._summary())
             except Exception as exc:  # the tracks are already stopped; say what was lost
                 reason = reason + f"; closing the session failed: {exc}"

@@ -27,7 +27,7 @@ from textual import work
 from textual.app import App
 from textual.binding import Binding
 
-from core.interfaces import Clock, RealClock
+from core.interfaces import Clock, PacedClock, RealClock
 from core.numeric import percentile_ms
 from core.session import SessionWriter, resolve_sessions_dir
 from core.trajectory import load_trajectory
@@ -308,7 +308,10 @@ class DozerApp(App):
             self.last_status = f"cannot start: {exc}"
             self.notify(self.last_status, severity="error", timeout=10)
             return False
-        clock = RealClock(self.options.speed_factor if setup.simulated else 1.0)
+        # the simulator in lockstep: virtual time paced against the wall clock, so a busy UI or
+        # host slows the run down instead of letting the plant drive on without control
+        clock = (PacedClock(self.options.speed_factor) if setup.simulated and setup.box_port is None
+                 else RealClock())
         self.progress_lines.clear()
         self.last_status = "opening the session and the instruments ..."
         self._starting.set()
@@ -405,10 +408,12 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
                               sessions_dir: str | os.PathLike | None = None,
                               trajectory: str = "oval", speed_mps: float = 0.10,
                               size: tuple[int, int] = (120, 40)) -> dict:
-    """Drive a simulated run in real time (times `speed_factor`) with the Live screen drawing
-    headless at its normal rates; stop after `seconds_sim` simulated seconds.
+    """Drive a simulated run paced at `speed_factor` with the Live screen drawing headless at its
+    normal rates; stop after `seconds_sim` simulated seconds.
 
-    Returns {"lateness_s": [...] (runner.result.lateness_s, control-clock seconds), "status",
+    The loop runs in lockstep on a `PacedClock`: its lateness is the clock's, how late in wall
+    time each wake-up came after its paced target. Returns {"lateness_s": [...] (that lateness
+    times `speed_factor`, control-clock seconds), "status",
     "reason", "session_path", "summary", "sim_time_s", "cycles", "plot_updates",
     "p50_wall_ms", "p99_wall_ms", "max_wall_ms" (lateness / speed_factor, in wall ms)}.
     """
@@ -454,9 +459,11 @@ async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1
         summary = json.loads((path / "summary.json").read_text())
     except (OSError, ValueError):
         pass
-    late_wall_s = [x / speed_factor for x in res.lateness_s]
+    wall = getattr(runner.clock, "wall_lateness_s", None)
+    late_wall_s = (list(wall) if wall is not None
+                   else [x / speed_factor for x in res.lateness_s])
 
-    return {"lateness_s": list(res.lateness_s), "status": res.status, "reason": res.reason,
+    return {"lateness_s": [x * speed_factor for x in late_wall_s], "status": res.status, "reason": res.reason,
             "session_path": str(path), "summary": summary, "sim_time_s": res.sim_time_s,
             "cycles": res.cycles, "plot_updates": plot_updates, "speed_factor": speed_factor,
             "p50_wall_ms": percentile_ms(late_wall_s, 50),

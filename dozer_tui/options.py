@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
 from core.config import Config, build_config
+from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 
 if TYPE_CHECKING:
@@ -48,7 +49,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                    help="run the calibration drives first, then the laps with the new calibration")
     g.add_argument("--label", default="", help="name part of the session folder")
     t = parser.add_argument_group("TUI")
-    t.add_argument("--speed-factor", type=float, default=1.0, help="simulator time factor in the TUI (1-50)")
+    g.add_argument("--speed-factor", type=float, metavar="F",
+                   help="simulator: at most F simulated seconds per wall second, in lockstep with the "
+                   "loop (TUI default 1; --batch default: as fast as possible)")
     t.add_argument("--no-mouse", action="store_true", help="no mouse reporting (keyboard only)")
     t.add_argument("--ascii", action="store_true", help="ASCII plots (no braille fonts needed)")
 
@@ -64,6 +67,7 @@ class RunOptions:
     sim_profile: str = "nominal"
     seed: int = 1
     speed_factor: float = 1.0
+    paced_batch: bool = False  # --speed-factor given: --batch paces the simulation too
     trajectory: str = "oval"  # builtin name or a point-file path
     laps: int = 4
     speed_mps: float = 0.10
@@ -84,7 +88,9 @@ class RunOptions:
         """The options from parsed `add_run_arguments` arguments; values left out come from the
         config file (or the defaults). ConfigError / CalibrationError if one is bad."""
         opts = cls(config_file=args.config, label=args.label or "", baud=args.baud,
-                   box_port=args.box or "", speed_factor=float(args.speed_factor or 1.0),
+                   box_port=args.box or "",
+                   speed_factor=1.0 if args.speed_factor is None else float(args.speed_factor),
+                   paced_batch=args.speed_factor is not None,
                    ascii=bool(args.ascii), mouse=not args.no_mouse, calibrate=bool(args.calibrate))
         if args.total_station != "sim":
             opts.source, _, opts.ts_port = args.total_station.partition(":")
@@ -102,6 +108,8 @@ class RunOptions:
         opts.trajectory, opts.laps = cfg.run.trajectory, cfg.run.laps
         opts.speed_mps, opts.seed, opts.sim_profile = cfg.run.speed_mps, cfg.run.seed, cfg.run.sim_profile
         opts.precontrol, opts.filter = cfg.controller.precontrol, cfg.filter.enabled
+        if not opts.speed_factor > 0:
+            raise ConfigError(f"--speed-factor {args.speed_factor}: must be above 0")
         opts.sessions_dir = resolve_sessions_dir(args.sessions_dir)
         if args.calibration:
             path = resolve_calibration(args.calibration, opts.sessions_dir)

@@ -23,7 +23,7 @@ from core.calibration import (Calibration, default_calibration_name, plot_calibr
 from core.calibration.drives import (PlannedDrive, plan_calibration, run_calibration,
                                   trajectory_kappa_range)
 from core.config import Config, to_dict
-from core.interfaces import (Clock, ConfigError, DozerError, PositionSource, RealClock,
+from core.interfaces import (Clock, ConfigError, DozerError, PacedClock, PositionSource, RealClock,
                              TrackCommandSink, VirtualClock)
 from core.plant import Plant
 from core.session import SessionWriter, recover_crashed, software_version
@@ -341,9 +341,10 @@ def simulated_calibration_rig(cfg: Config, clock: Clock) -> Rig:
 
 def open_calibration_rig(options: RunOptions, cfg: Config, speed_factor: float | None) -> Rig:
     """The rig for a calibration chosen on the screens (blocks while real drivers open).
-    Simulator: a virtual clock if `speed_factor` is None, else real time times it."""
+    Simulator: a virtual clock if `speed_factor` is None, else one paced at most that many times
+    faster than the wall clock (lockstep: the plant moves only with the drives' loop)."""
     if options.simulated:
-        clock = VirtualClock() if speed_factor is None else RealClock(speed_factor)
+        clock = VirtualClock() if speed_factor is None else PacedClock(speed_factor)
         return simulated_calibration_rig(cfg, clock)
     setup = dataclasses.replace(setup_for_screens(options), cfg=cfg)
     clock = RealClock()

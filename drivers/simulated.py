@@ -3,6 +3,8 @@
 `SimulatedTotalStation` measures the true prism at its own epochs (rate), with polar noise
 (radial along the line of sight, tangential across it), outliers, dropouts, optional lock-loss
 episodes, and a latency with jitter between the measurement epoch and its arrival at the PC.
+Fault injection: `lock_lost_at_s` (the prism lost for good from then) and `frozen_at_s` (from then,
+for `frozen_duration_s` or for good, every position repeats the last one measured before).
 `SimulatedRemoteControl` maps track speeds to voltages like the real interface box and hands
 the speeds those voltages stand for to the plant. `simulated_rig` builds a plant with both.
 """
@@ -36,6 +38,7 @@ class SimulatedTotalStation:
         self._normals: list = []
         self._uniforms: list = []
         self._draw_pos = 0
+        self._frozen: Measurement | None = None
 
     def identity(self) -> dict:
         c = self.cfg
@@ -63,7 +66,7 @@ class SimulatedTotalStation:
             if t >= self._next_lock_loss:
                 self._lock_until = t + c.lock_loss_duration_s
                 self._next_lock_loss = self._draw_lock_loss(self._lock_until)
-            if t < self._lock_until:
+            if t < self._lock_until or self._lost_for_good(t):
                 continue
             if self._rng.random() < c.dropout_prob:
                 continue
@@ -82,7 +85,26 @@ class SimulatedTotalStation:
             out.append(self._measure(t_meas, t_arr))
         return out
 
+    def _lost_for_good(self, t_s: float) -> bool:
+        return 0 <= self.cfg.lock_lost_at_s <= t_s
+
+    def _is_frozen(self, t_s: float) -> bool:
+        c = self.cfg
+        return 0 <= c.frozen_at_s <= t_s and (c.frozen_duration_s <= 0
+                                              or t_s < c.frozen_at_s + c.frozen_duration_s)
+
     def _measure(self, t_meas: float, t_arr: float) -> Measurement:
+        m = self._measure_true(t_meas, t_arr)
+        if not self._is_frozen(t_meas):
+            self._frozen = m
+            return m
+        if self._frozen is None:
+            self._frozen = m
+        f = self._frozen
+        return Measurement(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=f.e_m, n_m=f.n_m, h_m=f.h_m,
+                           instrument_time_ms=m.instrument_time_ms, rc=m.rc, source=m.source)
+
+    def _measure_true(self, t_meas: float, t_arr: float) -> Measurement:
         c = self.cfg
         e, n = self.plant.prism_at(t_meas)
         de, dn = e - c.station_e_m, n - c.station_n_m
@@ -115,7 +137,7 @@ class SimulatedTotalStation:
         if not self._running:
             return LockState.UNKNOWN
         t = self.plant.t_s
-        return LockState.LOST if t < self._lock_until else LockState.LOCKED
+        return LockState.LOST if t < self._lock_until or self._lost_for_good(t) else LockState.LOCKED
 
     def next_arrival_hint(self, now_s: float) -> float | None:
         if not self._running:

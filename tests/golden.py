@@ -19,7 +19,8 @@ FILES = ("samples.csv", "measurements.csv")
 SCENARIOS = {
     "oval-nominal-s3": ["--laps", "1", "--seed", "3"],
     "oval-stress-calibrated-s2": ["--laps", "1", "--seed", "2", "--sim-profile", "stress",
-                                  "--calibrate", "--speed", "0.15"],
+                                  "--calibrate", "--speed", "0.15",
+                                  "--config", str(FIXTURES / "wide-envelope.toml")],
     "eight-nominal-raw-s7": ["--laps", "1", "--seed", "7", "--trajectory", "eight",
                              "--no-precontrol", "--no-filter", "--speed", "0.15"],
 }

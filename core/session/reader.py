@@ -163,7 +163,8 @@ def recompute_summary(path: str | os.PathLike, excluded_laps=None) -> dict:
     manifest = read_manifest(path)
     if excluded_laps is None:
         excluded_laps = manifest_excluded_laps(manifest)
-    summary = summary_from_columns(read_csv_columns(path / SAMPLES), excluded_laps)
+    summary = summary_from_columns(read_csv_columns(path / SAMPLES), excluded_laps,
+                                   manifest.get("late_limit_s"))
     summary["recomputed_from"] = SAMPLES
     return summary
 

@@ -48,6 +48,8 @@ SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
     ("ctrl_lat_dev_mm", "mm", "lateral deviation of the guided point the controller acts on"),
     ("meas_age_s", "s", "age of the newest measurement at the tick"),
     ("clipped", "-", "1 if a track speed was clipped to the maximum"),
+    ("late_s", "s", "how late the loop woke for this cycle against its planned wake-up "
+     "(0 in virtual and paced simulation time)"),
     ("true_e_m", "m", "simulator truth: prism Easting"),
     ("true_n_m", "m", "simulator truth: prism Northing"),
     ("true_lat_dev_mm", "mm", "simulator truth: lateral deviation of the prism"),

@@ -1,6 +1,8 @@
 """`dozer-tui --batch`: one lap session, headless, then the RMS table and the session path.
 
-On the simulator the loop runs on a virtual clock, as fast as the CPU allows; with real instruments
+On the simulator the loop runs on a virtual clock, as fast as the CPU allows, or with
+`--speed-factor F` on a paced one (the same virtual time, at most F times the wall clock: the same
+bytes either way); with real instruments
 (`--total-station geocom:PORT --box PORT`) in real time. SIGINT, SIGTERM and SIGHUP end in the safe
 stop. Never imports textual.
 """
@@ -14,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
-from core.interfaces import ConfigError, RealClock, VirtualClock
+from core.interfaces import ConfigError, PacedClock, RealClock, VirtualClock
 
 from ..options import RunOptions
 from ..services import calibrate_for_run, prepare_run, setup_for, stderr_line
@@ -51,7 +53,10 @@ def run_batch(options: RunOptions) -> int:
         raise ConfigError("--calibrate and --calibration exclude each other")
     if options.calibrate:
         setup = calibrate_for_run(setup, stderr_line)
-    clock = VirtualClock() if setup.simulated and setup.box_port is None else RealClock()
+    if setup.simulated and setup.box_port is None:
+        clock = PacedClock(options.speed_factor) if options.paced_batch else VirtualClock()
+    else:
+        clock = RealClock()
     stopper = SignalStop()
     runner, writer, inst = prepare_run(setup, clock, stderr_line)
     stopper.attach(runner)

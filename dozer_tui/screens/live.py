@@ -118,22 +118,31 @@ class LiveScreen(Screen):
         snap = runner.snapshot()
         self.query_one("#numbers", LiveNumbers).show(snap)
         warnings = list(snap.warnings)
-        if snap.phase == "running" and self._behind(runner, snap):
-            warnings.append(f"the simulation cannot keep up at {app.options.speed_factor:g}x: "
-                            "choose a lower speed factor (F2)")
+        if snap.phase == "running" and self._behind(snap):
+            warnings.append(f"the simulation runs at {snap.effective_factor:.1f}x, below the chosen "
+                            f"{snap.speed_factor:g}x: the host cannot keep up (the control is not "
+                            "affected, the run only takes longer); a lower factor is steadier (F2)")
         if warnings:
             warn.show(" | ".join(warnings), alarm=True)
         elif snap.phase in ("completed", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
             line = app.progress_lines[-1] if app.progress_lines else "running"
-            warn.show(f"{snap.phase}: {line}   (x stop, ctrl+e emergency stop)", alarm=False)
+            warn.show(f"{snap.phase}: {line}{self._factor_text(snap)}   (x stop, ctrl+e emergency "
+                      "stop)", alarm=False)
 
-    def _behind(self, runner, snap) -> bool:
-        """Simulator faster than real time, and positions are handled at well under their rate."""
-        factor = self.app.options.speed_factor
-        rate = runner.cfg.total_station.rate_hz
-        return factor > 1 and snap.t_s > 5.0 and 0 < snap.meas_rate_hz < 0.6 * rate
+    @staticmethod
+    def _factor_text(snap) -> str:
+        """The paced simulation's effective factor against its maximum ("" on real time)."""
+        if snap.effective_factor is None or snap.speed_factor is None:
+            return ""
+        return f" | sim {snap.effective_factor:.1f}x of {snap.speed_factor:g}x"
+
+    @staticmethod
+    def _behind(snap) -> bool:
+        """A paced simulation well below its chosen factor (after the first seconds)."""
+        return (snap.effective_factor is not None and snap.speed_factor is not None
+                and snap.t_s > 5.0 and snap.effective_factor < 0.7 * snap.speed_factor)
 
     def refresh_plots(self) -> None:
         runner = self.app.runner
