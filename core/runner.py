@@ -441,7 +441,8 @@ class Runner:
                   else self.truth_projector.update(tr.cg_e_m, tr.cg_n_m))
             row.update(true_e_m=tr.prism_e_m, true_n_m=tr.prism_n_m,
                        true_lat_dev_mm=tp.lat_dev_m * 1000.0)
-        if self.writer is not None and laps_now < self.laps_total:
+        recorded = laps_now < self.laps_total  # the cycle that ends the last lap is not a row
+        if self.writer is not None and recorded:
             t0 = time.thread_time()
             self.writer.sample(row)
             io_s += time.thread_time() - t0
@@ -450,7 +451,7 @@ class Runner:
             self._rows["lat_dev_mm"].append(lat_dev_mm)
             self._rows["true_lat_dev_mm"].append(row.get("true_lat_dev_mm", math.nan))
             self._rows["late_s"].append(late_s)
-        if late_s > self._late_limit_s:
+        if recorded and late_s > self._late_limit_s:
             self._late["cycles"] += 1
         self._late["late_s"] = late_s
         self._record(now, m, mp, out, row, lap, filt_pose)
