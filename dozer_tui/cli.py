@@ -15,9 +15,10 @@ from core.interfaces import ConfigError, DozerError
 from core.session import software_version
 
 from .commands import batch, bench, calibration, emulate, instrument, sessions, trajectory
+from .commands import sweep, tune
 from .options import RunOptions, add_run_arguments
 
-SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, bench)
+SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, bench, sweep, tune)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -264,26 +264,32 @@ def session_label(setup: Setup) -> str:
     return setup.label or "_".join(parts)
 
 
-def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
-                ) -> tuple[Runner, SessionWriter, Instruments]:
+def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
+                writer_class: type[SessionWriter] = SessionWriter, per_cycle_files: bool = True,
+                recover: bool = True) -> tuple[Runner, SessionWriter, Instruments]:
     """Create the session folder, the instruments and the runner. Returns (runner, writer, inst).
 
     The session exists before the instruments are opened so that their raw line logs land in it;
-    if opening them fails, the session is closed as aborted with the reason.
+    if opening them fails, the session is closed as aborted with the reason. A sweep passes
+    `per_cycle_files=False` (manifest and summary only) and `recover=False` (it recovers the
+    folder once, not before each of its thousands of runs).
     """
     # the runner's Kalman filter (filterpy) takes over a second to import: only a run pays it,
     # not every `dozer-tui` command
     from core.runner import Runner
 
-    recover_crashed(setup.sessions_dir)
+    if recover:
+        recover_crashed(setup.sessions_dir)
     p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
-    writer = SessionWriter(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc))
+    writer = writer_class(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc),
+                          per_cycle_files=per_cycle_files)
     try:
         inst = open_instruments(setup, clock, writer.path)
         writer.update_manifest(raw_logs=[Path(path).name for path in inst.raw_logs],
                                instruments={"total_station": inst.source.identity(),
                                             "interface_box": inst.sink.identity()})
-        export_csv(setup.trajectory, writer.path / "trajectory.csv")
+        if per_cycle_files:
+            export_csv(setup.trajectory, writer.path / "trajectory.csv")
         if setup.calibration is not None:
             save_calibration(setup.calibration, writer.path / "calibration.json")
     except Exception as exc:
@@ -296,12 +302,14 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
 
 
 def run_simulated(cfg: Config, sessions_dir: Path, calibration: Calibration | None = None,
-                  calibration_ref: str = "", label: str = "", progress: Progress | None = None):
-    """One lap session on the simulator, on a virtual clock. Returns (result, summary, path)."""
+                  calibration_ref: str = "", label: str = "", progress: Progress | None = None,
+                  **writer_options):
+    """One lap session on the simulator, on a virtual clock. Returns (result, summary, path).
+    `writer_options`: those of `prepare_run` (writer_class, per_cycle_files, recover)."""
     setup = Setup(cfg=cfg, trajectory=load_trajectory(cfg.run.trajectory),
                   sessions_dir=Path(sessions_dir), calibration=calibration,
                   calibration_ref=calibration_ref, label=label)
-    runner, writer, inst = prepare_run(setup, VirtualClock(), progress)
+    runner, writer, inst = prepare_run(setup, VirtualClock(), progress, **writer_options)
     try:
         result = runner.run()
     finally:

@@ -103,6 +103,28 @@ class _CsvAppender:
                 self.fh.close()
 
 
+class _NoFile:
+    """Stands in for the per-cycle files of a summary-only session: takes nothing, writes nothing."""
+
+    rows = 0
+    closed = True
+
+    def append(self, row: dict) -> set[str]:
+        return set()
+
+    def write(self, text: str) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def sync(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 class SessionWriter:
     """Writes one session folder. `sample`, `measurement`, `event`, `lap_end`, `write_file` and
     `update_manifest` only enqueue (safe from the control thread); one writer thread does the I/O.
@@ -110,11 +132,16 @@ class SessionWriter:
     The constructor creates the folder and writes the files' headers and the "running" manifest
     synchronously, so it must be called before the control loop starts. `error` is the first I/O
     error of the writer thread (None while all is well): the runner should check it and stop.
+
+    `per_cycle_files=False` (big sweeps): no samples.csv, measurements.csv or events.jsonl, only
+    the manifest and the summary the runner hands to `close` (rows and events are dropped).
     """
 
     def __init__(self, sessions_dir: str | os.PathLike, label: str, manifest: dict | None = None,
                  sample_columns: list[str] = SAMPLE_COLUMNS,
-                 measurement_columns: list[str] = MEASUREMENT_COLUMNS) -> None:
+                 measurement_columns: list[str] = MEASUREMENT_COLUMNS,
+                 per_cycle_files: bool = True) -> None:
+        self.per_cycle_files = per_cycle_files
         sessions_dir = Path(sessions_dir)
         created = datetime.now(timezone.utc)
         self.session_id = str(uuid.uuid4())
@@ -147,10 +174,16 @@ class SessionWriter:
             "columns": {SAMPLES: describe_columns(list(sample_columns)),
                         MEASUREMENTS: describe_columns(list(measurement_columns))},
         })
+        if not per_cycle_files:
+            self._manifest["files"] = {SUMMARY: self._manifest["files"][SUMMARY]}
+            self._manifest["columns"] = {}
         try:
-            self._samples = _CsvAppender(self.path / SAMPLES, sample_columns)
-            self._measurements = _CsvAppender(self.path / MEASUREMENTS, measurement_columns)
-            self._events = open(self.path / EVENTS, "a", encoding="utf-8", newline="")
+            if per_cycle_files:
+                self._samples = _CsvAppender(self.path / SAMPLES, sample_columns)
+                self._measurements = _CsvAppender(self.path / MEASUREMENTS, measurement_columns)
+                self._events = open(self.path / EVENTS, "a", encoding="utf-8", newline="")
+            else:
+                self._samples = self._measurements = self._events = _NoFile()
             atomic_write_text(self.path / MANIFEST, dumps_json(self._manifest, indent=2) + "\n")
         except OSError as exc:
             raise SessionError(f"cannot write session folder {self.path}: "
@@ -200,16 +233,22 @@ class SessionWriter:
 
     def sample(self, row: dict) -> None:
         """Append a row to samples.csv (keys = column names; missing keys are empty cells)."""
+        if not self.per_cycle_files:
+            return
         self._queue.put(("sample", dict(row)))
 
     def measurement(self, row: dict | Measurement) -> None:
         """Append a row to measurements.csv: a dict, or a Measurement (its fields by column)."""
+        if not self.per_cycle_files:
+            return
         if not isinstance(row, dict):
             row = {c: getattr(row, c, None) for c in self._measurements.columns}
         self._queue.put(("measurement", dict(row)))
 
     def event(self, kind: str, t_s: float | None, **fields) -> None:
         """Append {"t_s", "t_utc", "type": kind, **fields} to events.jsonl."""
+        if not self.per_cycle_files:
+            return
         self._queue.put(("event", {"t_s": t_s, "t_utc": utc_iso(), "type": kind, **fields}))
 
     def lap_end(self, lap: int, t_s: float) -> None:
@@ -365,7 +404,8 @@ class SessionWriter:
         self._samples.sync()
         self._measurements.sync()
         self._events.flush()
-        os.fsync(self._events.fileno())
+        if self.per_cycle_files:
+            os.fsync(self._events.fileno())
         self._last_sync = time.monotonic()
         self._dirty = False
 

@@ -1,0 +1,101 @@
+"""`dozer-tui sweep`: simulated lap sessions over a grid of config values, seeds and profiles, on
+every core or a Dask cluster; results.csv (one row per run, resumable), aggregate.csv (mean, sd
+and 95 % interval over the seeds), and plots of the RMS against each swept parameter.
+
+    dozer-tui sweep --param prism_offset_m=0:0.15:0.01 --seeds 1-5 --sim-profile nominal,stress \\
+        --out study/anticipation
+
+Never imports textual.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from core.interfaces import ConfigError
+
+from ..experiments import (ALIASES, SweepPlan, aggregate, format_aggregate, open_pool,
+                           parse_param, parse_profiles, parse_seeds, plot_sweep, run_sweep,
+                           write_aggregate)
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sweep", help="simulated runs over a grid of config values x seeds x profiles",
+        description="Run simulated lap sessions over the product of the --param values, the seeds "
+                    "and the profiles; write DIR/results.csv, DIR/aggregate.csv and plots. The "
+                    "same command again resumes: finished runs are skipped.")
+    add_sweep_arguments(parser)
+    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUES",
+                        help="KEY=V1,V2,... or KEY=START:STOP:STEP (STOP included); KEY a config "
+                             "key by its TOML path (vehicle.prism_offset_m), several set together "
+                             "as KEY1,KEY2=..., or an alias: "
+                             + "; ".join(f"{a} = {' and '.join(k)}" for a, k in ALIASES.items())
+                             + ". Repeatable: the grid is their product")
+    parser.add_argument("--seeds", default="1", help="simulator seeds, e.g. 1-20 or 1,4,7-9 "
+                                                     "(default 1)")
+    parser.add_argument("--sim-profile", default="nominal",
+                        help="simulator profiles, comma-separated (default nominal)")
+    parser.add_argument("--out", metavar="DIR", required=True,
+                        help="the sweep's folder: results.csv, aggregate.csv, plots, sessions/")
+    parser.add_argument("--summary-only", action="store_true",
+                        help="each run keeps only its manifest and summary.json (big sweeps)")
+    parser.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    parser.set_defaults(func=handler)
+
+
+def add_sweep_arguments(parser) -> None:
+    """The run settings and the pool options `sweep` and `tune` share."""
+    parser.add_argument("--trajectory", default="oval", metavar="NAME|FILE",
+                        help="oval (default), eight, kidney, or a point file")
+    parser.add_argument("--laps", type=int, help="laps per run (default 4)")
+    parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
+    parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                        help="send the runs to this Dask scheduler instead (needs the cluster "
+                             "extra: pip install 'dozer-tui[cluster]')")
+
+
+def base_overrides(args) -> dict:
+    run: dict = {"trajectory": args.trajectory}
+    if args.laps is not None:
+        run["laps"] = args.laps
+    if args.speed is not None:
+        run["speed_mps"] = args.speed
+    return {"run": run}
+
+
+def handler(args) -> int:
+    if not args.param:
+        raise ConfigError("sweep: give at least one --param KEY=VALUES")
+    params = tuple(parse_param(text) for text in args.param)
+    names = [p.name for p in params]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"sweep: a parameter is given twice ({', '.join(names)})")
+    plan = SweepPlan(params, tuple(parse_seeds(args.seeds)), tuple(parse_profiles(args.sim_profile)),
+                     args.config, base_overrides(args))
+    plan.configs()  # every key and value checked before the pool starts
+    out = Path(args.out)
+    pool = open_pool(args.jobs, args.scheduler)
+    try:
+        print(f"sweep: {len(plan.specs())} runs on {pool.describe()}, into {out}",
+              file=sys.stderr, flush=True)
+        outcome = run_sweep(plan, out, pool, summary_only=args.summary_only)
+    finally:
+        pool.close()
+    table = aggregate(outcome.rows, names)
+    write_aggregate(out / "aggregate.csv", table)
+    print(format_aggregate(table, names))
+    plots = [] if args.no_plots else plot_sweep(table, params, out)
+    for line in outcome.errors:
+        print(f"sweep: run failed: {line}", file=sys.stderr)
+    print(f"\n{outcome.ran} runs done, {outcome.skipped} already in results.csv, "
+          f"{outcome.failed} not completed; {out / 'results.csv'}, {out / 'aggregate.csv'}"
+          + "".join(f", {p}" for p in plots), file=sys.stderr)
+    if outcome.interrupted:
+        print("sweep: interrupted; the finished runs are kept: the same command goes on",
+              file=sys.stderr)
+        return 130
+    return 1 if outcome.errors else 0

@@ -1,0 +1,93 @@
+"""`dozer-tui tune --controller NAME`: the gains that minimise the mean total RMS on training
+seeds of the simulator, checked on held-out seeds, written as a TOML snippet for `--config`.
+
+Runs that stop early or clip a track speed persistently score a large penalty. The keys searched
+per controller are `experiments.TUNABLES`. Never imports textual.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from core.config import build_config
+from core.interfaces import ConfigError
+
+from ..experiments import (CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, ProgressBar, open_pool,
+                           parse_seeds, tune_gains, tuned_toml)
+from .sweep import add_sweep_arguments, base_overrides
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "tune", help="tune a controller's gains on the simulator (training and held-out seeds)",
+        description="Nelder-Mead on the log-gains, each evaluation one simulated run per "
+                    "training seed; the best gains are run on the test seeds too and written "
+                    "as a TOML snippet for --config.")
+    parser.add_argument("--controller", required=True, choices=sorted(TUNABLES),
+                        help="whose gains: " + "; ".join(
+                            f"{name}: {', '.join(t.key for t in keys)}"
+                            for name, keys in TUNABLES.items()))
+    parser.add_argument("--sim-profile", default="nominal", help="simulator profile (default nominal)")
+    parser.add_argument("--train-seeds", default="1-10", help="seeds the gains are fitted on")
+    parser.add_argument("--test-seeds", default="11-20", help="held-out seeds (reported only)")
+    parser.add_argument("--budget", type=int, default=60,
+                        help="at most this many evaluations (default 60)")
+    parser.add_argument("--objective", choices=("measured", "true"), default="measured",
+                        help="minimise the measured total RMS (default) or the true one")
+    parser.add_argument("--out", metavar="FILE.toml",
+                        help="where the snippet goes (default tuned-CONTROLLER-PROFILE.toml)")
+    add_sweep_arguments(parser)
+    parser.set_defaults(func=handler)
+
+
+def handler(args) -> int:
+    train, test = parse_seeds(args.train_seeds), parse_seeds(args.test_seeds)
+    if set(train) & set(test):
+        raise ConfigError(f"--train-seeds and --test-seeds share seeds "
+                          f"{sorted(set(train) & set(test))}: the held-out figure needs others")
+    base = build_config(profile=args.sim_profile, config_file=args.config,
+                        overrides=base_overrides(args))
+    if not base.controller.precontrol and args.controller == "pid":
+        raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
+                          "is off in this configuration")
+    out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
+    pool = open_pool(args.jobs, args.scheduler)
+    bar = ProgressBar(args.budget + 2, f"tune {args.controller}")
+    bar.line = _evaluations_line(bar)
+    try:
+        print(f"tune: {args.controller} on {len(train)} training seeds, at most {args.budget} "
+              f"evaluations, on {pool.describe()}", file=sys.stderr, flush=True)
+        result = tune_gains(base, args.controller, train, test, pool, args.budget,
+                            args.objective, on_evaluation=bar.update)
+    finally:
+        bar.finish()
+        pool.close()
+    what = "true" if args.objective == "true" else "measured"
+    header = [f"dozer-tui tune --controller {args.controller} --sim-profile {args.sim_profile} "
+              f"--train-seeds {args.train_seeds} --test-seeds {args.test_seeds} "
+              f"--objective {args.objective} --trajectory {args.trajectory}",
+              f"mean {what} total RMS: training {result.train_mm:.3f} mm "
+              f"({result.train_failures} failed), held-out {result.test_mm:.3f} mm "
+              f"({result.test_failures} failed); from {result.start_train_mm:.3f} mm",
+              f"a failed run (stopped early, or clipped in over {CLIPPED_LIMIT:.0%} of its "
+              f"cycles) counts {FAILURE_PENALTY_MM:g} mm"]
+    text = tuned_toml(result, header)
+    out.write_text(text)
+    print(f"{'key':<34}{'start':>12}{'tuned':>12}")
+    for key, a, b in zip(result.keys, result.start, result.best):
+        print(f"{key:<34}{a:>12.6g}{b:>12.6g}")
+    print(f"\nmean {what} total RMS [mm]: training {result.train_mm:.3f} (start "
+          f"{result.start_train_mm:.3f}), held-out {result.test_mm:.3f}; "
+          f"{result.evaluations} evaluations")
+    print(f"snippet: {out} (use with --config {out})")
+    return 0
+
+
+def _evaluations_line(bar: ProgressBar):
+    runs_line = bar.line
+
+    def line() -> str:
+        return runs_line().replace(" runs", " evaluations")
+
+    return line
