@@ -380,8 +380,9 @@ class DaskPool:
         futures = [self._client.submit(fn, item, pure=False) for item in items]
         index = {fut.key: i for i, fut in enumerate(futures)}
         try:
-            for fut in as_completed(futures):
-                yield index[fut.key], _outcome(fut)
+            with self._client.as_current():  # as_completed finds its client there
+                for fut in as_completed(futures):
+                    yield index[fut.key], _outcome(fut)
         finally:
             self._client.cancel([f for f in futures if not f.done()])
 

@@ -7,7 +7,9 @@ pre-control, on fixed seeds), `calibration` (laps through a fitted calibration v
 eq. (9) with the geometric gauge), `geocom` (position rate against the emulator at 19200 and
 115200 baud, and measurement epoch -> command frame in a 20 s closed loop through the GeoCOM and
 interface-box drivers), `tui` (control-loop lateness with the Live screen drawing vs batch).
-`hil` (4 laps in real time through both drivers, beside the pure simulator) runs only when asked.
+`hil` (4 laps in real time through both drivers, beside the pure simulator) runs only when asked,
+and so does `sweep` (summary-only sweep runs per minute on one core and on all cores, the parallel
+efficiency, the peak memory per worker).
 Progress goes to stderr, JSON to stdout.
 """
 
@@ -34,7 +36,7 @@ from ..latency import epoch_to_command_s
 from ..services import Setup, calibrate_simulated, prepare_run, run_simulated
 
 SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
-SLOW_SECTIONS = ("hil",)  # real time: 4 laps take 7.5 minutes; only with --only hil
+SLOW_SECTIONS = ("hil", "sweep")  # hil: real time, 4 laps take 7.5 minutes; sweep: minutes
 SEEDS = (11, 12)
 
 
@@ -417,9 +419,49 @@ def handler(args) -> int:
                 report["tui"] = bench_tui(tmp)
             elif section == "hil":
                 report["hil"] = bench_hil(tmp)
+            elif section == "sweep":
+                report["sweep"] = bench_sweep()
             _progress(f"{section} done in {time.perf_counter() - t0:.1f} s")
     text = json.dumps(report, indent=2, default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o))
     print(text)
     if args.out:
         Path(args.out).write_text(text + "\n")
     return 0
+
+
+# ---- sweep: runs per minute on the process pool --------------------------------------------------
+
+def bench_sweep(runs_per_worker: int = 3, laps: int = 2) -> dict:
+    """Summary-only 2-lap oval runs through `experiments.run_job` on a pool of 1 worker and of
+    all cores (each worker warmed by one run first: the imports are not counted)."""
+    import os
+
+    from ..experiments import LocalPool, RunJob, run_job
+
+    cores = os.cpu_count() or 1
+    out: dict = {"cores": cores, "laps_per_run": laps, "summary_only": True}
+    for workers in sorted({1, cores}):
+        pool = LocalPool(workers)
+        try:
+            def batch(n: int, first_seed: int) -> list:
+                jobs = [RunJob(build_config(overrides={"run": {"laps": laps, "seed": first_seed + k}}),
+                               None, True) for k in range(n)]
+                return [row for _, row in pool.map_completed(run_job, jobs)]
+
+            batch(workers, 100)
+            t0 = time.perf_counter()
+            rows = batch(workers * runs_per_worker, 1)
+            wall_s = time.perf_counter() - t0
+        finally:
+            pool.close()
+        bad = [r for r in rows if isinstance(r, Exception)]
+        if bad:
+            raise bad[0]
+        out[f"workers_{workers}"] = {
+            "runs": len(rows), "wall_s": round(wall_s, 3),
+            "runs_per_min": round(60.0 * len(rows) / wall_s, 2),
+            "peak_rss_mb_per_worker": round(max(r["peak_rss_mb"] for r in rows), 1)}
+        _progress(f"sweep: {workers} worker(s): {out[f'workers_{workers}']['runs_per_min']} runs/min")
+    one, many = out["workers_1"]["runs_per_min"], out[f"workers_{cores}"]["runs_per_min"]
+    out["parallel_efficiency"] = round(many / (cores * one), 3)
+    return out

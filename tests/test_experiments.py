@@ -1,0 +1,216 @@
+"""`dozer-tui sweep` / `tune` and their engine (dozer_tui.experiments): parameter grammar, refusal
+of bad keys before any run, a sweep's run equal to `--batch`, resume, summary-only sessions, the
+aggregate's interval, the Dask path equal to the local pool, and a tuned snippet usable with
+--config. Runs are 2-lap oval sessions on the simulator (about a second each)."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from scipy import stats
+
+from core.config import build_config
+from core.interfaces import ConfigError
+from dozer_tui.cli import main
+from dozer_tui.experiments import (FAILURE_PENALTY_MM, LocalPool, SweepPlan, aggregate,
+                                   parse_param, parse_seeds, read_results, run_sweep, score_row,
+                                   tune_gains, tuned_toml)
+
+FIGURES = ("rms_straight_mm", "rms_clothoid_mm", "rms_circle_mm", "rms_total_mm",
+           "true_rms_total_mm")
+
+
+def rows_by_key(rows):
+    return {(r["prism_offset_m"], r["seed"], r["profile"]): r for r in rows}
+
+
+# ---- grammar ------------------------------------------------------------------------------------
+
+def test_param_range_list_alias_and_joined_keys():
+    p = parse_param("vehicle.prism_offset_m=0:0.15:0.01")
+    assert p.keys == ("vehicle.prism_offset_m",) and len(p.values) == 16
+    assert p.values[7] == 0.07 and p.values[-1] == 0.15
+    alias = parse_param("prism_offset_m=0.05,0.07")
+    assert alias.keys == ("vehicle.prism_offset_m", "plant.prism_offset_m")
+    assert alias.values == (0.05, 0.07)
+    joined = parse_param("vehicle.prism_offset_m,plant.prism_offset_m=0.1")
+    assert joined.keys == alias.keys and joined.name == "vehicle.prism_offset_m+plant.prism_offset_m"
+    assert parse_param("run.laps=2:4:1").values == (2, 3, 4)
+    assert parse_param("filter.enabled=true,false").values == (True, False)
+    assert parse_seeds("1-3,7,2") == [1, 2, 3, 7]
+
+
+@pytest.mark.parametrize("text, words", [
+    ("vehicle.prism_ofset_m=1", ["vehicle.prism_ofset_m", "prism_offset_m"]),
+    ("vehicle=1", ["vehicle", "table"]),
+    ("vehicle.prism_offset_m=abc", ["vehicle.prism_offset_m", "abc"]),
+    ("run.laps=1.5", ["run.laps", "1.5"]),
+    ("run.seed=1,2", ["run.seed", "--seeds"]),
+    ("vehicle.prism_offset_m=0.2:0.1:0.01", ["STOP >= START"]),
+    ("vehicle.prism_offset_m", ["KEY=V1"]),
+])
+def test_bad_params_are_named(text, words):
+    with pytest.raises(ConfigError) as err:
+        parse_param(text)
+    assert all(w in str(err.value) for w in words), str(err.value)
+
+
+def test_cli_refuses_bad_key_and_value_before_any_run(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert main(["sweep", "--param", "vehicle.nope_m=1", "--out", str(out), "--jobs", "1"]) == 2
+    assert "vehicle.nope_m" in capsys.readouterr().err
+    # a value core.config's validation refuses, in the second of two combinations
+    assert main(["sweep", "--param", "vehicle.track_gauge_m=0.16,0", "--out", str(out),
+                 "--jobs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "vehicle.track_gauge_m=0" in err and "must be positive" in err
+    assert main(["sweep", "--param", "run.laps=2", "--sim-profile", "nominal,calm",
+                 "--out", str(out)]) == 2
+    assert "calm" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# ---- sweeps -------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def pool():
+    p = LocalPool(2)
+    yield p
+    p.close()
+
+
+def plan(values="0.05,0.09", seeds=(3,), profiles=("nominal",)):
+    return SweepPlan((parse_param(f"prism_offset_m={values}"),), tuple(seeds), tuple(profiles),
+                     None, {"run": {"laps": 2}})
+
+
+def test_a_sweep_run_gives_the_batch_numbers(tmp_path, pool, capsys):
+    outcome = run_sweep(plan("0.06"), tmp_path / "sweep", pool)
+    assert outcome.ran == 1 and outcome.failed == 0
+    row = outcome.rows[0]
+    cfg_file = tmp_path / "offset.toml"
+    cfg_file.write_text("[vehicle]\nprism_offset_m = 0.06\n[plant]\nprism_offset_m = 0.06\n")
+    assert main(["--batch", "--config", str(cfg_file), "--seed", "3", "--laps", "2",
+                 "--sessions-dir", str(tmp_path / "batch")]) == 0
+    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
+    summary = json.loads((Path(session) / "summary.json").read_text())
+    for cell in ("straight", "clothoid", "circle", "total"):
+        assert float(row[f"rms_{cell}_mm"]) == summary["rms_mm"]["all"][cell]
+        assert float(row[f"true_rms_{cell}_mm"]) == summary["true_rms_mm"]["all"][cell]
+    # the sweep's own session is a normal one, with its per-cycle files
+    assert {"samples.csv", "measurements.csv", "events.jsonl", "trajectory.csv"} <= {
+        p.name for p in Path(row["session"]).iterdir()}
+
+
+def test_resume_skips_finished_runs_and_redoes_a_missing_one(tmp_path, pool):
+    out = tmp_path / "sweep"
+    first = run_sweep(plan(seeds=(1, 2)), out, pool)
+    assert (first.total, first.ran, first.skipped) == (4, 4, 0)
+    again = run_sweep(plan(seeds=(1, 2)), out, pool)
+    assert (again.ran, again.skipped) == (0, 4) and len(again.rows) == 4
+    lines = (out / "results.csv").read_text().splitlines(keepends=True)
+    dropped = lines[-1].split(",")[:3]
+    # the last row lost, and a torn line as a power cut leaves it
+    (out / "results.csv").write_text("".join(lines[:-1]) + lines[-1][:20])
+    third = run_sweep(plan(seeds=(1, 2)), out, pool)
+    assert (third.ran, third.skipped) == (1, 3)
+    rows = read_results(out / "results.csv")
+    assert len(rows) == 4 and [rows[-1][k] for k in ("prism_offset_m", "seed", "profile")] == dropped
+    assert rows_by_key(rows) == rows_by_key(first.rows) | {
+        k: v for k, v in rows_by_key(rows).items() if k == tuple(dropped)}
+    for key, row in rows_by_key(rows).items():
+        assert all(row[f] == rows_by_key(first.rows)[key][f] for f in FIGURES)
+    with pytest.raises(ConfigError, match="other settings"):
+        run_sweep(SweepPlan(plan().params, (1,), ("nominal",), None, {"run": {"laps": 3}}),
+                  out, pool)
+
+
+def test_summary_only_keeps_manifest_and_summary_with_the_same_numbers(tmp_path, pool):
+    full = run_sweep(plan(), tmp_path / "full", pool)
+    lean = run_sweep(plan(), tmp_path / "lean", pool, summary_only=True)
+    for key, row in rows_by_key(lean.rows).items():
+        assert all(row[f] == rows_by_key(full.rows)[key][f] for f in FIGURES)
+        files = {p.name for p in Path(row["session"]).iterdir()}
+        assert files == {"manifest.json", "summary.json"}
+        manifest = json.loads((Path(row["session"]) / "manifest.json").read_text())
+        assert manifest["status"] == "completed" and manifest["cycles_seen"] > 0
+
+
+def test_sweep_command_writes_results_aggregate_and_plot(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(["sweep", "--param", "prism_offset_m=0.05:0.07:0.02", "--seeds", "1-2",
+                 "--laps", "2", "--summary-only", "--jobs", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "prism_offset_m" in printed.out and "4/4 runs" in printed.err
+    header = next(csv.reader((out / "results.csv").open()))
+    assert header[:5] == ["prism_offset_m", "seed", "profile", "status", "reason"]
+    agg = list(csv.DictReader((out / "aggregate.csv").open()))
+    assert [(a["prism_offset_m"], a["n"]) for a in agg] == [("0.05", "2"), ("0.07", "2")]
+    png = out / "rms_vs_prism_offset_m.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_aggregate_mean_sd_and_t_interval():
+    rows = [{"p": "1", "profile": "nominal", "status": "completed", "rms_total_mm": v}
+            for v in ("1.0", "2.0", "4.0")]
+    rows.append({"p": "1", "profile": "nominal", "status": "aborted", "rms_total_mm": "99"})
+    (agg,) = aggregate(rows, ["p"], ["rms_total_mm"])
+    sd = math.sqrt(((1 - 7 / 3) ** 2 + (2 - 7 / 3) ** 2 + (4 - 7 / 3) ** 2) / 2)
+    half = stats.t.ppf(0.975, 2) * sd / math.sqrt(3)
+    assert (agg["n"], agg["failed"]) == (3, 1)
+    assert agg["rms_total_mean_mm"] == pytest.approx(7 / 3)
+    assert agg["rms_total_sd_mm"] == pytest.approx(sd)
+    assert agg["rms_total_ci95_hi_mm"] == pytest.approx(7 / 3 + half)
+
+
+def test_dask_cluster_gives_the_local_results(tmp_path, pool):
+    distributed = pytest.importorskip("distributed")
+    from dozer_tui.experiments import DaskPool
+
+    local = run_sweep(plan(), tmp_path / "local", pool, summary_only=True)
+    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                                  dashboard_address=None) as cluster:
+        dask = DaskPool(cluster.scheduler_address)
+        try:
+            remote = run_sweep(plan(), tmp_path / "dask", dask, summary_only=True)
+        finally:
+            dask.close()
+    assert remote.ran == 2 and remote.failed == 0
+    for key, row in rows_by_key(remote.rows).items():
+        assert all(row[f] == rows_by_key(local.rows)[key][f] for f in FIGURES)
+
+
+# ---- tune ---------------------------------------------------------------------------------------
+
+def test_score_counts_early_stops_and_persistent_clipping_as_failures():
+    ok = {"status": "completed", "rms_total_mm": 2.5, "true_rms_total_mm": 1.5,
+          "clipped_fraction": 0.0}
+    assert score_row(ok) == 2.5 and score_row(ok, "true") == 1.5
+    assert score_row({**ok, "status": "aborted"}) == FAILURE_PENALTY_MM
+    assert score_row({**ok, "clipped_fraction": 0.5}) == FAILURE_PENALTY_MM
+
+
+def test_tune_reports_training_and_held_out_and_writes_a_usable_snippet(tmp_path, pool):
+    base = build_config(overrides={"run": {"laps": 2}})
+    seen = []
+    result = tune_gains(base, "pid", [1], [2], pool, budget=4, on_evaluation=lambda: seen.append(1))
+    assert result.train_mm <= result.start_train_mm  # never worse than the start
+    assert 0 < result.test_mm < FAILURE_PENALTY_MM and len(seen) == result.evaluations
+    snippet = tmp_path / "tuned.toml"
+    snippet.write_text(tuned_toml(result, ["a header"]))
+    cfg = build_config(config_file=snippet)
+    g = cfg.controller.gains_precontrol
+    assert (g.kp, g.ki, g.kd) == result.best
+    with pytest.raises(ConfigError, match="known: pid"):
+        tune_gains(base, "mpc", [1], [2], pool)
+
+
+def test_the_engine_and_its_commands_import_no_textual():
+    code = ("import sys, dozer_tui.experiments, dozer_tui.commands.sweep, "
+            "dozer_tui.commands.tune; print('textual' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
