@@ -214,3 +214,30 @@ def test_the_engine_and_its_commands_import_no_textual():
             "dozer_tui.commands.tune; print('textual' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_ctrl_c_stops_cleanly_and_the_same_command_goes_on(tmp_path):
+    import signal
+
+    from tests.waits import wait_until
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "dozer_tui", "sweep", "--param", "prism_offset_m=0.05,0.07,0.09",
+           "--laps", "2", "--jobs", "1", "--summary-only", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        results = out / "results.csv"
+        assert wait_until(lambda: results.exists() and len(results.read_text().splitlines()) >= 2,
+                          timeout_s=120, step_s=0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "the same command goes on" in err
+    kept = read_results(results)
+    assert 1 <= len(kept) < 3
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert f"{len(kept)} already in results.csv" in again.stderr
+    assert len(read_results(results)) == 3
