@@ -246,6 +246,30 @@ class SweepPlan:
                 "keys": {p.name: list(p.keys) for p in self.params}}
 
 
+# ---- the command line of sweep and tune -------------------------------------------------------
+
+def add_sweep_arguments(parser) -> None:
+    """The run settings and the pool options `sweep` and `tune` share."""
+    parser.add_argument("--trajectory", default="oval", metavar="NAME|FILE",
+                        help="oval (default), eight, kidney, or a point file")
+    parser.add_argument("--laps", type=int, help="laps per run (default 4)")
+    parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
+    parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                        help="send the runs to this Dask scheduler instead (needs the cluster "
+                             "extra: pip install 'dozer-tui[cluster]')")
+
+
+def base_overrides(args) -> dict:
+    run: dict = {"trajectory": args.trajectory}
+    if args.laps is not None:
+        run["laps"] = args.laps
+    if args.speed is not None:
+        run["speed_mps"] = args.speed
+    return {"run": run}
+
+
 # ---- one run (in a worker) ----------------------------------------------------------------------
 
 class TallyWriter(SessionWriter):

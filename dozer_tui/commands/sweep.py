@@ -15,9 +15,9 @@ from pathlib import Path
 
 from core.interfaces import ConfigError
 
-from ..experiments import (ALIASES, SweepPlan, aggregate, format_aggregate, open_pool,
-                           parse_param, parse_profiles, parse_seeds, plot_sweep, run_sweep,
-                           write_aggregate)
+from ..experiments import (ALIASES, SweepPlan, add_sweep_arguments, aggregate, base_overrides,
+                           format_aggregate, open_pool, parse_param, parse_profiles, parse_seeds,
+                           plot_sweep, run_sweep, write_aggregate)
 
 
 def register(subparsers) -> None:
@@ -43,28 +43,6 @@ def register(subparsers) -> None:
                         help="each run keeps only its manifest and summary.json (big sweeps)")
     parser.add_argument("--no-plots", action="store_true", help="no PNG plots")
     parser.set_defaults(func=handler)
-
-
-def add_sweep_arguments(parser) -> None:
-    """The run settings and the pool options `sweep` and `tune` share."""
-    parser.add_argument("--trajectory", default="oval", metavar="NAME|FILE",
-                        help="oval (default), eight, kidney, or a point file")
-    parser.add_argument("--laps", type=int, help="laps per run (default 4)")
-    parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
-    parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
-    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
-    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
-                        help="send the runs to this Dask scheduler instead (needs the cluster "
-                             "extra: pip install 'dozer-tui[cluster]')")
-
-
-def base_overrides(args) -> dict:
-    run: dict = {"trajectory": args.trajectory}
-    if args.laps is not None:
-        run["laps"] = args.laps
-    if args.speed is not None:
-        run["speed_mps"] = args.speed
-    return {"run": run}
 
 
 def handler(args) -> int:

@@ -13,9 +13,9 @@ from pathlib import Path
 from core.config import build_config
 from core.interfaces import ConfigError
 
-from ..experiments import (CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, ProgressBar, open_pool,
-                           parse_seeds, tune_gains, tuned_toml)
-from .sweep import add_sweep_arguments, base_overrides
+from ..experiments import (CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, ProgressBar,
+                           add_sweep_arguments, base_overrides, open_pool, parse_seeds, tune_gains,
+                           tuned_toml)
 
 
 def register(subparsers) -> None:
