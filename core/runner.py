@@ -300,10 +300,15 @@ class Runner:
                     used = flt.update(m)
             if self.writer is not None:
                 t0 = time.thread_time()
-                self.writer.measurement({
+                meas_row = {
                     "t_meas_s": m.t_meas_s, "t_arrival_s": m.t_arrival_s, "e_m": m.e_m,
                     "n_m": m.n_m, "h_m": m.h_m, "instrument_time_ms": m.instrument_time_ms,
-                    "rc": m.rc, "source": m.source})
+                    "rc": m.rc, "source": m.source}
+                if flt is not None:  # the filtered prism at this epoch, after fusing it
+                    fe, fn = flt.prism_of(flt.predict_to(m.t_meas_s))
+                    meas_row.update(filt_prism_e_m=fe, filt_prism_n_m=fn,
+                                    gate_accepted=int(bool(used)))
+                self.writer.measurement(meas_row)
                 io_s += time.thread_time() - t0
         m = meas[-1]
         guided_prism = self.traj.guided_point == "prism"
@@ -341,8 +346,8 @@ class Runner:
             "clipped": int(out.clipped),
         }
         if filt_pose is not None:
-            row.update(filt_e_m=filt_pose[0], filt_n_m=filt_pose[1], filt_heading_rad=filt_pose[2],
-                       filt_used=int(bool(used)))
+            row.update(pred_cg_e_m=filt_pose[0], pred_cg_n_m=filt_pose[1],
+                       pred_heading_rad=filt_pose[2], gate_accepted=int(bool(used)))
         if self.truth is not None:
             tr = self.truth.truth(m.t_meas_s)
             tp = (self.truth_projector.update(tr.prism_e_m, tr.prism_n_m) if guided_prism

@@ -38,7 +38,7 @@ def test_batch_prints_the_table_and_the_session(tmp_path):
     s = session.samples
     assert set(s["segment"]) == {"straight", "clothoid", "circle"}
     assert int(s["lap"].min()) == 1 and int(s["lap"].max()) == 2
-    assert {"true_lat_dev_mm", "filt_e_m", "p", "v_left_mps"} <= set(s)
+    assert {"true_lat_dev_mm", "pred_cg_e_m", "p", "v_left_mps"} <= set(s)
     # the summary recomputed from samples.csv alone matches summary.json (but for the marker
     # that says it was recomputed)
     recomputed = recompute_summary(path)

@@ -42,7 +42,7 @@ def make_rows(n, seed=3):
             "lat_dev_mm": float(rng.normal(0, 2)) if i % 17 else float("nan"),
             "p": np.float64(rng.uniform(60, 140)),  # numpy scalars are written as plain numbers
             "v_left_mps": np.float32(0.1),
-            "filt_used": bool(i % 2),
+            "gate_accepted": bool(i % 2),
             "clipped": None,
             "true_lat_dev_mm": float(rng.normal(0, 1)),
         })
@@ -110,7 +110,8 @@ def test_writer_round_trip(tmp_path):
     np.testing.assert_array_equal(s.samples["lat_dev_mm"], [r["lat_dev_mm"] for r in rows])
     np.testing.assert_array_equal(s.samples["p"], [float(r["p"]) for r in rows])
     np.testing.assert_array_equal(s.samples["v_left_mps"], np.float32(0.1).item())
-    np.testing.assert_array_equal(s.samples["filt_used"], [float(r["filt_used"]) for r in rows])
+    np.testing.assert_array_equal(s.samples["gate_accepted"],
+                                  [float(r["gate_accepted"]) for r in rows])
     assert np.isnan(s.samples["clipped"]).all() and np.isnan(s.samples["meas_e_m"]).all()
 
     assert list(s.measurements) == MEASUREMENT_COLUMNS
@@ -493,3 +494,45 @@ def test_session_modules_import_no_ui_or_drivers():
             "print(bad); sys.exit(1 if bad else 0)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+# ------------------------------------------------------------------------------ schema versions
+
+def test_a_schema_1_session_reads_under_todays_names(tmp_path):
+    """Schema 1 named the filter's CG prediction filt_e_m/filt_n_m/filt_heading_rad and the gate's
+    verdict filt_used; the reader maps them to the names that say what they hold."""
+    folder = tmp_path / "20250101T000000Z_old"
+    folder.mkdir()
+    (folder / "manifest.json").write_text(json.dumps({"schema_version": 1, "status": "completed"}))
+    (folder / "samples.csv").write_text(
+        "t_s,lap,segment,lat_dev_mm,filt_e_m,filt_n_m,filt_heading_rad,filt_used\n"
+        "0.1,1,straight,1.5,2.0,3.0,0.25,1\n"
+        "0.2,2,circle,-0.5,2.1,3.1,0.5,0\n")
+    (folder / "measurements.csv").write_text(
+        "t_meas_s,t_arrival_s,e_m,n_m,h_m,instrument_time_ms,rc,source\n"
+        "0.05,0.09,2.0,3.0,0.0,,0,sim\n")
+    s = load_session(folder)
+    assert not {"filt_e_m", "filt_n_m", "filt_heading_rad", "filt_used"} & set(s.samples)
+    np.testing.assert_array_equal(s.samples["pred_cg_e_m"], [2.0, 2.1])
+    np.testing.assert_array_equal(s.samples["pred_cg_n_m"], [3.0, 3.1])
+    np.testing.assert_array_equal(s.samples["pred_heading_rad"], [0.25, 0.5])
+    np.testing.assert_array_equal(s.samples["gate_accepted"], [1.0, 0.0])
+    assert "filt_prism_e_m" not in s.measurements and s.measurements["e_m"][0] == 2.0
+
+
+def test_a_current_session_keeps_its_names(tmp_path):
+    from core.session import SAMPLE_COLUMNS, SCHEMA_VERSION, SessionWriter
+    w = SessionWriter(tmp_path, "now")
+    w.sample({"t_s": 0.1, "lap": 1, "segment": "straight", "lat_dev_mm": 1.0,
+              "pred_cg_e_m": 4.0, "gate_accepted": 1})
+    w.close("completed", "test")
+    s = load_session(w.path)
+    assert s.manifest["schema_version"] == SCHEMA_VERSION >= 2
+    assert list(s.samples) == SAMPLE_COLUMNS and s.samples["pred_cg_e_m"][0] == 4.0
+
+
+def test_docs_name_every_column_with_its_unit():
+    from core.session import MEASUREMENT_COLUMN_INFO, SAMPLE_COLUMN_INFO
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "session-files.md").read_text()
+    for name, unit, _ in SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO:
+        assert f"| `{name}` | {unit} |" in doc, name

@@ -17,7 +17,7 @@ version and source revision in the manifest). The names below are re-exported fr
 from .catalog import (ENV_SESSIONS_DIR, export_session, list_sessions, resolve_sessions_dir,
                       session_info)
 from .provenance import software_version
-from .reader import (Session, load_session, manifest_excluded_laps, read_csv_columns, read_events,
+from .reader import (Session, current_names, load_session, manifest_excluded_laps, read_csv_columns, read_events,
                      read_manifest, recompute_summary)
 from .recovery import recover_crashed, recover_session
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMN_INFO, MEASUREMENT_COLUMNS,
@@ -30,7 +30,7 @@ __all__ = [
     "ENV_SESSIONS_DIR", "EVENTS", "FINAL_STATUSES", "MANIFEST", "MEASUREMENTS",
     "MEASUREMENT_COLUMNS", "MEASUREMENT_COLUMN_INFO", "SAMPLES", "SAMPLE_COLUMNS",
     "SAMPLE_COLUMN_INFO", "SCHEMA_VERSION", "STATUSES", "SUMMARY", "TEXT_COLUMNS", "Session",
-    "SessionError", "SessionWriter", "column_unit", "describe_columns", "export_session",
+    "SessionError", "SessionWriter", "column_unit", "current_names", "describe_columns", "export_session",
     "format_value", "list_sessions", "load_session", "manifest_excluded_laps", "read_csv_columns",
     "read_events", "read_manifest", "recompute_summary", "recover_crashed", "recover_session",
     "resolve_sessions_dir", "session_info", "software_version",

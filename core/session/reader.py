@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from ..analysis import summary_from_columns
-from .schema import EVENTS, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY, TEXT_COLUMNS, SessionError
+from .schema import (EVENTS, MANIFEST, MEASUREMENTS, RENAMED_COLUMNS, SAMPLES, SCHEMA_VERSION,
+                     SUMMARY, TEXT_COLUMNS, SessionError)
 
 
 def summary_total(summary: dict | None, which: str):
@@ -135,13 +136,28 @@ def read_manifest(path: str | os.PathLike) -> dict:
     return manifest
 
 
+def current_names(columns: dict[str, np.ndarray], file: str, schema_version) -> dict:
+    """`columns` of `file` written in `schema_version` (missing: 1) under today's names."""
+    version = schema_version if isinstance(schema_version, int) else 1
+    renames: dict[str, str] = {}
+    for old in range(version, SCHEMA_VERSION):
+        renames.update(RENAMED_COLUMNS.get(old, {}).get(file, {}))
+    if not renames:
+        return columns
+    return {renames.get(name, name): values for name, values in columns.items()}
+
+
 def load_session(path: str | os.PathLike) -> Session:
-    """Read a session folder: manifest, samples, measurements, events, summary (None if absent)."""
+    """Read a session folder: manifest, samples, measurements, events, summary (None if absent).
+    Columns of an older schema come back under today's names (schema.RENAMED_COLUMNS)."""
     path = Path(path)
     manifest = read_manifest(path)
     summary = read_json(path / SUMMARY) if (path / SUMMARY).exists() else None
-    return Session(path=path, manifest=manifest, samples=read_csv_columns(path / SAMPLES),
-                   measurements=read_csv_columns(path / MEASUREMENTS),
+    version = manifest.get("schema_version")
+    return Session(path=path, manifest=manifest,
+                   samples=current_names(read_csv_columns(path / SAMPLES), SAMPLES, version),
+                   measurements=current_names(read_csv_columns(path / MEASUREMENTS),
+                                              MEASUREMENTS, version),
                    events=read_events(path / EVENTS), summary=summary)
 
 

@@ -14,7 +14,13 @@ import numpy as np
 
 from ..interfaces import DozerError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# Columns renamed since an older schema: version -> {samples.csv: {old name: new name}}. The
+# reader maps a session written in that version (or any older one) to today's names.
+RENAMED_COLUMNS: dict[int, dict[str, dict[str, str]]] = {
+    1: {"samples.csv": {"filt_e_m": "pred_cg_e_m", "filt_n_m": "pred_cg_n_m",
+                        "filt_heading_rad": "pred_heading_rad", "filt_used": "gate_accepted"}},
+}
 STATUSES = ("running", "completed", "aborted", "crashed")
 FINAL_STATUSES = ("completed", "aborted", "crashed")
 
@@ -24,6 +30,10 @@ MEASUREMENTS = "measurements.csv"
 EVENTS = "events.jsonl"
 SUMMARY = "summary.json"
 RESERVED_FILES = (MANIFEST, SAMPLES, MEASUREMENTS, EVENTS, SUMMARY)
+
+_GATE_ACCEPTED = ("1 if the Kalman filter's gate accepted the position (in samples.csv: the "
+                  "tick's newest one) or it started the filter, 0 if rejected; empty without a "
+                  "filter")
 
 # name, unit, description. Units "1" = dimensionless, "-" = text / flag.
 SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
@@ -39,10 +49,12 @@ SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
     ("v_right_mps", "m/s", "commanded right track speed"),
     ("u_left_v", "V", "left remote-control voltage"),
     ("u_right_v", "V", "right remote-control voltage"),
-    ("filt_e_m", "m", "Kalman-filtered prism Easting"),
-    ("filt_n_m", "m", "Kalman-filtered prism Northing"),
-    ("filt_heading_rad", "rad", "filtered heading, counter-clockwise from +Easting"),
-    ("filt_used", "-", "1 if the filtered state drove the controller, 0 if the raw position"),
+    ("pred_cg_e_m", "m", "Kalman filter's CG Easting predicted to the tick time t_s "
+                          "(what the controller acts on; empty without a filter)"),
+    ("pred_cg_n_m", "m", "Kalman filter's CG Northing predicted to the tick time t_s"),
+    ("pred_heading_rad", "rad", "Kalman filter's heading predicted to t_s, counter-clockwise "
+                                "from +Easting"),
+    ("gate_accepted", "-", _GATE_ACCEPTED),
     ("p_ff", "1", "pre-control (feed-forward) part of p"),
     ("p_fb", "1", "PID (feedback) part of p"),
     ("ctrl_lat_dev_mm", "mm", "lateral deviation of the guided point the controller acts on"),
@@ -63,6 +75,11 @@ MEASUREMENT_COLUMN_INFO: list[tuple[str, str, str]] = [
     ("instrument_time_ms", "ms", "instrument's own time stamp, if it sends one"),
     ("rc", "1", "instrument return code (GeoCOM RC), 0 = ok"),
     ("source", "-", "which instrument produced the position"),
+    ("filt_prism_e_m", "m", "Kalman-filtered prism Easting at t_meas_s, after fusing this "
+                            "position (empty without a filter)"),
+    ("filt_prism_n_m", "m", "Kalman-filtered prism Northing at t_meas_s, after fusing this "
+                            "position"),
+    ("gate_accepted", "-", _GATE_ACCEPTED),
 ]
 MEASUREMENT_COLUMNS = [name for name, _, _ in MEASUREMENT_COLUMN_INFO]
 
