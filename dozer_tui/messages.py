@@ -59,6 +59,14 @@ class SessionLoaded(Message):
 
 
 @dataclass
+class ReportWritten(Message):
+    """`dozer-tui sessions report` run from the Summary: the report.md written, or an error."""
+
+    path: Path | None
+    error: str = ""
+
+
+@dataclass
 class ComparisonLoaded(Message):
     """Summaries of several sessions for the Table 3 comparison: label -> summary dict."""
 

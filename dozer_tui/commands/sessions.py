@@ -1,4 +1,5 @@
-"""`dozer-tui sessions list | show | recover | export`: the session store from the command line."""
+"""`dozer-tui sessions list | show | report | recover | export`: the session store from the
+command line."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from core.session import (SessionError, export_session, list_sessions, load_sess
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("sessions", help="list, show, recover or export saved sessions",
+    parser = subparsers.add_parser("sessions",
+                                   help="list, show, report, recover or export saved sessions",
                                    description="The saved sessions (one folder per run).")
     sub = parser.add_subparsers(dest="sessions_command", metavar="ACTION", required=True)
 
@@ -32,6 +34,13 @@ def register(subparsers) -> None:
                       help="recompute the summary from samples.csv instead of reading summary.json")
     show.add_argument("--exclude-laps", default=None, metavar="N,N",
                       help="laps left out of 'All Laps' (with --recompute; default: as recorded)")
+    report = add("report", "figures (PNG) and report.md of one session, compared with others",
+                 _report)
+    report.add_argument("path", metavar="SESSION", help="session folder or its name")
+    report.add_argument("--compare", nargs="+", default=[], metavar="SESSION",
+                        help="sessions to compare with (Table 3, figures side by side)")
+    report.add_argument("--out", default=None, metavar="DIR",
+                        help="folder for report.md and the figures (default: SESSION/report/)")
     add("recover", "close sessions left 'running' by a process that died, as crashed", _recover)
     export = add("export", "zip a session folder", _export)
     export.add_argument("path", metavar="PATH", help="session folder or its name")
@@ -42,15 +51,16 @@ def _sessions_dir(args) -> Path:
     return resolve_sessions_dir(getattr(args, "sessions_dir", None))
 
 
-def _session_path(args) -> Path:
-    path = Path(args.path)
+def _session_path(args, name: str | None = None) -> Path:
+    name = args.path if name is None else name
+    path = Path(name)
     if path.is_dir():
         return path
     directory = _sessions_dir(args)
-    candidate = directory / args.path
+    candidate = directory / name
     if candidate.is_dir():
         return candidate
-    raise SessionError(f"no session folder {args.path} (neither a folder here nor in {directory})")
+    raise SessionError(f"no session folder {name} (neither a folder here nor in {directory})")
 
 
 
@@ -100,6 +110,21 @@ def _show(args) -> int:
     print(format_rms_table(summary, "Measured RMS of the lateral deviation", "rms_mm"))
     print()
     print(format_rms_table(summary, "True RMS of the lateral deviation (simulator)", "true_rms_mm"))
+    return 0
+
+
+def _report(args) -> int:
+    from core.report import write_report  # matplotlib only for this command
+
+    try:
+        main = _session_path(args)
+        others = [_session_path(args, name) for name in args.compare]
+        report = write_report(main, others, args.out)
+    except SessionError as exc:  # a path that is not a session is bad input
+        raise ConfigError(str(exc)) from None
+    print(f"report: {report.markdown}")
+    for path in report.figures:
+        print(f"figure: {path}")
     return 0
 
 

@@ -20,7 +20,7 @@ from textual.widgets import Footer, Static
 from core.analysis import format_comparison, format_rms_table, histogram, summary_from_columns
 from core.session import load_session, manifest_excluded_laps, recompute_summary
 
-from ..messages import ComparisonLoaded, SessionLoaded
+from ..messages import ComparisonLoaded, ReportWritten, SessionLoaded
 from ..widgets.panels import TextPanel
 from ..widgets.plot import PlotView, Series
 
@@ -44,6 +44,7 @@ def comparison_label(manifest: dict, name: str) -> str:
 
 class SummaryScreen(Screen):
     BINDINGS = [Binding("e", "toggle_exclude", "Lap 1 in/out"),
+                Binding("p", "report", "Report"),
                 Binding("o", "sessions", "Sessions")]
 
     DEFAULT_CSS = """
@@ -60,6 +61,7 @@ class SummaryScreen(Screen):
         self.summary: dict | None = None
         self._shown_path: Path | None = None
         self._shown_compare: tuple = ()
+        self.report_path: Path | None = None  # the last report.md written with p
 
     def compose(self) -> ComposeResult:
         with Horizontal():
@@ -178,6 +180,31 @@ class SummaryScreen(Screen):
             return
         self.include_excluded = not self.include_excluded
         self._show()
+
+    def action_report(self) -> None:
+        """The session's report (figures and report.md) into <session>/report/, in a thread."""
+        if self.session is None:
+            self.notify("no session loaded", severity="warning")
+            return
+        self.notify(f"writing the report of {self.session.path.name} ...")
+        self._write_report(self.session.path, [Path(p) for p in self.app.compare_paths
+                                               if Path(p) != self.session.path])
+
+    @work(thread=True, exclusive=True, group="summary-report", exit_on_error=False)
+    def _write_report(self, path: Path, compare: list[Path]) -> None:
+        from core.report import write_report  # matplotlib only when a report is asked for
+
+        try:
+            self.post_message(ReportWritten(write_report(path, compare).markdown))
+        except Exception as exc:
+            self.post_message(ReportWritten(None, str(exc)))
+
+    def on_report_written(self, message: ReportWritten) -> None:
+        self.report_path = message.path
+        if message.path is None:
+            self.notify(f"report not written: {message.error}", severity="error")
+        else:
+            self.notify(f"report written: {message.path}")
 
     def action_sessions(self) -> None:
         self.app.goto("sessions")

@@ -1,0 +1,62 @@
+"""The report of a session: the paper's figures and tables as PNG files and a report.md beside
+them (`write_report`). Headless: matplotlib's Agg canvas, imported only when a figure is drawn.
+
+    <out>/report.md                   Table 2 (and Table 3 when comparing), settings, calibration,
+                                      controller, links to the figures
+    <out>/figure-8-deviation.png      lateral deviation against station per lap, by segment type
+    <out>/figure-9-kalman.png         raw against Kalman-filtered prism, a zoomed stretch
+    <out>/track-map.png               the track coloured by lateral deviation
+    <out>/deviation-histogram.png     the deviations per segment type
+
+Rooms: `data` (a session as the report reads it), `figures`, `markdown`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from ..files import atomic_write_text
+from ..session import SessionError
+from .data import ReportSession, read_report_session
+from .figures import figure_8, figure_9, histograms, track_map
+from .markdown import report_text, table_2, table_3
+
+REPORT_DIR = "report"
+REPORT_MD = "report.md"
+FIGURE_FILES = {"Figure 8: lateral deviation along the track": "figure-8-deviation.png",
+                "Figure 9: raw against Kalman-filtered track": "figure-9-kalman.png",
+                "Track coloured by lateral deviation": "track-map.png",
+                "Deviation histogram per segment type": "deviation-histogram.png"}
+
+
+@dataclass(frozen=True)
+class Report:
+    out_dir: Path
+    markdown: Path
+    figures: tuple[Path, ...]
+
+
+def write_report(session: str | Path, compare: Sequence[str | Path] = (),
+                 out_dir: str | Path | None = None) -> Report:
+    """Write the report of session folder `session` (compared with the `compare` folders) into
+    `out_dir` (default: <session>/report/). SessionError naming a folder that is not a session."""
+    sessions = [read_report_session(p) for p in (session, *compare)]
+    out = Path(out_dir) if out_dir is not None else sessions[0].path / REPORT_DIR
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SessionError(f"cannot create report folder {out}: {exc.strerror or exc}") from None
+    paths = {title: out / name for title, name in FIGURE_FILES.items()}
+    draw = iter(paths.values())
+    figure_8(sessions, next(draw))
+    figure_9(sessions[0], next(draw))
+    track_map(sessions, next(draw))
+    histograms(sessions, next(draw))
+    md = atomic_write_text(out / REPORT_MD, report_text(sessions, paths, out) + "\n")
+    return Report(out, md, tuple(paths.values()))
+
+
+__all__ = ["FIGURE_FILES", "REPORT_DIR", "REPORT_MD", "Report", "ReportSession",
+           "read_report_session", "report_text", "table_2", "table_3", "write_report"]
