@@ -350,3 +350,30 @@ def test_core_modules_import_without_ui_or_plotting():
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_the_polynomial_regression_overshoots_where_the_hermite_curve_does_not():
+    # a table with a flat dead zone between two steep branches, as a tracked vehicle gives
+    kappa = np.array([-4.0, -3.0, -2.0, -0.1, 0.0, 0.1, 2.0, 3.0, 4.0])
+    p = np.array([40.0, 55.0, 70.0, 98.0, 100.0, 102.0, 130.0, 145.0, 160.0])
+    curve = curve_of(kappa, p)
+    grid = np.linspace(-4.0, 4.0, 2001)
+    hermite, poly = curve.p_of_kappa(grid), curve.polynomial_p_of_kappa(grid)
+    assert curve.polynomial_degree() == 5
+    assert np.all(np.diff(hermite) >= 0)  # monotone: never leaves the table's steps
+    between = (grid > 0.1) & (grid < 2.0)
+    assert np.all((hermite[between] >= 102.0) & (hermite[between] <= 130.0))
+    assert poly[between].min() < 102.0 - 0.2  # the regression overshoots the dead zone's edge
+    residual = curve.polynomial_p_of_kappa(kappa) - p  # a regression, close to the points
+    assert 0 < np.max(np.abs(residual)) < 10.0
+    assert math.isnan(curve.polynomial_p_of_kappa(4.5))  # never extrapolated
+
+
+def test_the_figure_names_the_hermite_variant_the_model_uses():
+    from core.calibration.model import PCHIP_VARIANT
+    assert "PchipInterpolator" in PCHIP_VARIANT and "Fritsch" in PCHIP_VARIANT
+    k, p = np.array([-1.0, 0.0, 0.5, 2.0]), np.array([60.0, 100.0, 108.0, 150.0])
+    curve = curve_of(k, p)
+    grid = np.linspace(-1.0, 2.0, 50)
+    # the model's curve is scipy's PCHIP through the table, exactly the variant named
+    np.testing.assert_allclose(curve.p_of_kappa(grid), PchipInterpolator(k, p)(grid))

@@ -23,6 +23,12 @@ KIND_LINE = "line"
 KIND_DEAD_ZONE = "dead_zone"
 KINDS = (KIND_CIRCLE, KIND_LINE, KIND_DEAD_ZONE)
 EXTRAPOLATIONS = ("linear", "clip")
+# The Hermite variant: scipy's PchipInterpolator sets the inner slopes by Fritsch & Butland's
+# (1984) weighted harmonic mean (zero where the data turn) and the end slopes one-sided (Moler);
+# that satisfies Fritsch & Carlson's (1980) monotonicity conditions, so it never overshoots.
+PCHIP_VARIANT = ("PCHIP: Fritsch-Butland harmonic-mean slopes, one-sided ends "
+                 "(scipy PchipInterpolator)")
+POLY_MAX_DEGREE = 5
 
 
 class CalibrationError(DozerError):
@@ -179,6 +185,22 @@ class SpeedCurve:
         """
         out = self._spline(np.asarray(kappa, dtype=float))
         return out if np.ndim(out) else float(out)
+
+    def polynomial_degree(self) -> int:
+        """Degree of the comparison regression: below the interpolating one, at most 5."""
+        return max(1, min(POLY_MAX_DEGREE, len(self.points) - 2))
+
+    def polynomial_p_of_kappa(self, kappa):
+        """Least-squares polynomial through the table (degree `polynomial_degree`), for
+        comparison only: the paper's simplest choice, whose overshoot is why it uses Hermite.
+
+        NaN outside the table: it is never extrapolated.
+        """
+        poly = np.polynomial.Polynomial.fit(self.kappas, self.ps, self.polynomial_degree())
+        k = np.asarray(kappa, dtype=float)
+        k0, k1 = self.kappa_range
+        out = np.where((k >= k0) & (k <= k1), poly(k), np.nan)
+        return out if out.ndim else float(out)
 
     def covers(self, kappa_min: float, kappa_max: float) -> bool:
         k0, k1 = self.kappa_range
