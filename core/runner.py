@@ -68,7 +68,7 @@ class RunnerSnapshot:
 
 @dataclass
 class RunResult:
-    status: str  # completed / aborted
+    status: str  # completed / stopped / aborted
     reason: str
     laps_completed: int
     cycles: int
@@ -135,15 +135,15 @@ class Runner:
 
     # ---- commands from other threads -------------------------------------------------------
 
-    def request_stop(self, reason: str = "stopped by the operator", status: str = "aborted") -> None:
+    def request_stop(self, reason: str = "stopped by the operator", status: str = "stopped") -> None:
         """Ask the loop to stop at its next iteration (thread-safe, non-blocking)."""
         with self._lock:
             if self._stop_request is None:
                 self._stop_request = (status, reason)
 
     def estop(self, reason: str = "emergency stop") -> None:
-        """Stop the tracks now, from any thread, then end the run."""
-        self.request_stop(reason)
+        """Stop the tracks now, from any thread, then end the run (status aborted)."""
+        self.request_stop(reason, status="aborted")
         with self._sink_lock:
             try:
                 self.sink.stop_tracks(self.clock.now())

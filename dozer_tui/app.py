@@ -38,6 +38,7 @@ from .screens.calibration import CalibrationScreen
 from .screens.connect import ConnectScreen
 from .screens.help import HelpScreen
 from .screens.live import LiveScreen
+from .screens.quit_dialog import QuitDialog
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
 from .screens.trajectory import TrajectoryScreen
@@ -279,11 +280,17 @@ class DozerApp(App):
 
     async def action_quit(self) -> None:
         if self.run_active or self._starting.is_set() or self.calibration_running():
-            self.run_worker(self.safe_stop("quit by the operator"), group="safe-stop",
-                            exit_on_error=False)
+            if not isinstance(self.screen, QuitDialog):
+                self.push_screen(QuitDialog(), callback=self._quit_answered)
         else:
             self._stopping = True  # a RunFinished still queued must not switch screens now
             self.exit()
+
+    def _quit_answered(self, stop: bool | None) -> None:
+        """The answer of the QuitDialog: a run ended by quitting exits 1 (not completed)."""
+        if stop:
+            self.run_worker(self.safe_stop("quit by the operator", return_code=1),
+                            group="safe-stop", exit_on_error=False)
 
     def show_summary(self, path: Path) -> None:
         self.summary_path = Path(path)

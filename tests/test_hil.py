@@ -44,7 +44,7 @@ def test_hil_session_through_the_real_drivers(lab, tmp_path):
         inst.close()
     session = load_session(writer.path)
     m = session.manifest
-    assert m["status"] == "aborted" and m["exit_reason"] == "test: enough driving"
+    assert m["status"] == "stopped" and m["exit_reason"] == "test: enough driving"
     assert m["mode"] == "hardware"
     assert m["instruments"]["total_station"]["name"] == "TCRP1201 R300"
     assert m["instruments"]["interface_box"]["kind"] == "rc_box"

@@ -103,8 +103,16 @@ async def test_quit_during_a_run_stops_safely_first(tmp_path):
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         await _start_slow_run(app, pilot)
+        await pilot.press("q")  # asks first: "n" carries on
+        await wait_until(pilot, lambda: screen_name(app) == "QuitDialog")
+        await pilot.press("n")
+        await wait_until(pilot, lambda: screen_name(app) != "QuitDialog")
+        assert not app.runner.wait(0) and not app.run_ctx.inst.sink.stopped
         await pilot.press("q")
+        await wait_until(pilot, lambda: screen_name(app) == "QuitDialog")
+        await pilot.press("y")
         await wait_until(pilot, lambda: app.run_ctx.closed)
+    assert app.return_code == 1  # the laps were not driven
     session = load_session(app.run_ctx.session_path)
     assert session.status == "aborted"
     assert "quit" in session.manifest["exit_reason"]

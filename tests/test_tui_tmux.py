@@ -74,9 +74,11 @@ def test_a_lap_started_and_quit_in_a_real_terminal(tmp_path):
         tmux.wait_for("phase       running")
         tmux.wait_for("lap         1 of 1")  # lap 0 until the loop has crossed the start
         tmux.wait_for("reference")  # the track map was drawn (plot legend)
-        tmux.keys("q")  # quit with a run active: safe stop first
+        tmux.keys("q")  # quit with a run active: asks, then the safe stop
+        tmux.wait_for("Stop the run and quit?")
+        tmux.keys("y")
         screen = tmux.wait_for("EXIT=", timeout=20)
-        assert "EXIT=0" in screen
+        assert "EXIT=1" in screen
     finally:
         tmux.kill()
     folders = [p for p in sessions.iterdir() if (p / "manifest.json").exists()]

@@ -15,8 +15,10 @@ import numpy as np
 from ..interfaces import DozerError
 
 SCHEMA_VERSION = 1
-STATUSES = ("running", "completed", "aborted", "crashed")
-FINAL_STATUSES = ("completed", "aborted", "crashed")
+# completed: the laps were driven; stopped: the operator's normal stop before that; aborted: an
+# emergency or safety stop, a fault or an error; crashed: the process died (closed on recovery).
+STATUSES = ("running", "completed", "stopped", "aborted", "crashed")
+FINAL_STATUSES = ("completed", "stopped", "aborted", "crashed")
 
 MANIFEST = "manifest.json"
 SAMPLES = "samples.csv"

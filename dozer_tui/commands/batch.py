@@ -30,18 +30,21 @@ class SignalStop:
     def __init__(self) -> None:
         self.runner: Runner | None = None
         self.reason: str | None = None
+        self.status = "aborted"
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, self._handle)
 
     def _handle(self, signum, frame) -> None:
         self.reason = f"stopped by signal {signal.Signals(signum).name}"
+        # ctrl+c at the terminal is the operator's normal stop; SIGTERM and SIGHUP are not
+        self.status = "stopped" if signum == signal.SIGINT else "aborted"
         if self.runner is not None:
-            self.runner.request_stop(self.reason)
+            self.runner.request_stop(self.reason, status=self.status)
 
     def attach(self, runner: Runner) -> None:
         self.runner = runner
         if self.reason is not None:
-            runner.request_stop(self.reason)
+            runner.request_stop(self.reason, status=self.status)
 
 
 def run_batch(options: RunOptions) -> int:
