@@ -8,7 +8,6 @@ Imports no textual.
 from __future__ import annotations
 
 import dataclasses
-import json
 import socket
 import sys
 import threading
@@ -275,9 +274,13 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
     # not every `dozer-tui` command
     from core.runner import Runner
 
-    recover_crashed(setup.sessions_dir)
+    damaged: list[tuple[Path, str]] = []
+    recover_crashed(setup.sessions_dir, damaged=damaged)
+    for path, why in damaged if progress is not None else ():
+        progress(f"warning: session {path.name} is damaged and was left as it is: {why}")
     p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
     writer = SessionWriter(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc))
+    inst = None
     try:
         inst = open_instruments(setup, clock, writer.path)
         writer.update_manifest(raw_logs=[Path(path).name for path in inst.raw_logs],
@@ -286,12 +289,17 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
         export_csv(setup.trajectory, writer.path / "trajectory.csv")
         if setup.calibration is not None:
             save_calibration(setup.calibration, writer.path / "calibration.json")
-    except Exception as exc:
-        writer.close("aborted", f"could not start: {exc}")
+        runner = Runner(setup.cfg, setup.trajectory, inst.source, inst.sink, clock, writer=writer,
+                        truth=inst.truth, p_of_kappa=p_of_kappa, kappa_of_p=kappa_of_p,
+                        progress=progress)
+    except BaseException as exc:  # a MemoryError or ctrl+c too: the folder exists, close it
+        if inst is not None:
+            inst.close()
+        try:
+            writer.close("aborted", f"could not start: {type(exc).__name__}: {exc}")
+        except Exception:  # noqa: BLE001 - the first error is the one to report
+            pass
         raise
-    runner = Runner(setup.cfg, setup.trajectory, inst.source, inst.sink, clock, writer=writer,
-                    truth=inst.truth, p_of_kappa=p_of_kappa, kappa_of_p=kappa_of_p,
-                    progress=progress)
     return runner, writer, inst
 
 
@@ -306,8 +314,7 @@ def run_simulated(cfg: Config, sessions_dir: Path, calibration: Calibration | No
         result = runner.run()
     finally:
         inst.close()
-    summary = json.loads((writer.path / "summary.json").read_text())
-    return result, summary, writer.path
+    return result, writer.summary, writer.path
 
 
 # ---- calibration ----------------------------------------------------------------------------------

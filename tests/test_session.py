@@ -308,14 +308,18 @@ def test_partial_last_line_is_dropped(tmp_path):
     assert [e["type"] for e in s.events][-1] == "a"
 
 
-def test_malformed_middle_row_names_file_and_line(tmp_path):
+def test_a_malformed_middle_row_is_skipped_and_counted(tmp_path):
+    from core.session.reader import read_csv_table
+
     w = SessionWriter(tmp_path, "bad", {})
     w.close("completed", "ok")
     with open(w.path / "samples.csv", "a") as fh:
         fh.write("1,2\n")
         fh.write(",".join(["1"] * len(SAMPLE_COLUMNS)) + "\n")
-    with pytest.raises(SessionError, match=r"samples\.csv, line 2"):
-        read_csv_columns(w.path / "samples.csv")
+    columns, skipped = read_csv_table(w.path / "samples.csv")
+    assert skipped == [2] and len(columns["t_s"]) == 1
+    assert len(read_csv_columns(w.path / "samples.csv")["t_s"]) == 1
+    assert load_session(w.path).rows_skipped == {"samples.csv": 1}
 
 
 def test_not_a_session_folder(tmp_path):
@@ -426,7 +430,7 @@ def test_recover_leaves_other_hosts_alone_unless_asked(tmp_path):
 
 # ------------------------------------------------------------------------------ listing, export
 
-def test_list_sessions_newest_first_skips_other_folders(tmp_path):
+def test_list_sessions_newest_first_skips_other_folders_names_damaged_ones(tmp_path):
     paths = []
     for label, traj in (("first", "oval"), ("second", "figure8"), ("third", "kidney")):
         w = SessionWriter(tmp_path, label, {"trajectory": {"name": traj},
@@ -440,7 +444,8 @@ def test_list_sessions_newest_first_skips_other_folders(tmp_path):
     (tmp_path / "broken").mkdir()
     (tmp_path / "broken" / "manifest.json").write_text("{not json")
     rows = list_sessions(tmp_path)
-    assert [r["path"] for r in rows] == paths[::-1]
+    assert [r["path"] for r in rows] == paths[::-1] + [tmp_path / "broken"]
+    assert rows[-1]["status"] == "damaged" and "not valid JSON" in rows[-1]["exit_reason"]
     top = rows[0]
     assert top["label"] == "third" and top["trajectory"] == "kidney"
     assert top["status"] == "completed" and top["precontrol"] is True and top["filter"] is False

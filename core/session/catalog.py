@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from ..files import atomic_write
-from .reader import read_json, read_manifest, summary_total
-from .schema import MANIFEST, SUMMARY, SessionError
+from .liveness import writer_alive
+from .reader import read_json, read_manifest, samples_cut_short, summary_total
+from .schema import EVENTS, FINAL_STATUSES, MANIFEST, SAMPLES, SUMMARY, SessionError
 
 ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"
 
@@ -83,6 +84,12 @@ def session_info(path: str | os.PathLike) -> dict:
             true_total = summary_total(summary, "true_rms_mm")
         except SessionError:
             pass
+    status = m.get("status", "")
+    if status == "running" and writer_alive(m) is False:
+        status = "crashed?"  # its process is gone; `sessions recover` closes it
+    elif status in FINAL_STATUSES and samples_cut_short(path, m):
+        total = true_total = None  # the recorded RMS came from rows no longer there
+        status = f"{status} (samples.csv cut short)"
     precontrol = m.get("precontrol", _dig(m, "config", "controller", "precontrol"))
     filt = m.get("filter") if isinstance(m.get("filter"), bool) else _dig(m, "config", "filter",
                                                                           "enabled")
@@ -91,7 +98,7 @@ def session_info(path: str | os.PathLike) -> dict:
         "name": path.name,
         "label": m.get("label", ""),
         "created_utc": m.get("created_utc", ""),
-        "status": m.get("status", ""),
+        "status": status,
         "exit_reason": m.get("exit_reason"),
         "trajectory": traj,
         "laps": m.get("laps_completed"),
@@ -103,15 +110,31 @@ def session_info(path: str | os.PathLike) -> dict:
     }
 
 
+def _damaged_row(path: Path, why: str) -> dict:
+    row = dict.fromkeys(("label", "created_utc", "trajectory", "laps", "precontrol", "filter",
+                         "sim_profile", "total_rms_mm", "true_total_rms_mm"))
+    row.update(path=path, name=path.name, status="damaged", exit_reason=why, created_utc="")
+    return row
+
+
 def list_sessions(sessions_dir: str | os.PathLike) -> list[dict]:
-    """Every session folder in `sessions_dir`, newest first; folders without a readable manifest
-    are skipped."""
+    """Every session folder in `sessions_dir`, newest first. A folder that holds session files
+    but no readable manifest is listed with status "damaged" and why in `exit_reason`."""
+    sessions_dir = Path(sessions_dir)
     rows = []
-    for path in session_folders(Path(sessions_dir)):
+    try:
+        candidates = sorted(f for f in sessions_dir.iterdir() if f.is_dir() and any(
+            (f / name).exists() for name in (MANIFEST, SAMPLES, EVENTS)))
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise SessionError(f"cannot list sessions folder {sessions_dir}: "
+                           f"{exc.strerror or exc}") from None
+    for path in candidates:
         try:
             rows.append(session_info(path))
-        except SessionError:
-            continue
+        except SessionError as exc:
+            rows.append(_damaged_row(path, str(exc)))
     rows.sort(key=lambda r: (str(r["created_utc"] or ""), r["name"]), reverse=True)
     return rows
 
@@ -121,7 +144,13 @@ def export_session(path: str | os.PathLike, out_path: str | os.PathLike) -> Path
     path = Path(path)
     read_manifest(path)
     out = Path(out_path)
-    if out.suffix.lower() != ".zip":
+    if out.is_dir() or str(out_path).endswith(("/", os.sep)):
+        out = out / f"{path.name}.zip"  # into the folder given, named after the session
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"cannot create {out.parent}: {exc.strerror or exc}") from None
+    elif out.suffix.lower() != ".zip":
         out = out.with_name(out.name + ".zip")
 
     def write_zip(fh) -> None:

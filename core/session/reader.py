@@ -35,6 +35,7 @@ class Session:
     measurements: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[dict] = field(default_factory=list)
     summary: dict | None = None
+    rows_skipped: dict[str, int] = field(default_factory=dict)  # file -> malformed rows skipped
 
     @property
     def status(self) -> str:
@@ -68,30 +69,60 @@ def _column_array(name: str, values: list[str]) -> np.ndarray:
     return arr
 
 
-def read_csv_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """A session CSV as columns; a partial last line is dropped, a malformed row names its line."""
+def read_csv_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], list[int]]:
+    """A session CSV as columns, and the line numbers of the rows skipped because their number
+    of fields is not the header's (a partial last line is dropped without being counted)."""
     path = Path(path)
     if not path.exists():
-        return {}
+        return {}, []
     try:
         text = _complete_text(path)
     except OSError as exc:
         raise SessionError(f"cannot read {path}: {exc.strerror or exc}") from None
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise SessionError(f"{path}: not CSV ({exc})") from None
     if not rows:
-        return {}
+        return {}, []
     header = rows[0]
-    body = rows[1:]
-    for i, row in enumerate(body, start=2):
-        if len(row) != len(header):
-            raise SessionError(f"{path}, line {i}: {len(row)} fields, the header has "
-                               f"{len(header)}")
+    body, skipped = [], []
+    for i, row in enumerate(rows[1:], start=2):
+        if len(row) == len(header):
+            body.append(row)
+        else:
+            skipped.append(i)
     cols = list(zip(*body)) if body else [()] * len(header)
-    return {name: _column_array(name, list(values)) for name, values in zip(header, cols)}
+    return ({name: _column_array(name, list(values)) for name, values in zip(header, cols)},
+            skipped)
 
 
-def read_events(path: str | os.PathLike) -> list[dict]:
-    """events.jsonl as a list of dicts; a partial last line is dropped, a bad line is named."""
+def read_csv_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """A session CSV as columns; a partial last line and rows with the wrong number of fields
+    are skipped (read_csv_table says which)."""
+    return read_csv_table(path)[0]
+
+
+def count_rows(path: Path) -> int:
+    """Complete lines of a CSV after its header (cheap: no parsing)."""
+    try:
+        with open(path, "rb") as fh:
+            lines = sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 20), b""))
+    except OSError:
+        return 0
+    return max(0, lines - 1)
+
+
+def samples_cut_short(path: str | os.PathLike, manifest: dict) -> bool:
+    """True if samples.csv holds fewer rows than the closed manifest says were written (the file
+    was cut after the summary was computed: that summary is stale)."""
+    written = manifest.get("samples_written")
+    return isinstance(written, int) and count_rows(Path(path) / SAMPLES) < written
+
+
+def read_events(path: str | os.PathLike, skipped: list[int] | None = None) -> list[dict]:
+    """events.jsonl as a list of dicts; a partial last line is dropped. A line that is not a
+    JSON object is named in a SessionError, or, given a `skipped` list, its number goes there."""
     path = Path(path)
     if not path.exists():
         return []
@@ -104,9 +135,15 @@ def read_events(path: str | os.PathLike) -> list[dict]:
         if not line.strip():
             continue
         try:
-            events.append(json.loads(line))
+            event = json.loads(line)
+            if not isinstance(event, dict):
+                raise json.JSONDecodeError("not an object", line, 0)
         except json.JSONDecodeError as exc:
-            raise SessionError(f"{path}, line {i}: not JSON ({exc.msg})") from None
+            if skipped is None:
+                raise SessionError(f"{path}, line {i}: not a JSON object ({exc.msg})") from None
+            skipped.append(i)
+            continue
+        events.append(event)
     return events
 
 
@@ -120,6 +157,15 @@ def read_json(path: Path) -> Any:
         raise SessionError(f"{path}, line {exc.lineno}: not valid JSON ({exc.msg})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SessionError(f"cannot read {path}: {exc}") from None
+
+
+def read_summary(path: Path) -> dict:
+    """summary.json of a session; SessionError naming the file if it is not a summary."""
+    summary = read_json(path)
+    if not isinstance(summary, dict) or not isinstance(summary.get("rms_mm"), dict):
+        raise SessionError(f"{path} is not a session summary (no rms_mm table); "
+                           f"recompute it from samples.csv (sessions show --recompute)")
+    return summary
 
 
 def read_manifest(path: str | os.PathLike) -> dict:
@@ -139,10 +185,13 @@ def load_session(path: str | os.PathLike) -> Session:
     """Read a session folder: manifest, samples, measurements, events, summary (None if absent)."""
     path = Path(path)
     manifest = read_manifest(path)
-    summary = read_json(path / SUMMARY) if (path / SUMMARY).exists() else None
-    return Session(path=path, manifest=manifest, samples=read_csv_columns(path / SAMPLES),
-                   measurements=read_csv_columns(path / MEASUREMENTS),
-                   events=read_events(path / EVENTS), summary=summary)
+    summary = read_summary(path / SUMMARY) if (path / SUMMARY).exists() else None
+    samples, bad_samples = read_csv_table(path / SAMPLES)
+    measurements, bad_measurements = read_csv_table(path / MEASUREMENTS)
+    skipped = {name: len(bad) for name, bad in ((SAMPLES, bad_samples),
+                                                 (MEASUREMENTS, bad_measurements)) if bad}
+    return Session(path=path, manifest=manifest, samples=samples, measurements=measurements,
+                   events=read_events(path / EVENTS), summary=summary, rows_skipped=skipped)
 
 
 def manifest_excluded_laps(manifest: dict):
@@ -163,7 +212,10 @@ def recompute_summary(path: str | os.PathLike, excluded_laps=None) -> dict:
     manifest = read_manifest(path)
     if excluded_laps is None:
         excluded_laps = manifest_excluded_laps(manifest)
-    summary = summary_from_columns(read_csv_columns(path / SAMPLES), excluded_laps)
+    columns, skipped = read_csv_table(path / SAMPLES)
+    summary = summary_from_columns(columns, excluded_laps)
     summary["recomputed_from"] = SAMPLES
+    if skipped:
+        summary["rows_skipped"] = len(skipped)
     return summary
 

@@ -1,5 +1,7 @@
 """Closing a session whose process died: cut the partial last lines, recompute the summary,
-log a "recovered" event and mark the manifest crashed (only when the writer is gone)."""
+log a "recovered" event and mark the manifest crashed (only when the writer is gone); rows that
+cannot be read are skipped and counted, and a folder that cannot be recovered is reported, not
+raised, so that it never blocks another run."""
 
 from __future__ import annotations
 
@@ -11,7 +13,8 @@ from ..files import atomic_write_text, dumps_json, utc_iso
 from .catalog import session_folders
 from .liveness import writer_alive
 from .reader import read_events, read_manifest, recompute_summary, summary_total
-from .schema import EVENTS, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY, SessionError
+from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY,
+                     SessionError)
 
 
 def truncate_partial_line(path: Path) -> int:
@@ -57,30 +60,42 @@ def recover_session(path: str | os.PathLike) -> dict:
         if n:
             cut[name] = n
     summary = recompute_summary(path)
-    events = read_events(path / EVENTS)
-    laps_done = max([int(e.get("lap", 0)) for e in events if e.get("type") == "lap_end"]
-                    + [int(manifest.get("laps_completed") or 0)])
+    bad_events: list[int] = []
+    events = read_events(path / EVENTS, skipped=bad_events)
+    laps_done = max([_int(e.get("lap")) for e in events if e.get("type") == "lap_end"]
+                    + [_int(manifest.get("laps_completed"))])
+    skipped = {name: n for name, n in ((SAMPLES, summary.get("rows_skipped", 0)),
+                                       (EVENTS, len(bad_events))) if n}
     try:
         last_write = max((path / n).stat().st_mtime for n in (SAMPLES, MEASUREMENTS, EVENTS)
                          if (path / n).exists())
         last_write_utc = utc_iso(datetime.fromtimestamp(last_write, timezone.utc))
     except ValueError:
         last_write_utc = None
+    status = "crashed"
     reason = f"process ended without closing the session (recovered {now})"
+    run_end = next((e for e in reversed(events) if e.get("type") == "run_end"), None)
+    if run_end is not None and run_end.get("status") in FINAL_STATUSES:
+        # the run itself ended (tracks stopped) but its last manifest could not be written:
+        # keep what it recorded as the reason
+        status = run_end["status"]
+        reason = (f"{run_end.get('reason')} (the session could not be closed at the end; "
+                  f"recovered {now})")
     with open(path / EVENTS, "a", encoding="utf-8", newline="") as fh:
         fh.write(dumps_json({"t_s": None, "t_utc": now, "type": "recovered", "reason": reason,
-                         "partial_bytes_dropped": cut}) + "\n")
+                         "partial_bytes_dropped": cut, "rows_skipped": skipped}) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
     atomic_write_text(path / SUMMARY, dumps_json(summary, indent=2) + "\n")
     manifest.update({
-        "status": "crashed",
+        "status": status,
         "exit_reason": reason,
         "ended_utc": last_write_utc,
         "recovered_utc": now,
         "laps_completed": laps_done,
         "samples_written": summary["samples"],
         "partial_bytes_dropped": cut,
+        "rows_skipped": skipped,
         "total_rms_mm": summary_total(summary, "rms_mm"),
         "true_total_rms_mm": summary_total(summary, "true_rms_mm"),
     })
@@ -88,25 +103,41 @@ def recover_session(path: str | os.PathLike) -> dict:
     return manifest
 
 
-def recover_crashed(sessions_dir: str | os.PathLike, other_hosts: bool = False) -> list[Path]:
+def _int(value) -> int:
+    try:
+        return int(value or 0)
+    except (TypeError, ValueError):
+        return 0
+
+
+def recover_crashed(sessions_dir: str | os.PathLike, other_hosts: bool = False,
+                    damaged: list[tuple[Path, str]] | None = None) -> list[Path]:
     """Close as "crashed" every session still marked running whose writing process is gone.
 
     A session whose process is alive (this one included) is never touched. Sessions written on
     another host cannot be checked and are left alone unless `other_hosts` is true.
-    Returns the folders that were closed.
+    Returns the folders that were closed. One that cannot be recovered is left as it is and
+    never stops the others: (folder, why) goes to `damaged` if given.
     """
     recovered = []
     for path in session_folders(Path(sessions_dir)):
         try:
             manifest = read_manifest(path)
-        except SessionError:
+        except SessionError as exc:
+            if damaged is not None:
+                damaged.append((path, str(exc)))
             continue
         if manifest.get("status") != "running":
             continue
         alive = writer_alive(manifest)
         if alive or (alive is None and not other_hosts):
             continue
-        recover_session(path)
+        try:
+            recover_session(path)
+        except Exception as exc:  # noqa: BLE001 - one damaged folder must not block a run
+            if damaged is not None:
+                damaged.append((path, f"cannot be recovered: {type(exc).__name__}: {exc}"))
+            continue
         recovered.append(path)
     return recovered
 

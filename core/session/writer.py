@@ -159,6 +159,7 @@ class SessionWriter:
         self._wake = threading.Event()  # set by close() so the writer does not wait out its period
         self._close_lock = threading.Lock()
         self._closed = False
+        self.summary: dict | None = None  # the final summary, set by close()
         self._error: str | None = None
         self._error_count = 0
         self._events_written = 0
@@ -263,6 +264,7 @@ class SessionWriter:
                 final["total_rms_mm"] = summary_total(summary, "rms_mm")
                 final["true_total_rms_mm"] = summary_total(summary, "true_rms_mm")
             self._manifest.update(final)
+            self.summary = summary  # what a caller prints even when the disk refused it
             try:
                 if summary is not None:
                     atomic_write_text(self.path / SUMMARY, dumps_json(summary, indent=2) + "\n")

@@ -7,10 +7,8 @@ stop. Never imports textual.
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
@@ -64,7 +62,8 @@ def run_batch(options: RunOptions) -> int:
         result = runner.run()
     finally:
         inst.close()
-    summary = json.loads((Path(writer.path) / "summary.json").read_text())
+    # the runner's in-memory summary: the disk may have refused summary.json (full, vanished)
+    summary = writer.summary or {}
     c = setup.cfg
     title = (f"Dozer {'with' if c.controller.precontrol else 'without'} pre-control, "
              f"filter {'on' if c.filter.enabled else 'off'}: RMS of the lateral deviation [mm], "

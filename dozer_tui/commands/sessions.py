@@ -9,7 +9,8 @@ from core.analysis import format_cell as _fmt
 from core.analysis import format_rms_table
 from core.interfaces import ConfigError
 from core.session import (SessionError, export_session, list_sessions, load_session,
-                          recompute_summary, recover_crashed, resolve_sessions_dir)
+                          read_manifest, recompute_summary, recover_crashed, resolve_sessions_dir)
+from core.session.reader import samples_cut_short
 
 
 def register(subparsers) -> None:
@@ -35,7 +36,8 @@ def register(subparsers) -> None:
     add("recover", "close sessions left 'running' by a process that died, as crashed", _recover)
     export = add("export", "zip a session folder", _export)
     export.add_argument("path", metavar="PATH", help="session folder or its name")
-    export.add_argument("out", metavar="OUT.zip", help="zip file to write")
+    export.add_argument("out", metavar="OUT.zip|DIR/",
+                        help="zip file to write, or a folder to write <session>.zip into")
 
 
 def _sessions_dir(args) -> Path:
@@ -69,6 +71,11 @@ def _list(args) -> int:
     for row in table:
         print("  ".join(cell.ljust(w) if i < 7 else cell.rjust(w)
                         for i, (cell, w) in enumerate(zip(row, widths))).rstrip())
+    for r in rows:
+        if r["status"] == "damaged":
+            print(f"damaged: {r['name']}: {r['exit_reason']}")
+    if any(r["status"] == "crashed?" for r in rows):
+        print("crashed?: its process is gone; `dozer-tui sessions recover` closes it as crashed")
     return 0
 
 
@@ -76,7 +83,8 @@ def _show(args) -> int:
     path = _session_path(args)
     session = load_session(path)
     m = session.manifest
-    if args.recompute or session.summary is None:
+    cut_short = samples_cut_short(path, m)
+    if args.recompute or session.summary is None or cut_short:
         excluded = None
         if args.exclude_laps is not None:
             try:
@@ -86,6 +94,9 @@ def _show(args) -> int:
                                   f"got {args.exclude_laps!r}") from None
         summary = recompute_summary(path, excluded)
         origin = "recomputed from samples.csv"
+        if cut_short:
+            origin += (f"; it holds fewer rows than the {m['samples_written']} written: "
+                       f"summary.json is stale")
     else:
         summary = session.summary
         origin = "summary.json"
@@ -96,6 +107,8 @@ def _show(args) -> int:
     excluded = summary.get("excluded_laps", [])
     print(f"samples   {summary.get('samples', 0)}   laps {summary.get('laps', [])}   "
           f"excluded {excluded}   ({origin})")
+    for name, n in session.rows_skipped.items():
+        print(f"skipped   {n} malformed rows of {name}")
     print()
     print(format_rms_table(summary, "Measured RMS of the lateral deviation", "rms_mm"))
     print()
@@ -105,12 +118,15 @@ def _show(args) -> int:
 
 def _recover(args) -> int:
     directory = _sessions_dir(args)
-    recovered = recover_crashed(directory)
-    if not recovered:
+    damaged: list[tuple[Path, str]] = []
+    recovered = recover_crashed(directory, damaged=damaged)
+    if not recovered and not damaged:
         print(f"no crashed sessions in {directory}")
     for path in recovered:
-        print(f"closed as crashed: {path}")
-    return 0
+        print(f"closed as {read_manifest(path).get('status')}: {path}")
+    for path, why in damaged:
+        print(f"damaged, left as it is: {path}: {why}")
+    return 1 if damaged else 0
 
 
 def _export(args) -> int:
