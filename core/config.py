@@ -215,6 +215,174 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+# ---- practical ranges of every value -------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Bound:
+    """The practical range of one config value: numbers within [lo, hi] (an end excluded when
+    its `*_open` is set), or one of `choices` for a string; `choices` None on a string: free
+    text. A list value has each item checked and at most `max_items` items."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple[str, ...] | None = None
+    max_items: int = 1000
+
+    def describe(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(self.choices)
+        def num(x: float) -> str:
+            return str(x) if isinstance(x, int) else f"{x:g}"
+
+        return (f"{'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}"
+                f"{')' if self.hi_open else ']'}")
+
+    def admits(self, value: Any) -> bool:
+        if isinstance(value, str):
+            return self.choices is None or value in self.choices
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return True  # the type check is _coerce's
+        if self.lo is None or self.hi is None:
+            return True
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below  # NaN fails both
+
+
+def _in(lo: float, hi: float) -> Bound:
+    return Bound(lo, hi)
+
+
+def _above(lo: float, hi: float) -> Bound:
+    """(lo, hi]: strictly above lo (positive durations, factors, sigmas that divide)."""
+    return Bound(lo, hi, lo_open=True)
+
+
+TEXT = Bound()  # free text: a path or a name checked where it is used
+FLAG = Bound()  # a bool: true or false is its whole range
+METRES_ON_THE_FLOOR = _in(-1000.0, 1000.0)
+TRACK_SPEED_MPS = _above(0.0, 2.0)
+
+# Keyed "section.key" (nested tables "section.table.key"), beside the dataclasses above. A test
+# walks every field of every config dataclass and fails if one has no entry here.
+BOUNDS: dict[str, Bound] = {
+    "vehicle.track_gauge_m": _above(0.0, 2.0),
+    "vehicle.prism_offset_m": _in(-1.0, 1.0),
+    "vehicle.max_track_speed_mps": TRACK_SPEED_MPS,
+    "plant.track_gauge_m": _above(0.0, 2.0),
+    "plant.prism_offset_m": _in(-1.0, 1.0),
+    "plant.gauge_expansion": _above(0.0, 5.0),
+    "plant.icr_shift_m": _in(-0.5, 0.5),
+    "plant.slip_mean": _in(-0.5, 0.5),
+    "plant.slip_turning_gain": _in(0.0, 2.0),
+    "plant.actuator_lag_s": _in(0.0, 5.0),
+    "plant.speed_noise_rel": _in(0.0, 1.0),
+    "plant.speed_noise_corr_s": _above(0.0, 3600.0),
+    "plant.quantisation_mps": _in(0.0, 0.1),
+    "plant.dead_band_mps": _in(0.0, 0.1),
+    "plant.max_track_speed_mps": TRACK_SPEED_MPS,
+    "plant.step_s": _in(0.0005, 0.1),  # the plant's integration step: memory and time per second
+    "total_station.station_e_m": METRES_ON_THE_FLOOR,
+    "total_station.station_n_m": METRES_ON_THE_FLOOR,
+    "total_station.station_h_m": _in(-100.0, 100.0),
+    "total_station.rate_hz": _in(1.0, 50.0),
+    "total_station.latency_s": _in(0.0, 2.0),
+    "total_station.latency_jitter_s": _in(0.0, 1.0),
+    "total_station.sigma_radial_m": _in(0.0, 1.0),
+    "total_station.sigma_tangential_m": _in(0.0, 1.0),
+    "total_station.outlier_prob": Bound(0.0, 1.0, hi_open=True),
+    "total_station.outlier_size_m": _in(0.0, 10.0),
+    "total_station.dropout_prob": Bound(0.0, 1.0, hi_open=True),
+    "total_station.lock_loss_per_min": _in(0.0, 60.0),
+    "total_station.lock_loss_duration_s": _above(0.0, 600.0),
+    "sps930.record_format": Bound(choices=("xyz", "havasd")),
+    "sps930.angle_unit": Bound(choices=("deg", "gon")),
+    "sps930.orientation_rad": _in(-7.0, 7.0),
+    "sps930.instrument_height_m": _in(-10.0, 10.0),
+    "sps930.reflector_height_m": _in(-10.0, 10.0),
+    "sps930.time_label": _in(0, 999),
+    "sps930.time_format": Bound(choices=("hms", "seconds")),
+    "sps930.latency_s": _in(0.0, 2.0),
+    "sps930.lost_after_s": _above(0.0, 60.0),
+    "sps930.baud": _in(300, 921600),
+    "controller.precontrol": FLAG,
+    **{f"controller.{gains}.{k}": _in(0.0, 1e6)
+       for gains in ("gains_precontrol", "gains_feedback_only") for k in ("kp", "ki", "kd")},
+    "controller.derivative_filter_s": _in(0.0, 10.0),
+    "controller.integral_limit_m_s": _in(0.0, 10.0),
+    "controller.p_min": Bound(0.0, 100.0, hi_open=True),
+    "controller.p_max": Bound(100.0, 10000.0, lo_open=True),
+    "controller.lookahead_s": _in(0.0, 5.0),
+    "controller.effective_gauge_m": _above(0.0, 2.0),
+    "filter.enabled": FLAG,
+    "filter.sigma_meas_m": _above(0.0, 1.0),
+    "filter.sigma_speed_rel": _in(0.0, 1.0),
+    "filter.sigma_omega_base_radps": _in(0.0, 10.0),
+    "filter.sigma_omega_rel": _in(0.0, 10.0),
+    "filter.model_lag_s": _in(0.0, 5.0),
+    "filter.slip_mean": _in(-0.5, 0.5),
+    "filter.gate_chi2": _above(0.0, 1000.0),
+    "filter.max_consecutive_rejects": _in(0, 1000),
+    "filter.init_sigma_pos_m": _above(0.0, 10.0),
+    "filter.init_sigma_heading_rad": _above(0.0, 7.0),
+    **{f"voltage.{side}.{k}": bound for side in ("left", "right") for k, bound in (
+        ("speed_a_mps", _in(0.0, 2.0)), ("volt_a_v", _in(-30.0, 30.0)),
+        ("speed_b_mps", _in(0.0, 2.0)), ("volt_b_v", _in(-30.0, 30.0)))},
+    "run.trajectory": TEXT,
+    "run.laps": _in(1, 10000),
+    "run.speed_mps": TRACK_SPEED_MPS,  # and at most vehicle.max_track_speed_mps (validate)
+    "run.seed": _in(0, 2**63 - 1),
+    "run.sim_profile": TEXT,  # checked against SIM_PROFILES with the list of known ones
+    "run.max_measurement_age_s": _above(0.0, 60.0),
+    "run.excluded_laps": _in(0, 10000),
+    "run.poll_period_s": _in(0.001, 1.0),
+    "run.command_keepalive_s": _above(0.0, 10.0),
+    "run.max_duration_factor": _above(0.0, 100.0),
+    "calibration.speeds_mps": TRACK_SPEED_MPS,
+    "calibration.p_values": _above(0.0, 10000.0),
+    "calibration.repeats": _in(1, 100),
+    "calibration.min_heading_change_rad": _above(0.0, 100.0),
+    "calibration.min_path_length_m": _above(0.0, 1000.0),
+    "calibration.transient_length_m": _in(0.0, 100.0),
+    "calibration.floor_min_e_m": METRES_ON_THE_FLOOR,
+    "calibration.floor_max_e_m": METRES_ON_THE_FLOOR,
+    "calibration.floor_min_n_m": METRES_ON_THE_FLOOR,
+    "calibration.floor_max_n_m": METRES_ON_THE_FLOOR,
+}
+
+
+def config_leaves(obj, prefix: str = ""):
+    """(key, value) of every leaf field of a config dataclass tree, keys as in BOUNDS."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            yield from config_leaves(value, key + ".")
+        else:
+            yield key, value
+
+
+def check_bounds(cfg: Config, where: str) -> None:
+    """ConfigError naming where, the key, the value and its range for the first value of `cfg`
+    outside its BOUNDS entry."""
+    for key, value in config_leaves(cfg):
+        bound = BOUNDS.get(key)
+        if bound is None:
+            raise ConfigError(f"{key} has no range in core.config.BOUNDS (a program error)")
+        items = value if isinstance(value, tuple) else (value,)
+        if isinstance(value, tuple) and len(value) > bound.max_items:
+            raise ConfigError(f"{where}: {key} has {len(value)} items, at most "
+                              f"{bound.max_items} are allowed")
+        for item in items:
+            if not bound.admits(item):
+                shown = f"{item!r}" if not isinstance(value, tuple) else f"{item!r} (in {key})"
+                raise ConfigError(f"{where}: {key} = {shown} is out of range: it must be in "
+                                  f"{bound.describe()}" if bound.choices is None else
+                                  f"{where}: {key} = {shown} must be {bound.describe()}")
+
+
 def to_dict(obj) -> Any:
     """A config (or part) as plain JSON/TOML-able data."""
     if dataclasses.is_dataclass(obj):
@@ -266,23 +434,42 @@ def apply_overrides(obj, data: dict, where: str):
     return replace(obj, **changes) if changes else obj
 
 
+MAX_CONFIG_BYTES = 1 << 20  # a config file is a page of settings, not data
+
+
 def load_toml(path: str | Path) -> dict:
+    """The TOML file as a dict; ConfigError naming the file (and the line) if it cannot be read,
+    is not UTF-8 or is not TOML."""
     file = Path(path)
     try:
         with file.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"config file {file} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config file {file}: {exc}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {file} is a folder") from None
     except OSError as exc:
-        raise ConfigError(f"config file {file}: {exc.strerror}") from None
+        raise ConfigError(f"config file {file}: {exc.strerror or exc}") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config file {file} is larger than {MAX_CONFIG_BYTES // 1024} KiB; "
+                          f"is it a config file?")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"config file {file}, line {line}: not UTF-8 text (byte "
+                          f"0x{data[exc.start]:02x})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {file}: not TOML: {exc}") from None
 
 
 def build_config(profile: str | None = None, config_file: str | Path | None = None,
                  overrides: dict | None = None) -> Config:
     """Defaults, then the simulator profile, then the TOML file, then CLI overrides; validated."""
     cfg = Config()
+    check_bounds(cfg, "defaults")
     file_data = load_toml(config_file) if config_file else {}
     if profile is None:
         profile = file_data.get("run", {}).get("sim_profile", cfg.run.sim_profile) if isinstance(
@@ -290,11 +477,14 @@ def build_config(profile: str | None = None, config_file: str | Path | None = No
     if profile not in SIM_PROFILES:
         raise ConfigError(f"unknown simulator profile '{profile}' (known: {', '.join(SIM_PROFILES)})")
     cfg = apply_overrides(cfg, SIM_PROFILES[profile], f"profile {profile}")
+    check_bounds(cfg, f"profile {profile}")
     if file_data:
         cfg = apply_overrides(cfg, file_data, f"{config_file}")
+        check_bounds(cfg, f"{config_file}")
     cfg = apply_overrides(cfg, {"run": {"sim_profile": profile}}, "profile")
     if overrides:
         cfg = apply_overrides(cfg, overrides, "command line")
+        check_bounds(cfg, "command line")
     validate(cfg)
     return cfg
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
-from core.config import Config, build_config
+from core.config import Bound, Config, build_config
 from core.session import resolve_sessions_dir
 
 if TYPE_CHECKING:
@@ -21,6 +21,38 @@ if TYPE_CHECKING:
     from core.trajectory import Trajectory
 
 SPEED_FACTORS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+
+# The practical range of each command-line number that is not a config key (those are checked
+# against core.config.BOUNDS by build_config); `bounded` makes an argparse type of one.
+OPTION_BOUNDS: dict[str, Bound] = {
+    "--speed-factor": Bound(0.0, 50.0, lo_open=True),
+    "--baud": Bound(300, 921600),
+    "--seconds": Bound(0.0, 7 * 86400.0),
+    "--watchdog-ms": Bound(10, 60000),
+    "--rate": Bound(1.0, 50.0),
+    "--time-label": Bound(0, 999),
+    "--spacing": Bound(0.001, 100.0),
+}
+
+
+def bounded(option: str, convert=float):
+    """An argparse type: `convert` the text, then check it against OPTION_BOUNDS[option]; the
+    error names the option, the value and the range (argparse exits 2)."""
+    bound = OPTION_BOUNDS[option]
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'a whole number' if convert is int else 'a number'}, got {text!r}") from None
+        if not bound.admits(value):
+            raise argparse.ArgumentTypeError(f"{text} is out of range: it must be in "
+                                             f"{bound.describe()}")
+        return value
+
+    parse.__name__ = convert.__name__  # argparse names the type in its messages
+    return parse
 SOURCES = ("sim", "geocom", "sps930")
 
 
@@ -42,13 +74,14 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                    help="position source (default: the simulator)")
     g.add_argument("--box", "--rc", dest="box", metavar="PORT",
                    help="interface box port (real instruments); --rc is the old name")
-    g.add_argument("--baud", type=int, help="total-station baud rate")
+    g.add_argument("--baud", type=bounded("--baud", int), help="total-station baud rate")
     g.add_argument("--calibration", metavar="NAME|PATH", help="use a saved steering calibration")
     g.add_argument("--calibrate", action="store_true",
                    help="run the calibration drives first, then the laps with the new calibration")
     g.add_argument("--label", default="", help="name part of the session folder")
     t = parser.add_argument_group("TUI")
-    t.add_argument("--speed-factor", type=float, default=1.0, help="simulator time factor in the TUI (1-50)")
+    t.add_argument("--speed-factor", type=bounded("--speed-factor"), default=1.0,
+                   help="simulator time factor in the TUI (up to 50)")
     t.add_argument("--no-mouse", action="store_true", help="no mouse reporting (keyboard only)")
     t.add_argument("--ascii", action="store_true", help="ASCII plots (no braille fonts needed)")
 

@@ -317,6 +317,7 @@ class InterfaceBox(LineReader):
         self.last_ack: Ack | None = None
         self.watchdog_trips = 0
         self.stopped = True  # last thing commanded was a stop (or nothing yet)
+        self._reached = False  # the box answered once: from then on it may be driving
 
     # -- life cycle ------------------------------------------------------------------------------
 
@@ -359,6 +360,7 @@ class InterfaceBox(LineReader):
         else:
             raise last_exc  # type: ignore[misc]
         self._id = reply
+        self._reached = True
         u_l, u_r = self._standstill
         self._transact(neu_frame(self._next_seq(), u_l, u_r), NeuReply, self.open_timeout_s, "NEU")
         if self.watchdog_ms is not None:
@@ -441,7 +443,8 @@ class InterfaceBox(LineReader):
                             u_left_v=ack.u_left_v, u_right_v=ack.u_right_v)
 
     def stop_tracks(self, now_s: float) -> None:
-        """STOP, retried once (re-opening the port if it failed). Never raises."""
+        """STOP, retried once (re-opening the port if it failed). Never raises. A box this
+        driver never reached was never commanded by it: a failed stop is then no alarm."""
         if self._closed:
             return
         got_lock = self._lock.acquire(timeout=max(0.5, 4 * self.ack_timeout_s))
@@ -457,6 +460,10 @@ class InterfaceBox(LineReader):
                     self.stopped = True
                     return
                 except Exception as exc:  # best effort: the caller is already on a stop path
+                    if not self._reached:
+                        log.info("interface box on %s not reached (%s); it was never commanded",
+                                 self.url, exc)
+                        return
                     log.warning("interface box on %s: stop attempt %d failed: %s", self.url, attempt, exc)
                     self._event(f"stop attempt {attempt} failed: {exc}")
                     if isinstance(exc, PortLostError):

@@ -24,6 +24,8 @@ from drivers.prism_paths import circle_path, hold_until_locked, scripted_path
 from drivers.sps930 import Sps930Settings
 from drivers.sps930_emulator import Sps930Emulator
 
+from ..options import bounded
+
 SPS930_CIRCLE_M = dict(center_e_m=0.0, center_n_m=0.7638,  # on the oval's axis, 3 m from the
                        radius_m=1.0, speed_mps=0.10, h_m=0.05)  # default station
 SPS930_PATH = circle_path(**SPS930_CIRCLE_M)  # the prism the `emulate sps930` stream describes
@@ -39,46 +41,46 @@ def register(subparsers) -> None:
                        help="the remote-control interface box, driving the plant simulator",
                        description="The interface box of docs/rc-box-protocol.md on a pty. Applied "
                                    "voltages drive the plant simulator; one status line a second.")
-    p.add_argument("--baud", type=int, default=115200, help="simulated wire speed (default 115200)")
-    p.add_argument("--watchdog-ms", type=int, default=300, metavar="MS",
+    p.add_argument("--baud", type=bounded("--baud", int), default=115200, help="simulated wire speed (default 115200)")
+    p.add_argument("--watchdog-ms", type=bounded("--watchdog-ms", int), default=300, metavar="MS",
                    help="box watchdog at power-up (default 300)")
     p.add_argument("--config", metavar="FILE", help="TOML config for the voltage map and the plant")
-    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--seconds", type=bounded("--seconds"), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_box)
 
     p = sub.add_parser("sps930", help="a Trimble controller streaming SPS930 records",
                        description="GDM-label records (drivers/sps930.py) of a prism going round "
                                    f"a {SPS930_CIRCLE_M['radius_m']} m circle at "
                                    f"{SPS930_CIRCLE_M['speed_mps']} m/s.")
-    p.add_argument("--baud", type=int, default=38400, help="controller output baud (default 38400)")
-    p.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="records per second (10)")
+    p.add_argument("--baud", type=bounded("--baud", int), default=38400, help="controller output baud (default 38400)")
+    p.add_argument("--rate", type=bounded("--rate"), default=10.0, metavar="HZ", help="records per second (10)")
     p.add_argument("--format", choices=("xyz", "havasd"), default="xyz", help="record format")
     p.add_argument("--angle-unit", choices=("deg", "gon"), default="deg", help="HAVASD angle unit")
-    p.add_argument("--time-label", type=int, metavar="N", help="also send the time under label N")
-    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--time-label", type=bounded("--time-label", int), metavar="N", help="also send the time under label N")
+    p.add_argument("--seconds", type=bounded("--seconds"), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_sps930)
 
     p = sub.add_parser("geocom", help="a Leica total station speaking GeoCOM",
                        description="GeoCOM ASCII (docs/geocom.md) on a pty; the prism stands at "
                                    "the path's start until the first lock, then moves along it.")
     p.add_argument("--profile", choices=("tcrp1201", "ts30"), default="tcrp1201")
-    p.add_argument("--baud", type=int, default=19200, help="simulated wire speed (default 19200)")
+    p.add_argument("--baud", type=bounded("--baud", int), default=19200, help="simulated wire speed (default 19200)")
     p.add_argument("--path", choices=("circle", "line"), default="circle",
                    help="scripted prism path (default circle)")
-    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--seconds", type=bounded("--seconds"), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_geocom)
 
     p = sub.add_parser("lab", help="GeoCOM total station + interface box around one simulated "
                                    "dozer (hardware-in-the-loop rehearsal)")
     p.add_argument("--profile", choices=("tcrp1201", "ts30"), default="tcrp1201")
-    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--baud", type=bounded("--baud", int), default=115200)
     p.add_argument("--trajectory", help="where the dozer starts (default: the config's, oval)")
     p.add_argument("--sim-profile", choices=("nominal", "stress"))
     p.add_argument("--seed", type=int)
     p.add_argument("--config", metavar="FILE.toml")
     p.add_argument("--instrument-model", choices=("profile", "leica"), default="profile",
                    help="measure as the simulator profile says (default) or as the Leica profile")
-    p.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until ^C)")
+    p.add_argument("--seconds", type=bounded("--seconds"), default=0.0, help="stop after this long (0: until ^C)")
     p.set_defaults(func=_lab)
 
 

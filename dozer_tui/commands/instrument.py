@@ -13,6 +13,8 @@ import time
 from core.interfaces import DozerError, InstrumentError
 from drivers.geocom import GeoComSetup, GeoComTotalStation
 
+from ..options import bounded
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("instrument", help="talk to a total station (GeoCOM)")
@@ -20,8 +22,8 @@ def register(subparsers) -> None:
     t = sub.add_parser("track", help="lock on the prism and stream positions")
     t.add_argument("--port", required=True,
                    help="serial device, pty path or pyserial URL (socket://host:port, spy://...)")
-    t.add_argument("--baud", type=int, default=19200, help="baud rate (default 19200)")
-    t.add_argument("--seconds", type=float, default=10.0, help="how long to stream (default 10)")
+    t.add_argument("--baud", type=bounded("--baud", int), default=19200, help="baud rate (default 19200)")
+    t.add_argument("--seconds", type=bounded("--seconds"), default=10.0, help="how long to stream (default 10)")
     t.add_argument("--csv", metavar="FILE", help="write positions here instead of stdout")
     t.add_argument("--raw-log", metavar="FILE", help="append every TX/RX line with timestamps")
     t.add_argument("--station", metavar="E,N,H,HI", help="set the station (m) before tracking")

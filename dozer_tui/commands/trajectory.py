@@ -6,6 +6,8 @@ import math
 
 from core.trajectory import Trajectory, builtin_names, export_csv, load_trajectory
 
+from ..options import bounded
+
 
 def register(subparsers) -> None:
     names = ", ".join(builtin_names())
@@ -18,7 +20,7 @@ def register(subparsers) -> None:
                                         "SPACING metres.")
     export.add_argument("trajectory", metavar="NAME|FILE", help=f"built-in ({names}) or a point file")
     export.add_argument("outfile", metavar="OUTFILE", help="CSV file to write")
-    export.add_argument("--spacing", type=float, default=0.1, metavar="M",
+    export.add_argument("--spacing", type=bounded("--spacing"), default=0.1, metavar="M",
                         help="point spacing in metres (default 0.1)")
     export.set_defaults(func=_export)
 
