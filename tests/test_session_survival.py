@@ -188,3 +188,33 @@ def test_batch_exit_status_of_an_operator_stop_is_1(tmp_path):
     assert out.returncode == 1, out.stderr
     (path,) = tmp_path.glob("*/manifest.json")
     assert json.loads(path.read_text())["status"] == "stopped"
+
+
+VANISH_IN_BATCH = """
+import shutil, sys
+from dozer_tui.cli import main
+from dozer_tui.commands import batch
+
+said = batch.stderr_line
+
+def stderr_line(text):  # the session folder vanishes when lap 1 is done
+    said(text)
+    if text.startswith("session "):
+        stderr_line.folder = text.split(":", 1)[0].split(" ", 1)[1]
+    elif text.startswith("lap 1 of"):
+        shutil.rmtree(stderr_line.folder)
+
+batch.stderr_line = stderr_line
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_vanished_folder_in_batch_prints_the_summary_and_exits_1(tmp_path):
+    out = subprocess.run([sys.executable, "-c", VANISH_IN_BATCH, "--batch", "--laps", "3",
+                          "--speed", "0.2", "--sessions-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 1, out.stderr
+    assert "internal error" not in out.stderr and "Traceback" not in out.stderr
+    assert "run aborted: the session files cannot be written" in out.stderr
+    assert "Lap 2" in out.stdout and "All Laps" in out.stdout  # the in-memory summary
+    assert not list(tmp_path.iterdir())

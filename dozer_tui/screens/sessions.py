@@ -86,6 +86,10 @@ class SessionsScreen(Screen):
         if row is None:
             self.notify("no session to open", severity="warning")
             return
+        if row.get("status") == "damaged":
+            self.notify(f"{row['name']} is damaged: {row.get('exit_reason')}", severity="error",
+                        timeout=8)
+            return
         self.app.show_summary(Path(row["path"]))
 
     def action_mark(self) -> None:
@@ -105,13 +109,16 @@ class SessionsScreen(Screen):
         self.app.goto("summary")
 
     def action_recover(self) -> None:
+        damaged: list = []
         try:
-            done = recover_crashed(self.app.options.sessions_dir)
+            done = recover_crashed(self.app.options.sessions_dir, damaged=damaged)
         except Exception as exc:
             self.notify(f"recovery failed: {exc}", severity="error")
             return
         self.notify(f"closed {len(done)} crashed session(s)" if done
                     else "no crashed sessions (running ones of live processes are left alone)")
+        for path, why in damaged:
+            self.notify(f"{Path(path).name} left as it is: {why}", severity="error", timeout=8)
         self.action_reload()
 
     def action_export(self) -> None:
