@@ -172,7 +172,8 @@ class DozerApp(App):
 
     async def safe_stop(self, reason: str, return_code: int = 0, exit_app: bool = True) -> None:
         """The one way out while a run may be active: tracks stop now, the runner closes the
-        session (status aborted), the instruments are released, then the app exits."""
+        session (status aborted), the instruments are released, then the app exits. `q` asks
+        first (QuitDialog); a signal and ctrl+e do not."""
         if self._stopping:
             return
         self._stopping = True

@@ -218,3 +218,22 @@ def test_a_vanished_folder_in_batch_prints_the_summary_and_exits_1(tmp_path):
     assert "run aborted: the session files cannot be written" in out.stderr
     assert "Lap 2" in out.stdout and "All Laps" in out.stdout  # the in-memory summary
     assert not list(tmp_path.iterdir())
+
+
+def test_instrument_track_with_the_prism_never_found_exits_non_zero(monkeypatch, capsys):
+    import functools
+
+    from dozer_tui.commands import instrument
+    from drivers.geocom import GeoComSetup
+    from drivers.geocom_emulator import serve_on_pty
+    from drivers.prism_paths import static_point
+
+    # the prism 0.5 m from the station: closer than the ATR can lock (1.5 m), never found
+    monkeypatch.setattr(instrument, "GeoComSetup",
+                        functools.partial(GeoComSetup, acquire_timeout_s=2.0))
+    emu, path = serve_on_pty(prism_at=static_point(0.5, 0.0, 0.0))
+    try:
+        assert main(["instrument", "track", "--port", path, "--seconds", "1"]) == 1
+    finally:
+        emu.close()
+    assert "no lock on the prism" in capsys.readouterr().err

@@ -1,7 +1,8 @@
 """Sessions on disk: a folder per run, written by one writer thread, readable without this program.
 
     <sessions>/<UTC yyyymmddTHHMMSSZ>_<label>[_n]/
-      manifest.json      replaced atomically; status running | completed | aborted | crashed
+      manifest.json      replaced atomically; status running | completed | stopped | aborted |
+                         crashed
       samples.csv        one row per control tick (columns and units in the manifest)
       measurements.csv   raw total-station positions: epoch, arrival time, instrument time
       events.jsonl       one JSON object per line: {"t_s", "t_utc", "type", ...}
