@@ -375,8 +375,8 @@ class DozerApp(App):
             await self._close_instruments(ctx)
         # the same words as the safe stop's, which this message may arrive after
         self.last_status = f"run {message.status}: {message.reason}; session {message.session_path}"
-        self.notify(f"run {message.status}: {message.reason}", severity="information" if message.status == "completed"
-                    else "error", timeout=8)
+        self.notify(f"run {message.status}: {message.reason}", severity={"completed": "information", "stopped": "warning"}.get(message.status, "error"),
+                    timeout=8)
         if not self._stopping:
             self.show_summary(message.session_path)
 

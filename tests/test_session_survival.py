@@ -173,19 +173,28 @@ def test_a_failure_while_setting_up_closes_the_session_as_aborted(tmp_path, monk
     assert m["status"] == "aborted" and "MemoryError" in m["exit_reason"]
 
 
-def test_batch_exit_status_of_an_operator_stop_is_1(tmp_path):
-    # ctrl+c before the run: the operator's normal stop, recorded as "stopped", exit 1
-    code = ("import os, signal, sys; from dozer_tui.cli import main; "
-            "signal.raise_signal(signal.SIGINT) if False else None; "
-            "from dozer_tui.commands import batch; orig = batch.SignalStop.attach\n"
-            "def attach(self, runner):\n"
-            "    os.kill(os.getpid(), signal.SIGINT); orig(self, runner)\n"
-            "batch.SignalStop.attach = attach\n"
-            "sys.exit(main(sys.argv[1:]))")
-    out = subprocess.run([sys.executable, "-c", code, "--batch", "--laps", "1",
+CTRL_C_AT_THE_START = """
+import os, signal, sys
+from dozer_tui.cli import main
+from dozer_tui.commands import batch
+
+attach = batch.SignalStop.attach
+
+def ctrl_c_then_attach(self, runner):  # the operator presses ctrl+c as the run starts
+    os.kill(os.getpid(), signal.SIGINT)
+    attach(self, runner)
+
+batch.SignalStop.attach = ctrl_c_then_attach
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_ctrl_c_in_batch_is_a_stop_and_exits_1(tmp_path):
+    out = subprocess.run([sys.executable, "-c", CTRL_C_AT_THE_START, "--batch", "--laps", "1",
                           "--sessions-dir", str(tmp_path)], capture_output=True, text=True,
                          timeout=120, cwd=ROOT)
     assert out.returncode == 1, out.stderr
+    assert "run stopped: stopped by signal SIGINT" in out.stderr
     (path,) = tmp_path.glob("*/manifest.json")
     assert json.loads(path.read_text())["status"] == "stopped"
 

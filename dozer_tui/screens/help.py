@@ -14,7 +14,7 @@ HELP_TEXT = """\
 [b]Everywhere[/b]
   ctrl+e      EMERGENCY STOP: tracks stop now, the run ends (works on every screen)
   F2 connect  F3 calibration  F4 trajectory  F5 live  F6 summary  F7 sessions
-  F1 or ?     this help            q / ctrl+q / ctrl+c   quit (a running run is stopped first)
+  F1 or ?     this help            q / ctrl+q / ctrl+c   quit (asks first during a run)
   tab / shift+tab   next / previous field;  enter presses a button
 
 [b]Connect[/b]    t test the instruments   n next (trajectory)

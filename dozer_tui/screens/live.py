@@ -123,7 +123,7 @@ class LiveScreen(Screen):
                             "choose a lower speed factor (F2)")
         if warnings:
             warn.show(" | ".join(warnings), alarm=True)
-        elif snap.phase in ("completed", "aborted"):
+        elif snap.phase in ("completed", "stopped", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
             line = app.progress_lines[-1] if app.progress_lines else "running"
