@@ -76,6 +76,23 @@ def test_a_dead_session_with_a_short_row_is_recovered_and_the_next_run_starts(tm
     assert load_session(first.path).rows_skipped == {"samples.csv": 1}
 
 
+def test_a_row_with_text_in_a_number_column_is_skipped_and_counted(tmp_path):
+    from core.session.reader import read_csv_table, recompute_summary
+
+    _, w = _run(_sim_setup(tmp_path, laps=1))
+    samples = w.path / "samples.csv"
+    lines = samples.read_text().splitlines(keepends=True)
+    header = lines[0].rstrip("\n").split(",")
+    row = lines[7].rstrip("\n").split(",")
+    row[header.index("lat_dev_mm")] = "garbage"
+    lines[7] = ",".join(row) + "\n"
+    samples.write_text("".join(lines))
+    columns, skipped = read_csv_table(samples)
+    assert skipped == [8] and columns["lat_dev_mm"].dtype.kind == "f"
+    summary = recompute_summary(w.path)
+    assert summary["rows_skipped"] == 1 and summary["samples"] == len(lines) - 2
+
+
 def test_an_unrecoverable_session_is_reported_not_raised(tmp_path):
     _, first = _run(_sim_setup(tmp_path, laps=1))
     _dead(first.path)

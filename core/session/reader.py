@@ -86,15 +86,36 @@ def read_csv_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], list
     if not rows:
         return {}, []
     header = rows[0]
-    body, skipped = [], []
+    body, lines, skipped = [], [], []
     for i, row in enumerate(rows[1:], start=2):
         if len(row) == len(header):
             body.append(row)
+            lines.append(i)
         else:
             skipped.append(i)
     cols = list(zip(*body)) if body else [()] * len(header)
-    return ({name: _column_array(name, list(values)) for name, values in zip(header, cols)},
-            skipped)
+    columns = {name: _column_array(name, list(values)) for name, values in zip(header, cols)}
+    bad = set()
+    for name, values in zip(header, cols):
+        if name not in TEXT_COLUMNS and columns[name].dtype.kind not in "fi":
+            bad |= {k for k, v in enumerate(values) if not _is_number(v)}
+    if bad and len(bad) < len(body):  # a few rows with text where numbers go: skip those rows
+        keep = [k for k in range(len(body)) if k not in bad]
+        skipped = sorted(skipped + [lines[k] for k in bad])
+        body = [body[k] for k in keep]
+        cols = list(zip(*body))
+        columns = {name: _column_array(name, list(values)) for name, values in zip(header, cols)}
+    return columns, skipped
+
+
+def _is_number(text: str) -> bool:
+    if not text.strip():
+        return True  # an empty cell is NaN
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def read_csv_columns(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -19,6 +19,7 @@ from textual.widgets import Footer, Static
 
 from core.analysis import format_comparison, format_rms_table, histogram, summary_from_columns
 from core.session import load_session, manifest_excluded_laps, recompute_summary
+from core.session.reader import samples_cut_short
 
 from ..messages import ComparisonLoaded, SessionLoaded
 from ..widgets.panels import TextPanel
@@ -109,7 +110,8 @@ class SummaryScreen(Screen):
         for path in paths:
             try:
                 s = load_session(path)
-                summary = s.summary or recompute_summary(path)
+                stale = s.summary is None or samples_cut_short(path, s.manifest)
+                summary = recompute_summary(path) if stale else s.summary
                 summaries[comparison_label(s.manifest, path.name)] = summary
             except Exception as exc:
                 errors.append(f"{Path(path).name}: {exc}")
