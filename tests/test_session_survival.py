@@ -263,3 +263,30 @@ def test_instrument_track_with_the_prism_never_found_exits_non_zero(monkeypatch,
     finally:
         emu.close()
     assert "no lock on the prism" in capsys.readouterr().err
+
+
+FILE_SIZE_LIMIT = """
+import resource, signal, sys
+from dozer_tui.cli import main
+
+# a write past the limit fails with EFBIG, as a full disk fails with ENOSPC, at the same place
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_full_disk_mid_run_stops_closes_the_session_and_prints_the_summary(tmp_path, capsys):
+    out = subprocess.run([sys.executable, "-c", FILE_SIZE_LIMIT, "--batch", "--laps", "3",
+                          "--speed", "0.2", "--sessions-dir", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 1, out.stderr
+    assert "internal error" not in out.stderr
+    assert "All Laps" in out.stdout
+    (path,) = [p.parent for p in tmp_path.glob("*/manifest.json")]
+    m = json.loads((path / "manifest.json").read_text())
+    assert m["status"] == "aborted" and "File too large" in m["exit_reason"]
+    assert m["laps_completed"] < 3
+    # samples.csv holds fewer rows than were written: show says so and recomputes
+    assert main(["sessions", "show", str(path)]) == 0
+    assert "summary.json is stale" in capsys.readouterr().out
