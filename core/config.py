@@ -376,11 +376,14 @@ def check_bounds(cfg: Config, where: str) -> None:
             raise ConfigError(f"{where}: {key} has {len(value)} items, at most "
                               f"{bound.max_items} are allowed")
         for item in items:
-            if not bound.admits(item):
-                shown = f"{item!r}" if not isinstance(value, tuple) else f"{item!r} (in {key})"
-                raise ConfigError(f"{where}: {key} = {shown} is out of range: it must be in "
-                                  f"{bound.describe()}" if bound.choices is None else
-                                  f"{where}: {key} = {shown} must be {bound.describe()}")
+            if bound.admits(item):
+                continue
+            shown = f"{key} = {item!r}" if not isinstance(value, tuple) else \
+                f"{key} item {item!r}"
+            if bound.choices is not None:
+                raise ConfigError(f"{where}: {shown} must be {bound.describe()}")
+            raise ConfigError(f"{where}: {shown} is out of range: it must be in "
+                              f"{bound.describe()}")
 
 
 def to_dict(obj) -> Any:

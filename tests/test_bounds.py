@@ -115,3 +115,20 @@ def test_command_line_numbers_out_of_range_are_exit_2(tmp_path, argv, words):
     for word in words:
         assert word in out.stderr, out.stderr
     assert not list(tmp_path.glob("*/manifest.json"))  # nothing was started
+
+
+def test_a_box_that_was_never_reached_is_no_alarm_when_the_run_stops(caplog):
+    """`--box /dev/null`: the port cannot be set up, nothing was ever commanded, so the stop
+    must not report "tracks could not be stopped"."""
+    import logging
+
+    from drivers.interface_box import InterfaceBox
+
+    box = InterfaceBox("/dev/null")
+    with pytest.raises(Exception, match="/dev/null"):
+        box.send(0.0, 0.1, 0.1)
+    with caplog.at_level(logging.INFO, logger="drivers.interface_box"):
+        box.stop_tracks(0.0)
+    assert "could not be stopped" not in caplog.text
+    assert "never commanded" in caplog.text
+    box.close()
