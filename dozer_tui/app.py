@@ -38,6 +38,7 @@ from .screens.calibration import CalibrationScreen
 from .screens.connect import ConnectScreen
 from .screens.help import HelpScreen
 from .screens.live import LiveScreen
+from .screens.quit_dialog import QuitDialog
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
 from .screens.trajectory import TrajectoryScreen
@@ -171,7 +172,8 @@ class DozerApp(App):
 
     async def safe_stop(self, reason: str, return_code: int = 0, exit_app: bool = True) -> None:
         """The one way out while a run may be active: tracks stop now, the runner closes the
-        session (status aborted), the instruments are released, then the app exits."""
+        session (status aborted), the instruments are released, then the app exits. `q` asks
+        first (QuitDialog); a signal and ctrl+e do not."""
         if self._stopping:
             return
         self._stopping = True
@@ -279,11 +281,17 @@ class DozerApp(App):
 
     async def action_quit(self) -> None:
         if self.run_active or self._starting.is_set() or self.calibration_running():
-            self.run_worker(self.safe_stop("quit by the operator"), group="safe-stop",
-                            exit_on_error=False)
+            if not isinstance(self.screen, QuitDialog):
+                self.push_screen(QuitDialog(), callback=self._quit_answered)
         else:
             self._stopping = True  # a RunFinished still queued must not switch screens now
             self.exit()
+
+    def _quit_answered(self, stop: bool | None) -> None:
+        """The answer of the QuitDialog: a run ended by quitting exits 1 (not completed)."""
+        if stop:
+            self.run_worker(self.safe_stop("quit by the operator", return_code=1),
+                            group="safe-stop", exit_on_error=False)
 
     def show_summary(self, path: Path) -> None:
         self.summary_path = Path(path)
@@ -370,8 +378,8 @@ class DozerApp(App):
             await self._close_instruments(ctx)
         # the same words as the safe stop's, which this message may arrive after
         self.last_status = f"run {message.status}: {message.reason}; session {message.session_path}"
-        self.notify(f"run {message.status}: {message.reason}", severity="information" if message.status == "completed"
-                    else "error", timeout=8)
+        self.notify(f"run {message.status}: {message.reason}", severity={"completed": "information", "stopped": "warning"}.get(message.status, "error"),
+                    timeout=8)
         if not self._stopping:
             self.show_summary(message.session_path)
 

@@ -79,8 +79,8 @@ def test_the_heading_stop_within_one_cycle(tmp_path):
     table = runner.traj.samples
 
     def heading_err(i: int) -> float:
-        foot = table.project(s["filt_e_m"][i], s["filt_n_m"][i])
-        return abs(wrap_angle(s["filt_heading_rad"][i] - foot.heading_rad))
+        foot = table.project(s["pred_cg_e_m"][i], s["pred_cg_n_m"][i])
+        return abs(wrap_angle(s["pred_heading_rad"][i] - foot.heading_rad))
 
     overshoot = heading_err(-1) - 0.8
     msg = f"heading stop at t = {s['t_s'][-1]:.2f} s, overshoot {overshoot:.3f} rad"

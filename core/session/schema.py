@@ -21,8 +21,10 @@ RENAMED_COLUMNS: dict[int, dict[str, dict[str, str]]] = {
     1: {"samples.csv": {"filt_e_m": "pred_cg_e_m", "filt_n_m": "pred_cg_n_m",
                         "filt_heading_rad": "pred_heading_rad", "filt_used": "gate_accepted"}},
 }
-STATUSES = ("running", "completed", "aborted", "crashed")
-FINAL_STATUSES = ("completed", "aborted", "crashed")
+# completed: the laps were driven; stopped: the operator's normal stop before that; aborted: an
+# emergency or safety stop, a fault or an error; crashed: the process died (closed on recovery).
+STATUSES = ("running", "completed", "stopped", "aborted", "crashed")
+FINAL_STATUSES = ("completed", "stopped", "aborted", "crashed")
 
 MANIFEST = "manifest.json"
 SAMPLES = "samples.csv"

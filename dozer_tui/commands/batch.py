@@ -9,10 +9,8 @@ stop. Never imports textual.
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
@@ -32,18 +30,21 @@ class SignalStop:
     def __init__(self) -> None:
         self.runner: Runner | None = None
         self.reason: str | None = None
+        self.status = "aborted"
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, self._handle)
 
     def _handle(self, signum, frame) -> None:
         self.reason = f"stopped by signal {signal.Signals(signum).name}"
+        # ctrl+c at the terminal is the operator's normal stop; SIGTERM and SIGHUP are not
+        self.status = "stopped" if signum == signal.SIGINT else "aborted"
         if self.runner is not None:
-            self.runner.request_stop(self.reason)
+            self.runner.request_stop(self.reason, status=self.status)
 
     def attach(self, runner: Runner) -> None:
         self.runner = runner
         if self.reason is not None:
-            runner.request_stop(self.reason)
+            runner.request_stop(self.reason, status=self.status)
 
 
 def run_batch(options: RunOptions) -> int:
@@ -66,7 +67,8 @@ def run_batch(options: RunOptions) -> int:
         result = runner.run()
     finally:
         inst.close()
-    summary = json.loads((Path(writer.path) / "summary.json").read_text())
+    # the runner's in-memory summary: the disk may have refused summary.json (full, vanished)
+    summary = writer.summary or {}
     c = setup.cfg
     title = (f"Dozer {'with' if c.controller.precontrol else 'without'} pre-control, "
              f"filter {'on' if c.filter.enabled else 'off'}: RMS of the lateral deviation [mm], "

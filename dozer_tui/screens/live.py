@@ -124,7 +124,7 @@ class LiveScreen(Screen):
                             "affected, the run only takes longer); a lower factor is steadier (F2)")
         if warnings:
             warn.show(" | ".join(warnings), alarm=True)
-        elif snap.phase in ("completed", "aborted"):
+        elif snap.phase in ("completed", "stopped", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
             line = app.progress_lines[-1] if app.progress_lines else "running"
