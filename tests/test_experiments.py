@@ -67,7 +67,7 @@ def test_cli_refuses_bad_key_and_value_before_any_run(tmp_path, capsys):
     assert main(["sweep", "--param", "vehicle.track_gauge_m=0.16,0", "--out", str(out),
                  "--jobs", "1"]) == 2
     err = capsys.readouterr().err
-    assert "vehicle.track_gauge_m=0" in err and "must be positive" in err
+    assert "vehicle.track_gauge_m=0" in err and "out of range" in err
     assert main(["sweep", "--param", "run.laps=2", "--sim-profile", "nominal,calm",
                  "--out", str(out)]) == 2
     assert "calm" in capsys.readouterr().err
