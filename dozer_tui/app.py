@@ -46,7 +46,6 @@ from .services import CalibrationJob, Instruments, Setup, prepare_run, setup_for
 if TYPE_CHECKING:
     from core.runner import Runner
 
-SCREEN_KEYS = Binding.Group("screens", compact=True)
 SAFE_STOP_WAIT_S = 15.0
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -83,17 +82,19 @@ class DozerApp(App):
                "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
                "sessions": SessionsScreen}
 
+    # The footer lists the screen's keys first, then these in this order: E-STOP and Quit come
+    # before help and the screen keys so that an 80-column footer never cuts them off.
     BINDINGS = [
         Binding("ctrl+e", "estop", "E-STOP", priority=True),
+        Binding("q", "quit", "Quit"),
         Binding("f1", "help", "Help"),
         Binding("question_mark", "help", "Help", show=False),
-        Binding("f2", "goto('connect')", "Connect", group=SCREEN_KEYS),
-        Binding("f3", "goto('calibration')", "Calib.", group=SCREEN_KEYS),
-        Binding("f4", "goto('trajectory')", "Traj.", group=SCREEN_KEYS),
-        Binding("f5", "goto('live')", "Live", group=SCREEN_KEYS),
-        Binding("f6", "goto('summary')", "Summary", group=SCREEN_KEYS),
-        Binding("f7", "goto('sessions')", "Sessions", group=SCREEN_KEYS),
-        Binding("q", "quit", "Quit"),
+        Binding("f2", "goto('connect')", "screens", key_display="F2-F7"),
+        Binding("f3", "goto('calibration')", "Calibration", show=False),
+        Binding("f4", "goto('trajectory')", "Trajectory", show=False),
+        Binding("f5", "goto('live')", "Live", show=False),
+        Binding("f6", "goto('summary')", "Summary", show=False),
+        Binding("f7", "goto('sessions')", "Sessions", show=False),
         Binding("ctrl+q", "quit", "Quit", show=False, priority=True),
         Binding("ctrl+c", "quit", "Quit", show=False, priority=True),
     ]
@@ -110,6 +111,10 @@ class DozerApp(App):
         self.compare_paths: list[Path] = []
         self.progress_lines: deque[str] = deque(maxlen=50)  # appended by the control thread
         self.last_status = ""
+        # the status bar's line (widgets.panels.StatusBar polls status_serial)
+        self.status_text = ""
+        self.status_severity = "information"
+        self.status_serial = 0
         self.signals_received: list[str] = []
         self._signals: list[int] = []
         self._starting = threading.Event()
@@ -231,6 +236,17 @@ class DozerApp(App):
         if not ctx.closed:
             ctx.closed = True
             await asyncio.to_thread(ctx.inst.close)
+
+    def notify(self, message: str, *, title: str = "", severity="information",
+               timeout: float | None = None, markup: bool = True) -> None:
+        """Status messages go to the status bar; only errors (the e-stop among them) also pop
+        up as a toast, so that toasts never sit over the plots for what needs no attention."""
+        self.status_text = str(message)
+        self.status_severity = severity
+        self.status_serial += 1
+        if severity == "error":
+            super().notify(message, title=title, severity=severity, timeout=timeout,
+                           markup=markup)
 
     # ---- actions ------------------------------------------------------------------------------
 
@@ -370,6 +386,7 @@ class DozerApp(App):
         self.notify(f"run {message.status}: {message.reason}", severity="information" if message.status == "completed"
                     else "error", timeout=8)
         if not self._stopping:
+            self.compare_paths = []  # Table 3 of marked sessions is not about this new run
             self.show_summary(message.session_path)
 
 

@@ -10,6 +10,7 @@ from textual.widgets import DataTable, ProgressBar
 from dozer_tui.app import DozerApp
 from dozer_tui.messages import CalibrationFinished, CalibrationProgress
 from dozer_tui.screens.calibration import RepositionDialog
+from dozer_tui.screens.calibration.plan import FIT_COLUMNS
 from dozer_tui.options import RunOptions
 from dozer_tui.services import setup_for_screens
 from dozer_tui.widgets.plot import PlotView
@@ -49,7 +50,8 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         fits = screen.query_one("#fits", DataTable)
         assert fits.row_count == 2
         assert [fits.get_row_at(i)[0] for i in range(2)] == ["70", "130"]
-        assert all(fits.get_row_at(i)[3] == "circle" for i in range(2))
+        kind = FIT_COLUMNS.index("kind")
+        assert all(fits.get_row_at(i)[kind] == "circle" for i in range(2))
         # a message is seen by the hook at the screen and again where it bubbles to the app
         progress = list({id(m): m for m in messages
                          if isinstance(m, CalibrationProgress)}.values())

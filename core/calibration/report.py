@@ -16,10 +16,12 @@ def format_calibration(cal: Calibration) -> str:
     """Plain-text report for `dozer-tui calibration show`: tables per speed and fit quality."""
     lines = [f"calibration '{cal.name}'  created {cal.created_utc}"]
     if cal.instrument:
-        ident = ", ".join(f"{k}={v}" for k, v in cal.instrument.items() if v not in ("", None))
-        lines.append(f"instrument: {ident}")
+        # one item a line: a narrow terminal shows each whole
+        lines.append("instrument:")
+        lines += [f"  {k}: {v}" for k, v in cal.instrument.items() if v not in ("", None)]
     if cal.vehicle:
-        lines.append("vehicle: " + ", ".join(f"{k}={v}" for k, v in cal.vehicle.items()))
+        lines.append("vehicle:")
+        lines += [f"  {k}: {v}" for k, v in cal.vehicle.items()]
     for c in cal.curves:
         k0, k1 = c.kappa_range
         lines += ["", f"speed {c.speed_mps:.3f} m/s: curvature {k0:+.3f}..{k1:+.3f} 1/m, "

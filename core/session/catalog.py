@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import atomic_write
+from .liveness import writer_alive
 from .reader import read_json, read_manifest, summary_total
 from .schema import MANIFEST, SUMMARY, SessionError
 
@@ -100,6 +101,9 @@ def session_info(path: str | os.PathLike) -> dict:
         "sim_profile": m.get("sim_profile", _dig(m, "config", "run", "sim_profile")),
         "total_rms_mm": total,
         "true_total_rms_mm": true_total,
+        "calibration": m.get("calibration"),
+        # "running" but its process gone (a kill -9, a power cut): crashed, not yet closed
+        "writer_alive": writer_alive(m) if m.get("status") == "running" else None,
     }
 
 

@@ -16,6 +16,7 @@ from textual.widgets import Button, Footer, Input, Label, RadioButton, RadioSet,
 from ..messages import ConnectionTested
 from ..options import SPEED_FACTORS, RunOptions
 from ..services import check_connection
+from ..widgets.panels import StatusBar
 
 OTHER_PORT = "__other__"
 
@@ -107,6 +108,7 @@ class ConnectScreen(Screen):
                 yield Button("Test connection (t)", id="test", variant="primary", compact=True)
                 yield Button("Next: trajectory (n)", id="next", compact=True)
             yield Static("", id="result")
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_mount(self) -> None:

@@ -2,34 +2,72 @@
 
 from __future__ import annotations
 
+from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import VerticalScroll
 from textual.screen import ModalScreen
 from textual.widgets import Static
 
-HELP_TEXT = """\
-[b]dozer-tui keys[/b]  (every action works from the keyboard)
+# (key, what it does) per screen; a heading row has an empty key. Two columns of these fit 80x24.
+HELP_LEFT = [
+    ("", "Everywhere"),
+    ("ctrl+e", "EMERGENCY STOP (any screen)"),
+    ("q", "quit (stops a run first)"),
+    ("F1 ?", "this help"),
+    ("F2 F3 F4", "connect, calibration, traj."),
+    ("F5 F6 F7", "live, summary, sessions"),
+    ("tab", "next field (shift+tab back)"),
+    ("enter", "press the focused button"),
+    ("", "Connect"),
+    ("t / n", "test instruments / next"),
+    ("", "Trajectory"),
+    ("l", "file field (enter loads)"),
+    ("escape", "leave a field"),
+    ("n", "next: live"),
+    ("", "Live"),
+    ("s / x", "start / stop at next cycle"),
+]
+HELP_RIGHT = [
+    ("", "Calibration"),
+    ("r / x", "run the drives / abort"),
+    ("s / d", "save the result / discard"),
+    ("l", "to the library"),
+    ("a", "use the highlighted one"),
+    ("v / g", "next view / reload library"),
+    ("", "Summary"),
+    ("e", "lap 1 in / out"),
+    ("o", "sessions"),
+    ("", "Sessions"),
+    ("o enter", "open in the summary"),
+    ("space c", "mark / compare marked"),
+    ("r", "close crashed sessions"),
+    ("x / g", "export zip / reload"),
+]
+FOOTNOTE = ("SIGHUP (a dropped SSH link), SIGTERM, SIGINT: tracks stop, the session is\n"
+            "closed as aborted. Run dozer-tui inside tmux or screen.")
 
-[b]Everywhere[/b]
-  ctrl+e      EMERGENCY STOP: tracks stop now, the run ends (works on every screen)
-  F2 connect  F3 calibration  F4 trajectory  F5 live  F6 summary  F7 sessions
-  F1 or ?     this help            q / ctrl+q / ctrl+c   quit (a running run is stopped first)
-  tab / shift+tab   next / previous field;  enter presses a button
 
-[b]Connect[/b]    t test the instruments   n next (trajectory)
-[b]Calibration[/b]  r run the drives   x abort   s accept and save   d discard   v next view
-            enter show a saved calibration   a use it   g reload the library
-[b]Trajectory[/b]  l load a point file   n next (live); laps, speed, pre-control, filter
-[b]Live[/b]       s start   x stop (at the next cycle)   ctrl+e emergency stop
-[b]Summary[/b]    e include / exclude lap 1   o sessions
-[b]Sessions[/b]   o or enter open   space mark   c compare marked   r recover crashed
-            x export to zip   g reload
+def help_text() -> Text:
+    """The two-column key table, Escape named first; at most 76 columns."""
+    def cell(row) -> Text:
+        key, what = row
+        if not key:
+            return Text(f"{what:<37}", style="bold underline")
+        return Text.assemble((f"{key:<10}", "bold"), f"{what:<27}")
 
-A dropped SSH connection (SIGHUP), SIGTERM and SIGINT stop the tracks and close the session as
-aborted. Run dozer-tui inside tmux or screen so that a dropped connection does not end the run.
-
-escape closes this help."""
+    out = Text()
+    out.append("Escape closes this help", style="bold reverse")
+    out.append("   every action has a key\n")
+    for i in range(max(len(HELP_LEFT), len(HELP_RIGHT))):
+        left = cell(HELP_LEFT[i]) if i < len(HELP_LEFT) else Text(" " * 37)
+        right = cell(HELP_RIGHT[i]) if i < len(HELP_RIGHT) else Text("")
+        out.append_text(left)
+        out.append("  ")
+        out.append_text(right)
+        out.append("\n")
+    out.append(FOOTNOTE, style="dim")
+    return out
 
 
 class HelpScreen(ModalScreen):
@@ -38,10 +76,10 @@ class HelpScreen(ModalScreen):
 
     DEFAULT_CSS = """
     HelpScreen { align: center middle; }
-    HelpScreen VerticalScroll { width: 96%; height: 92%; border: round $primary;
-                                background: $surface; padding: 0 1; }
+    HelpScreen VerticalScroll { width: 80; max-width: 100%; height: auto; max-height: 100%;
+                                border: round $primary; background: $surface; padding: 0 1; }
     """
 
     def compose(self) -> ComposeResult:
         with VerticalScroll():
-            yield Static(HELP_TEXT, markup=True)
+            yield Static(help_text(), id="help-table")

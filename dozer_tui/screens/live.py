@@ -16,7 +16,7 @@ from textual.containers import Horizontal, Vertical
 from textual.screen import Screen
 from textual.widgets import Footer, Static
 
-from ..widgets.panels import LiveNumbers, WarningLine
+from ..widgets.panels import LiveNumbers, StatusBar, WarningLine
 from ..widgets.plot import PlotView, Series
 
 NUMBERS_PERIOD_S = 0.2  # 5 Hz
@@ -56,7 +56,9 @@ class LiveScreen(Screen):
                 yield Static("", id="settings")
             with Vertical(id="plots"):
                 yield PlotView(ascii=ascii, title="track (E, N) [m]", equal_aspect=True, id="map")
-                yield PlotView(ascii=ascii, title="lateral deviation [mm] over time [s]", id="dev")
+                yield PlotView(ascii=ascii, title="lateral deviation [mm] over time [s]",
+                               sticky_y=True, id="dev")
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -116,7 +118,7 @@ class LiveScreen(Screen):
                       alarm=False)
             return
         snap = runner.snapshot()
-        self.query_one("#numbers", LiveNumbers).show(snap)
+        self.query_one("#numbers", LiveNumbers).show(snap, length_m=runner.traj.length_m)
         warnings = list(snap.warnings)
         if snap.phase == "running" and self._behind(runner, snap):
             warnings.append(f"the simulation cannot keep up at {app.options.speed_factor:g}x: "
@@ -126,8 +128,9 @@ class LiveScreen(Screen):
         elif snap.phase in ("completed", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
-            line = app.progress_lines[-1] if app.progress_lines else "running"
-            warn.show(f"{snap.phase}: {line}   (x stop, ctrl+e emergency stop)", alarm=False)
+            line = (app.progress_lines[-1] if app.progress_lines
+                    else f"lap {max(snap.lap, 1)} of {snap.laps_total}")
+            warn.show(f"{snap.phase}: {line}   (x stop, ctrl+e e-stop)", alarm=False)
 
     def _behind(self, runner, snap) -> bool:
         """Simulator faster than real time, and positions are handled at well under their rate."""
@@ -135,9 +138,29 @@ class LiveScreen(Screen):
         rate = runner.cfg.total_station.rate_hz
         return factor > 1 and snap.t_s > 5.0 and 0 < snap.meas_rate_hz < 0.6 * rate
 
+    def _chosen_trajectory(self):
+        """The trajectory chosen on its screen if no run is active and it is not the last run's
+        (then the old run's map is stale), else None."""
+        app, runner = self.app, self.app.runner
+        chosen = app.options.trajectory_obj
+        if app.run_active or chosen is None or chosen is runner.traj:
+            return None
+        same = chosen.name == runner.traj.name and chosen.length_m == runner.traj.length_m
+        return None if same else chosen
+
     def refresh_plots(self) -> None:
         runner = self.app.runner
         if runner is None or not self.is_current:
+            return
+        chosen = self._chosen_trajectory()
+        if chosen is not None:  # the next run's shape, without the old run's path and trace
+            pts = chosen.points(0.05)
+            self.query_one("#map", PlotView).set_series(
+                [Series([float(v) for v in pts["e_m"]], [float(v) for v in pts["n_m"]],
+                        "reference", "blue", "line")])
+            self.query_one("#dev", PlotView).set_series(
+                [], message=f"'{chosen.name}' chosen: press s to start")
+            self._ref_runner = None
             return
         snap = runner.snapshot()
         if self._ref_runner is not runner:

@@ -12,19 +12,61 @@ from textual.widgets import DataTable, Footer, Static
 
 from core.analysis import format_cell as _fmt
 from core.session import export_session, list_sessions, recover_crashed
+from ..widgets.panels import StatusBar
 
 
+PARTIAL = "*"  # after an RMS: the run did not complete its laps, the RMS holds a partial lap
+LEGEND = f"{PARTIAL} RMS of an unfinished run (partial lap)   crashed?: running, its process gone"
+
+
+def short_reason(row: dict) -> str:
+    """The exit reason in a word or two (the Summary shows it whole)."""
+    reason = str(row.get("exit_reason") or "").lower()
+    if row.get("status") == "running":
+        return "-"
+    for words, short in (("laps driven", "done"), ("emergency", "e-stop"), ("quit", "quit"),
+                         ("sighup", "hang-up"), ("signal", "signal"),
+                         ("lost the prism", "lost lock"), ("stale", "stale"),
+                         ("by the operator", "stopped"), ("cannot be written", "disk"),
+                         ("crash", "crashed")):
+        if words in reason:
+            return short
+    return reason.split(":")[0][:9] or "-"
+
+
+def short_calibration(desc) -> str:
+    """The calibration a session used, short: "ideal" for eq. (9), else the library name."""
+    if not desc:
+        return "-"
+    desc = str(desc)
+    return "ideal" if desc.startswith("none") else Path(desc).stem[:12]
+
+
+def rms_cell(row: dict, key: str) -> str:
+    value = _fmt(row.get(key))
+    if value != "-" and row.get("status") not in ("completed", "running"):
+        value += PARTIAL
+    return value
+
+
+def status_cell(row: dict) -> str:
+    if row.get("status") == "running" and row.get("writer_alive") is False:
+        return "crashed?"
+    return _fmt(row.get("status"))
 
 
 class SessionsScreen(Screen):
     BINDINGS = [Binding("enter", "open", "Open", show=False), Binding("o", "open", "Open"),
                 Binding("space", "mark", "Mark"), Binding("c", "compare", "Compare"),
-                Binding("r", "recover", "Recover"), Binding("x", "export", "Export zip"),
-                Binding("g", "reload", "Reload")]
+                Binding("r", "recover", "Recover"), Binding("x", "export", "Zip"),
+                Binding("g", "reload", "Reload", show=False)]
 
     DEFAULT_CSS = """
     SessionsScreen #where { height: auto; padding: 0 1; }
+    SessionsScreen #legend { height: auto; padding: 0 1; color: $text-muted; }
     SessionsScreen DataTable { height: 1fr; }
+    SessionsScreen DataTable > .datatable--cursor { background: $accent; color: $text;
+                                                     text-style: bold; }
     """
 
     def __init__(self, *args, **kwargs) -> None:
@@ -35,12 +77,15 @@ class SessionsScreen(Screen):
     def compose(self) -> ComposeResult:
         yield Static("", id="where")
         yield DataTable(id="table", cursor_type="row", zebra_stripes=True)
+        yield Static(LEGEND, id="legend")
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_mount(self) -> None:
         t = self.query_one(DataTable)
         t.add_column("*", key="mark")
-        t.add_columns("date (UTC)", "trajectory", "settings", "status", "laps", "RMS mm", "true mm",
+        # narrow: all but the name fit 80 columns (the date is UTC, RMS in mm)
+        t.add_columns("date", "traj.", "ctrl", "calib.", "status", "exit", "laps", "RMS", "true",
                       "name")
         self.action_reload()
 
@@ -59,18 +104,19 @@ class SessionsScreen(Screen):
         cursor = t.cursor_row
         t.clear()
         for r in self.rows:
-            settings = (f"{'ff' if r.get('precontrol') else 'no-ff'} "
-                        f"{'kf' if r.get('filter') else 'no-kf'} {r.get('sim_profile') or 'hw'}")
-            created = str(r.get("created_utc") or "")[:19].replace("T", " ")
-            t.add_row("*" if r["name"] in self.marked else "", created, _fmt(r.get("trajectory")),
-                      settings, _fmt(r.get("status")), _fmt(r.get("laps")),
-                      _fmt(r.get("total_rms_mm")), _fmt(r.get("true_total_rms_mm")), r["name"],
-                      key=r["name"])
+            settings = (f"{'ff' if r.get('precontrol') else '--'} "
+                        f"{'kf' if r.get('filter') else '--'}")
+            created = str(r.get("created_utc") or "")[5:16].replace("T", " ")
+            t.add_row("*" if r["name"] in self.marked else "", created,
+                      _fmt(r.get("trajectory"))[:8], settings,
+                      short_calibration(r.get("calibration")), status_cell(r), short_reason(r),
+                      _fmt(r.get("laps")), rms_cell(r, "total_rms_mm"),
+                      rms_cell(r, "true_total_rms_mm"), r["name"], key=r["name"])
         if self.rows:
             t.move_cursor(row=min(max(cursor, 0), len(self.rows) - 1))
         self.query_one("#where", Static).update(
-            f"[b]Sessions[/b] in {directory}: {len(self.rows)}  (o open, space mark, c compare "
-            f"marked, r recover crashed, x export zip)")
+            f"[b]Sessions[/b] in {directory}: {len(self.rows)}  (UTC, mm; "
+            f"ff pre-control, kf filter)")
 
     def _current(self) -> dict | None:
         t = self.query_one(DataTable)

@@ -13,7 +13,7 @@ import numpy as np
 from textual import work
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import Horizontal, VerticalScroll
+from textual.containers import Horizontal, ScrollableContainer
 from textual.screen import Screen
 from textual.widgets import Footer, Static
 
@@ -21,7 +21,7 @@ from core.analysis import format_comparison, format_rms_table, histogram, summar
 from core.session import load_session, manifest_excluded_laps, recompute_summary
 
 from ..messages import ComparisonLoaded, SessionLoaded
-from ..widgets.panels import TextPanel
+from ..widgets.panels import StatusBar, TextPanel
 from ..widgets.plot import PlotView, Series
 
 
@@ -29,8 +29,9 @@ def table_text(summary: dict, title: str, which: str) -> str:
     """core.analysis.format_rms_table, or a plain note when no lap is left to show."""
     table = summary.get(which) or {}
     if not table.get("laps"):
-        return (f"{title} [mm]\n  no laps to show: the run ended before a lap that counts "
-                f"(excluded laps {summary.get('excluded_laps') or 'none'}; e toggles lap 1)")
+        return (f"{title} [mm]\n  no laps to show: the run ended before a lap\n"
+                f"  that counts (excluded laps {summary.get('excluded_laps') or 'none'};\n"
+                f"  e takes lap 1 in)")
     return format_rms_table(summary, title, which)
 
 
@@ -39,7 +40,10 @@ def comparison_label(manifest: dict, name: str) -> str:
     filt = "kf" if manifest.get("filter", True) else "no-kf"
     traj = manifest.get("trajectory") or {}
     traj = traj.get("name", "") if isinstance(traj, dict) else str(traj)
-    return f"{name[:15]} {traj} {pre}/{filt}"
+    stamp = name[9:15] if len(name) >= 16 and name[8] == "T" and name[:8].isdigit() else ""
+    # "HHMMSS" of a timestamped name: sessions of one day differ there, not in the date
+    when = f"{stamp[:2]}:{stamp[2:4]}:{stamp[4:]}" if stamp.isdigit() else name[:15]
+    return f"{when} {traj} {pre}/{filt}"
 
 
 class SummaryScreen(Screen):
@@ -47,7 +51,8 @@ class SummaryScreen(Screen):
                 Binding("o", "sessions", "Sessions")]
 
     DEFAULT_CSS = """
-    SummaryScreen #tables { width: 56; }
+    SummaryScreen #tables { width: 56; overflow-x: auto; overflow-y: auto; }
+    SummaryScreen #tables TextPanel { width: auto; }
     SummaryScreen #hist { width: 1fr; min-width: 22; }
     SummaryScreen #head { height: auto; padding: 0 1; }
     """
@@ -63,14 +68,15 @@ class SummaryScreen(Screen):
 
     def compose(self) -> ComposeResult:
         with Horizontal():
-            with VerticalScroll(id="tables"):
+            # both ways: Table 3 of several sessions is wider than 80 columns
+            with ScrollableContainer(id="tables"):
                 yield Static("[b]Summary[/b]: no session chosen yet (F7 sessions)", id="head",
                              markup=True)
                 yield TextPanel("", id="measured")
                 yield TextPanel("", id="true")
                 yield TextPanel("", id="compare")
-            yield PlotView(ascii=self.app.options.ascii, title="lateral deviation histogram [mm]",
-                           id="hist")
+            yield PlotView(ascii=self.app.options.ascii, title="deviations [mm]", id="hist")
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_screen_resume(self) -> None:
@@ -110,7 +116,10 @@ class SummaryScreen(Screen):
             try:
                 s = load_session(path)
                 summary = s.summary or recompute_summary(path)
-                summaries[comparison_label(s.manifest, path.name)] = summary
+                label = comparison_label(s.manifest, path.name)
+                while label in summaries:  # two alike: keep both rows
+                    label += "'"
+                summaries[label] = summary
             except Exception as exc:
                 errors.append(f"{Path(path).name}: {exc}")
         self.post_message(ComparisonLoaded(summaries, errors))
@@ -149,8 +158,8 @@ class SummaryScreen(Screen):
         reason = f" ({m.get('exit_reason')})" if m.get("exit_reason") else ""
         self.query_one("#head", Static).update(
             f"[b]{s.path.name}[/b]\nstatus [b]{m.get('status')}[/b]{reason}\n"
-            f"laps completed {m.get('laps_completed')}  samples {self.summary['samples']}  "
-            f"excluded laps {excluded or 'none'}  (e toggles)")
+            f"laps {m.get('laps_completed')}  samples {self.summary['samples']}  "
+            f"left out: lap {', '.join(map(str, excluded)) if excluded else 'none'} (e)")
         self.query_one("#measured", TextPanel).show(table_text(
             self.summary, "Table 2: measured RMS of the lateral deviation", "rms_mm"))
         if self.summary.get("true_rms_mm"):
@@ -169,8 +178,10 @@ class SummaryScreen(Screen):
             hist.set_series([], message="no samples in the laps that count")
             return
         counts, edges = histogram(dev[keep], bins=21)
-        centres = [(a + b) / 2 for a, b in zip(edges[:-1], edges[1:])]
-        hist.set_series([Series(centres, [int(c) for c in counts], "", "blue", "bar")])
+        # empty bins are left out: plotext draws a zero-height bar as a solid cell
+        bins = [((a + b) / 2, int(c)) for a, b, c in zip(edges[:-1], edges[1:], counts) if c > 0]
+        hist.set_series([Series([x for x, _ in bins], [c for _, c in bins], "", "blue", "bar")],
+                        title="deviations [mm]")
 
     def action_toggle_exclude(self) -> None:
         if self.session is None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+from rich.text import Text
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding
@@ -16,6 +17,7 @@ from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, S
 from core.trajectory import builtin_names, load_trajectory
 
 from ..widgets.plot import PlotView, Series
+from ..widgets.panels import StateCheckbox, StatusBar
 
 SEGMENT_COLOURS = {"straight": "blue", "clothoid": "green", "circle": "red"}
 FILE = "__file__"
@@ -34,7 +36,12 @@ def segment_series(points: dict) -> list[Series]:
 
 
 class TrajectoryScreen(Screen):
-    BINDINGS = [Binding("l", "load", "Load"), Binding("n", "next", "Next: live")]
+    BINDINGS = [Binding("l", "file_field", "File"), Binding("n", "next", "Next: live"),
+                Binding("escape", "leave_field", "Leave field", show=False)]
+
+    # the fields a run must not change under it (locked while a run is active)
+    SETTINGS = ("#shape", "#path", "#load", "#laps", "#speed", "#precontrol", "#filter")
+    locked = False
 
     DEFAULT_CSS = """
     TrajectoryScreen #left { width: 34; }
@@ -47,6 +54,8 @@ class TrajectoryScreen(Screen):
     TrajectoryScreen #preview { min-height: 10; }
     TrajectoryScreen Checkbox { border: none; height: 1; padding: 0; }
     TrajectoryScreen Button { margin: 1 0 0 0; }
+    TrajectoryScreen #locked { height: auto; color: $warning; display: none; }
+    TrajectoryScreen #locked.-shown { display: block; }
     """
 
     def compose(self) -> ComposeResult:
@@ -65,38 +74,60 @@ class TrajectoryScreen(Screen):
                     yield Label("File")
                     yield Input("" if is_builtin else ch.trajectory, placeholder="points.csv",
                                 id="path", compact=True)
-                yield Button("Load file (l)", id="load", compact=True)
+                yield Button("Load file (enter)", id="load", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Laps")
                     yield Input(str(ch.laps), type="integer", id="laps", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Speed m/s")
                     yield Input(f"{ch.speed_mps:g}", type="number", id="speed", compact=True)
-                yield Checkbox("Pre-control (curvature feed-forward)", ch.precontrol,
+                yield Static("", id="locked")
+                yield StateCheckbox("Pre-control (feed-forward)", ch.precontrol,
                                id="precontrol")
-                yield Checkbox("Kalman filter", ch.filter, id="filter")
+                yield StateCheckbox("Kalman filter", ch.filter, id="filter")
                 yield Button("Next: live (n)", id="next", variant="primary", compact=True)
             with Vertical():
                 yield PlotView(ascii=ch.ascii, title="preview (E, N) [m]", equal_aspect=True,
                                id="preview")
                 yield Static("", id="info")
                 yield DataTable(id="segments", cursor_type="row", zebra_stripes=True)
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_mount(self) -> None:
         table = self.query_one("#segments", DataTable)
         table.add_columns("#", "kind", "start m", "length m", "kappa start", "kappa end")
         self._load(self.app.options.trajectory)
+        self._sync_lock()
+        self.set_interval(0.5, self._sync_lock)
+
+    def on_screen_resume(self) -> None:
+        self._sync_lock()
+
+    def _sync_lock(self) -> None:
+        """Settings are read when a run starts: while one is active they cannot be changed."""
+        locked = self.app.run_active or self.app._starting.is_set()
+        if locked == self.locked:
+            return
+        self.locked = locked
+        for sel in self.SETTINGS:
+            self.query_one(sel).disabled = locked
+        note = self.query_one("#locked", Static)
+        note.update("locked: a run is active (F5, x stops it)" if locked else "")
+        note.set_class(locked, "-shown")
 
     def _load(self, name_or_path: str) -> None:
         info = self.query_one("#info", Static)
         if not name_or_path:
-            info.update("choose a shape or type a point-file path and press l")
+            info.update("choose a shape or press l, type a point-file path and enter")
             return
         try:
             traj = load_trajectory(name_or_path)
         except Exception as exc:
-            info.update(f"[red]cannot load {name_or_path}: {exc}[/red]")
+            # the active shape stays: the fields show it again, the error says what failed
+            self._show_active()
+            info.update(Text(f"cannot load {name_or_path}: {exc}\n"
+                             f"still active: {self.app.options.trajectory}", style="red"))
             return
         ch = self.app.options
         ch.trajectory = name_or_path
@@ -117,20 +148,52 @@ class TrajectoryScreen(Screen):
                           f"{row.get('length_m', 0):.2f}", f"{row.get('kappa_start', 0):.3f}",
                           f"{row.get('kappa_end', 0):.3f}")
 
+    def _show_active(self) -> None:
+        """The shape and file fields set back to the active trajectory."""
+        active = self.app.options.trajectory
+        builtin = active in builtin_names()
+        shape = self.query_one("#shape", Select)
+        with shape.prevent(Select.Changed):
+            shape.value = active if builtin else FILE
+        self.query_one("#path", Input).value = "" if builtin else active
+
     @on(Select.Changed, "#shape")
     def _shape(self, event: Select.Changed) -> None:
+        if self.locked:
+            return
         if event.value != FILE:
             self._load(str(event.value))
+        else:
+            self.action_file_field()
 
     @on(Input.Submitted, "#path")
     @on(Button.Pressed, "#load")
     def action_load(self) -> None:
+        if self.locked:
+            self.notify("a run is active: the trajectory cannot change now", severity="warning")
+            return
         path = self.query_one("#path", Input).value.strip()
-        self.query_one("#shape", Select).value = FILE
+        shape = self.query_one("#shape", Select)
+        with shape.prevent(Select.Changed):
+            shape.value = FILE
         self._load(path)
+
+    def action_file_field(self) -> None:
+        """`l`: to the point-file field; enter loads the file typed there."""
+        if self.locked:
+            self.notify("a run is active: the trajectory cannot change now", severity="warning")
+            return
+        self.query_one("#path", Input).focus()
+
+    def action_leave_field(self) -> None:
+        """Escape: out of a text field, so that the screen's keys work again."""
+        if isinstance(self.focused, Input):
+            self.query_one("#shape", Select).focus()
 
     @on(Input.Changed)
     def _settings(self, event: Input.Changed) -> None:
+        if self.locked:
+            return
         ch = self.app.options
         try:
             if event.input.id == "laps":
@@ -142,6 +205,8 @@ class TrajectoryScreen(Screen):
 
     @on(Checkbox.Changed)
     def _switch(self, event: Checkbox.Changed) -> None:
+        if self.locked:
+            return
         setattr(self.app.options, event.checkbox.id, event.value)
 
     @on(Button.Pressed, "#next")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 
 from rich.text import Text
-from textual.widgets import Static
+from textual.content import Content
+from textual.widgets import Checkbox, Static
 
 
 class WarningLine(Static):
@@ -34,16 +35,22 @@ class LiveNumbers(Static):
     LiveNumbers { width: 30; height: auto; padding: 0 1; }
     """
 
-    def show(self, snap, extra: dict | None = None) -> None:
+    def show(self, snap, extra: dict | None = None, length_m: float | None = None) -> None:
+        """length_m: the trajectory's length, the station a completed run ended at."""
         if snap is None:
             self.update(Text("no run yet\n\npress s to start", style="dim"))
             return
         lap_rms = snap.lap_rms_mm or {}
+        lap, station = snap.lap, snap.station_m
+        if snap.phase == "completed" and lap > snap.laps_total:
+            # the last cycle crossed the finish: the runner counts the lap after it
+            lap = snap.laps_total
+            station = length_m if length_m is not None else station
         lines = [
             ("phase", snap.phase),
-            ("lap", f"{snap.lap} of {snap.laps_total}"),
+            ("lap", f"{lap} of {snap.laps_total}"),
             ("segment", snap.segment or "-"),
-            ("station", _num(snap.station_m, ".2f", " m")),
+            ("station", _num(station, ".2f", " m")),
             ("lat. dev.", _num(snap.lat_dev_mm, "+.1f", " mm")),
             ("p", _num(snap.p, ".1f")),
             ("v left", _num(snap.v_left_mps * 100, ".1f", " cm/s")),
@@ -76,3 +83,41 @@ class TextPanel(Static):
 
     def show(self, text: str) -> None:
         self.update(Text(text))
+
+
+class StatusBar(Static):
+    """The app's newest status message (`DozerApp.status_text`), one line above the footer.
+
+    It polls the app (a counter, four times a second) instead of being pushed to, so that a
+    message set from any thread or while another screen is current shows when this one is."""
+
+    DEFAULT_CSS = """
+    StatusBar { height: 1; width: 1fr; padding: 0 1; background: $boost; color: $text-muted; }
+    StatusBar.-warning { color: $warning; }
+    StatusBar.-error { color: $error; text-style: bold; }
+    """
+
+    def on_mount(self) -> None:
+        self._shown = -1
+        self._sync()
+        self.set_interval(0.25, self._sync)
+
+    def _sync(self) -> None:
+        app = self.app
+        serial = getattr(app, "status_serial", 0)
+        if serial == self._shown:
+            return
+        self._shown = serial
+        severity = getattr(app, "status_severity", "information")
+        self.set_class(severity == "warning", "-warning")
+        self.set_class(severity == "error", "-error")
+        self.update(Text(getattr(app, "status_text", ""), no_wrap=True, overflow="ellipsis"))
+
+
+class StateCheckbox(Checkbox):
+    """A checkbox whose state reads in text, `[x]` or `[ ]`, not by colour alone."""
+
+    @property
+    def _button(self) -> Content:
+        style = self.get_visual_style("toggle--label")
+        return Content.assemble(("[x]" if self.value else "[ ]", style))

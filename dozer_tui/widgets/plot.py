@@ -11,11 +11,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import math
+
+import numpy as np
 import plotext as plt
 from rich.text import Text
 from textual.widget import Widget
 
-ASCII_MARKERS = {"line": ".", "scatter": "o", "marker": "X"}
+# --ascii: one glyph per series, in order, so that reference and driven never look alike
+ASCII_GLYPHS = (".", "+", "o", "x", "*", "%", "=")
+ASCII_MARKER = "@"  # kind "marker": the dozer, a drive's start
 
 
 @dataclass(frozen=True)
@@ -27,6 +32,82 @@ class Series:
     label: str = ""
     color: str = "blue"
     kind: str = "line"
+
+
+def nice_step(span: float, target_ticks: int = 5) -> float:
+    """The 1-2-5 step (times a power of ten) whose tick count over `span` is nearest
+    `target_ticks`."""
+    if not math.isfinite(span) or span <= 0:
+        return 1.0
+    mag = 10.0 ** math.floor(math.log10(span / max(target_ticks, 1)))
+    steps = [m * mag for m in (1.0, 2.0, 5.0, 10.0, 20.0)]
+    return min(steps, key=lambda st: (abs(span / st - target_ticks), -st))
+
+
+def nice_ticks(lo: float, hi: float, target_ticks: int = 5) -> tuple[list[float], list[str]]:
+    """Round tick positions inside [lo, hi] (1-2-5 steps) and their labels, all with the same
+    number of decimals."""
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return [], []
+    step = nice_step(hi - lo, target_ticks)
+    first = math.ceil(lo / step - 1e-9)
+    ticks = [(first + i) * step for i in range(int(math.floor(hi / step + 1e-9)) - first + 1)]
+    decimals = max(0, -int(math.floor(math.log10(step) + 1e-9)))
+    labels = [f"{0.0 if abs(t) < step * 1e-6 else t:.{decimals}f}" for t in ticks]
+    return ticks, labels
+
+
+def nice_limits(lo: float, hi: float, target_ticks: int = 5) -> tuple[float, float]:
+    """[lo, hi] widened outwards to whole steps of nice_step."""
+    if hi <= lo:
+        pad = max(abs(lo) * 0.1, 1.0)
+        lo, hi = lo - pad, hi + pad
+    step = nice_step(hi - lo, target_ticks)
+    return math.floor(lo / step) * step, math.ceil(hi / step) * step
+
+
+class StickyRange:
+    """A y range that stays put while the data stay inside it.
+
+    The range follows the bulk of the data (the 1st..99th percentiles, so that a single outlier
+    does not flatten the trace), widened by `margin` and rounded outwards to nice steps. It moves
+    only when that bulk leaves the range, or fills less than `shrink_below` of it (hysteresis).
+    Points outside the range are clipped to its edge and counted by `clip`."""
+
+    def __init__(self, margin: float = 0.2, shrink_below: float = 0.3,
+                 min_span: float = 1.0) -> None:
+        self.margin, self.shrink_below, self.min_span = margin, shrink_below, min_span
+        self.limits: tuple[float, float] | None = None
+        self.changes = 0  # how often the range moved (tests look at it)
+
+    def update(self, values: Sequence[float]) -> tuple[float, float] | None:
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v)]
+        if not v.size:
+            return self.limits
+        lo, hi = (float(x) for x in np.percentile(v, [1, 99])) if v.size >= 20 \
+            else (float(v.min()), float(v.max()))
+        if self.limits is not None:
+            cur_lo, cur_hi = self.limits
+            inside = cur_lo <= lo and hi <= cur_hi
+            span = max(hi - lo, self.min_span)
+            if inside and span >= self.shrink_below * (cur_hi - cur_lo):
+                return self.limits
+        span = max(hi - lo, self.min_span)
+        mid = (lo + hi) / 2
+        half = span * (0.5 + self.margin)
+        self.limits = nice_limits(mid - half, mid + half)
+        self.changes += 1
+        return self.limits
+
+    def clip(self, values: Sequence[float]) -> tuple[list[float], int]:
+        """The values clipped to the range, and how many were outside it."""
+        if self.limits is None:
+            return list(values), 0
+        lo, hi = self.limits
+        v = np.asarray(values, dtype=float)
+        outside = int(np.count_nonzero((v < lo) | (v > hi)))
+        return np.clip(v, lo, hi).tolist(), outside
 
 
 def thin(x: Sequence[float], y: Sequence[float], max_points: int) -> tuple[list, list]:
@@ -49,16 +130,20 @@ class PlotView(Widget):
     """
 
     def __init__(self, *, ascii: bool = False, title: str = "", xlabel: str = "", ylabel: str = "",
-                 equal_aspect: bool = False, id: str | None = None,
+                 equal_aspect: bool = False, sticky_y: bool = False, id: str | None = None,
                  classes: str | None = None) -> None:
         super().__init__(id=id, classes=classes)
         self.ascii = ascii
+        # sticky_y: the y range of StickyRange, outliers clipped and counted in the legend
+        self.y_range = StickyRange() if sticky_y else None
+        self.clipped = 0  # points clipped at the last build
         self.title = title
         self.xlabel = xlabel
         self.ylabel = ylabel
         self.equal_aspect = equal_aspect
         self._series: list[Series] = []
         self._limits: tuple | None = None
+        self._extent: tuple | None = None
         self._cache: Text | None = None
         self._cache_size: tuple[int, int] | None = None
         self.builds = 0  # how often plotext ran (tests and the bench look at it)
@@ -66,9 +151,13 @@ class PlotView(Widget):
 
     def set_series(self, series: Sequence[Series], *, title: str | None = None,
                    limits: tuple[float, float, float, float] | None = None,
+                   extent: tuple[float, float, float, float] | None = None,
                    message: str = "no data yet") -> None:
-        """New data: rebuilt at the next render. limits: (xmin, xmax, ymin, ymax) or None."""
+        """New data: rebuilt at the next render. limits: (xmin, xmax, ymin, ymax) or None.
+        extent: a box (same order) that equal-aspect limits must cover, whatever the data (the
+        calibration floor)."""
         self._series = list(series)
+        self._extent = extent
         if title is not None:
             self.title = title
         self._limits = limits
@@ -94,7 +183,19 @@ class PlotView(Widget):
         plt.plotsize(w, h)
         plt.theme("clear")
         max_points = 2 * w  # about two samples per column; braille has 2 dots per column
-        for s in self._series:
+        series = self._series
+        ylim = None
+        self.clipped = 0
+        if self.y_range is not None:
+            ylim = self.y_range.update([v for s in series if s.kind != "bar" for v in s.y])
+            clipped = []
+            for s in series:
+                y, n = self.y_range.clip(s.y)
+                self.clipped += n
+                clipped.append(Series(s.x, y, s.label, s.color, s.kind))
+            series = clipped
+        glyphs = iter(ASCII_GLYPHS * 4)
+        for s in series:
             if not len(s.x):
                 continue
             label = s.label or None
@@ -103,19 +204,31 @@ class PlotView(Widget):
                         marker="#" if self.ascii else "sd", width=0.9)
                 continue
             x, y = thin(s.x, s.y, max_points)
-            if s.kind == "line":
-                plt.plot(x, y, color=s.color, label=label,
-                         marker=ASCII_MARKERS["line"] if self.ascii else "braille")
-            elif s.kind == "scatter":
-                plt.scatter(x, y, color=s.color, label=label,
-                            marker=ASCII_MARKERS["scatter"] if self.ascii else "braille")
+            if s.kind in ("line", "scatter"):
+                marker = next(glyphs) if self.ascii else "braille"
+                draw = plt.plot if s.kind == "line" else plt.scatter
+                draw(x, y, color=s.color, label=label, marker=marker)
             else:
                 plt.scatter(x, y, color=s.color, label=label,
-                            marker=ASCII_MARKERS["marker"] if self.ascii else "X")
+                            marker=ASCII_MARKER if self.ascii else "X")
+        if self.clipped:  # a legend entry of its own: an invisible point
+            plt.scatter([x for s in series if len(s.x) for x in s.x[:1]][:1],
+                        [ylim[0]] if ylim else [0.0], color="gray",
+                        marker=" ", label=f"{self.clipped} clipped")
         limits = self._limits or (self._equal_limits(w, h) if self.equal_aspect else None)
         if limits is not None:
-            plt.xlim(limits[0], limits[1])
-            plt.ylim(limits[2], limits[3])
+            xlim, ylim = (limits[0], limits[1]), (limits[2], limits[3])
+        else:
+            xlim = self._data_range([v for s in series for v in s.x])
+            if ylim is None:
+                ylim = self._data_range([v for s in series for v in s.y],
+                                        from_zero=any(s.kind == "bar" for s in series))
+        if xlim is not None:
+            plt.xlim(*xlim)
+            plt.xticks(*nice_ticks(*xlim, max(2, min(7, w // 10))))
+        if ylim is not None:
+            plt.ylim(*ylim)
+            plt.yticks(*nice_ticks(*ylim, max(2, min(6, h // 3))))
         if self.title:
             plt.title(self.title)
         if self.xlabel:
@@ -127,10 +240,23 @@ class PlotView(Widget):
         except Exception as exc:  # plotext can fail on degenerate data; never crash a screen
             return Text(f"{self.title}\n  (plot failed: {exc})", style="dim")
 
+    @staticmethod
+    def _data_range(values: list, from_zero: bool = False) -> tuple[float, float] | None:
+        """Round limits around `values` (from 0 for bars), None when there are none."""
+        v = [float(x) for x in values if math.isfinite(x)]
+        if not v:
+            return None
+        lo, hi = min(v), max(v)
+        if from_zero:
+            lo = min(lo, 0.0)
+        return nice_limits(lo, hi)
+
     def _equal_limits(self, w: int, h: int):
         """Axis limits with about the same metres per cell across and up (a cell is ~1:2)."""
         xs = [v for s in self._series for v in s.x]
         ys = [v for s in self._series for v in s.y]
+        if self._extent is not None:
+            xs, ys = list(self._extent[:2]), list(self._extent[2:])
         if not xs or not ys:
             return None
         x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)

@@ -13,7 +13,8 @@ from core.trajectory import builtin_names, load_trajectory
 
 from ...options import RunOptions
 
-FIT_COLUMNS = ("p", "v cm/s", "rep", "kind", "kappa 1/m", "R m", "rms mm", "s_r mm", "outl")
+# the fit first (p, speed, curvature, radius), so that a 40-column table shows it whole
+FIT_COLUMNS = ("p", "cm/s", "kappa", "R m", "rms mm", "s_r mm", "outl", "rep", "kind")
 
 
 def parse_numbers(text: str, what: str) -> tuple[float, ...]:
@@ -96,6 +97,6 @@ def fit_row(r: DriveResult) -> tuple[str, ...]:
     def mm(x):
         return "-" if x is None or not math.isfinite(x) else f"{x * 1e3:.2f}"
 
-    return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", str(r.repeat), r.kind,
-            f"{r.kappa_1pm:+.4f}", "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
-            mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers))
+    return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", f"{r.kappa_1pm:+.4f}",
+            "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
+            mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers), str(r.repeat), r.kind)

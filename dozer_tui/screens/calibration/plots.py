@@ -35,6 +35,13 @@ def floor_series(cal_cfg: CalibrationConfig) -> Series:
     return Series([e0, e1, e1, e0, e0], [n0, n0, n1, n1, n0], "floor", "white", "line")
 
 
+def floor_extent(cal_cfg: CalibrationConfig, margin_m: float = 0.5) -> tuple[float, ...]:
+    """The floor rectangle plus a margin, (E min, E max, N min, N max) [m]: the drive plot's
+    extent, so that the floor, not the data, sets its scale."""
+    return (cal_cfg.floor_min_e_m - margin_m, cal_cfg.floor_max_e_m + margin_m,
+            cal_cfg.floor_min_n_m - margin_m, cal_cfg.floor_max_n_m + margin_m)
+
+
 def fitted_circle(result: DriveResult, samples: int = 90) -> Series | None:
     if result.centre_e_m is None or result.centre_n_m is None or not result.radius_prism_m:
         return None

@@ -14,6 +14,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from textual import on, work
 from textual.app import ComposeResult
@@ -31,12 +32,12 @@ from ...messages import (CalibrationFinished, CalibrationProgress, CalibrationSa
                          RepositionRequested)
 from ...options import SPEED_FACTORS
 from ...services import CalibrationJob, open_calibration_rig, save_with_figure
-from ...widgets.panels import TextPanel
+from ...widgets.panels import StateCheckbox, StatusBar, TextPanel
 from ...widgets.plot import PlotView, Series
 from .dialog import RepositionDialog
 from .library import NONE_ID, coverage_warning, library_options, load_entry
 from .plan import FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text
-from .plots import curve_series, fitted_circle, floor_series
+from .plots import curve_series, fitted_circle, floor_extent, floor_series
 
 PROGRESS_PERIOD_S = 0.2  # at most ~5 progress messages a second of wall time
 LIVE_PLOT_PERIOD_S = 0.7  # the running drive is redrawn about 1.5 times a second
@@ -68,14 +69,18 @@ class ThrottledProgress:
 
 class CalibrationScreen(Screen):
     BINDINGS = [Binding("r", "run", "Run"), Binding("x", "abort", "Abort"),
-                Binding("s", "save", "Accept"), Binding("d", "discard", "Discard"),
-                Binding("a", "accept", "Use lib."), Binding("v", "next_view", "View"),
+                Binding("s", "save", "Save"), Binding("d", "discard", "Discard"),
+                Binding("l", "library", "Library"), Binding("a", "accept", "Use"),
+                Binding("v", "next_view", "View"),
                 Binding("g", "reload", "Reload", show=False)]
 
     AUTO_FOCUS = "#run"
 
     DEFAULT_CSS = """
-    CalibrationScreen #left { width: 38; }
+    CalibrationScreen #left { width: 44; scrollbar-size-vertical: 1; }
+    CalibrationScreen .above { padding: 0; }
+    CalibrationScreen Input.wide { width: 1fr; margin: 0 0 0 1; }
+    CalibrationScreen .row.short Label { width: 6; }
     CalibrationScreen #plan { height: auto; padding: 0 1; }
     CalibrationScreen .row { height: 1; }
     CalibrationScreen .row Label { width: 14; padding: 0 1; }
@@ -122,14 +127,13 @@ class CalibrationScreen(Screen):
                 with Horizontal(classes="row"):
                     yield Label("speeds cm/s")
                     yield Input(id="speeds", compact=True)
-                with Horizontal(classes="row"):
-                    yield Label("p values %")
-                    yield Input(id="ps", compact=True)
+                yield Label(" p values %, comma-separated", classes="above")
+                yield Input(id="ps", compact=True, classes="wide")
                 with Horizontal(classes="row"):
                     yield Label("repeats")
                     yield Input(id="repeats", compact=True, type="integer")
-                yield Checkbox("extend p to the library", True, id="extend", compact=True)
-                yield Checkbox("ask before each drive", False, id="ask", compact=True)
+                yield StateCheckbox("extend p to the library", True, id="extend", compact=True)
+                yield StateCheckbox("ask before each drive", False, id="ask", compact=True)
                 with Horizontal(classes="row", id="clock-row"):
                     yield Label("sim. clock")
                     yield Select([("as fast as possible", FAST)], value=FAST, id="clock",
@@ -140,14 +144,14 @@ class CalibrationScreen(Screen):
                     yield Button("Abort (x)", id="abort", compact=True, variant="error",
                                  disabled=True)
                 yield Static("[b]Result[/b]", classes="head", markup=True)
-                with Horizontal(classes="row"):
+                with Horizontal(classes="row short"):
                     yield Label("name")
                     yield Input(id="name", compact=True, placeholder="after a run")
                 with Horizontal(classes="row"):
                     yield Button("Accept (s)", id="save", compact=True, variant="success",
                                  disabled=True)
                     yield Button("Discard (d)", id="discard", compact=True, disabled=True)
-                yield Static("[b]Library[/b] (enter shows, a uses it)", classes="head",
+                yield Static("[b]Library[/b]  l: to it, a: use it", classes="head",
                              markup=True)
                 yield OptionList(id="library", compact=True)
                 yield Static("", id="current")
@@ -168,6 +172,7 @@ class CalibrationScreen(Screen):
                 with TabPane("Report", id="tab-report"):
                     with ScrollableContainer(id="report-box"):
                         yield TextPanel("no calibration yet", id="report")
+        yield StatusBar(id="status-bar")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -181,7 +186,7 @@ class CalibrationScreen(Screen):
             cal = ch.to_config().calibration
             self.query_one("#speeds", Input).value = ", ".join(f"{v * 100:g}"
                                                                for v in cal.speeds_mps)
-            self.query_one("#ps", Input).value = ", ".join(f"{p:g}" for p in cal.p_values)
+            self.query_one("#ps", Input).value = ",".join(f"{p:g}" for p in cal.p_values)
             self.query_one("#repeats", Input).value = str(cal.repeats)
         except Exception as exc:
             self.query_one("#plan", Static).update(f"plan unavailable: {exc}")
@@ -240,7 +245,8 @@ class CalibrationScreen(Screen):
         plan.update(plan_text(cfg.calibration, drives, kr))
         floor = floor_series(cfg.calibration)
         if not self.running and not self.live_xy:
-            self.query_one("#live", PlotView).set_series([floor])
+            self.query_one("#live", PlotView).set_series([floor],
+                                                         extent=floor_extent(cfg.calibration))
 
     @on(Input.Changed, "#speeds, #ps, #repeats")
     @on(Checkbox.Changed, "#extend")
@@ -371,7 +377,8 @@ class CalibrationScreen(Screen):
         circle = fitted_circle(self._live_result) if self._live_result is not None else None
         if circle is not None:
             series.append(circle)
-        self.query_one("#live", PlotView).set_series(series)
+        self.query_one("#live", PlotView).set_series(
+            series, extent=floor_extent(self._cfg.calibration))
 
     def on_calibration_finished(self, message: CalibrationFinished) -> None:
         if self._dialog is not None and self.app.screen is self._dialog:
@@ -444,7 +451,10 @@ class CalibrationScreen(Screen):
         self._set_result_buttons()
         self._use(message.calibration, str(message.path))
         self.action_reload()
-        self.notify(f"saved {message.path} (and .png); the next lap session uses it")
+        path = message.path
+        saved = f"saved as {message.calibration.name} in {Path(path).parent}"
+        self.query_one("#status", Static).update(f"{saved}; the next lap session uses it")
+        self.notify(f"{saved} (and a .png); the next lap session uses it")
 
     def action_discard(self) -> None:
         if self.result is None or self.running:
@@ -502,6 +512,14 @@ class CalibrationScreen(Screen):
             return
         self._use(self.selected, self.selected_ref)
         self.notify(f"calibration for the laps: {self.selected_ref or 'none (ideal eq. 9)'}")
+
+    def action_library(self) -> None:
+        """`l`: to the library (below the plan at 80x24), its first entry highlighted."""
+        lib = self.query_one("#library", OptionList)
+        lib.focus()
+        if lib.highlighted is None and lib.option_count:
+            lib.highlighted = 0
+        lib.scroll_visible()
 
     def action_next_view(self) -> None:
         tabs = self.query_one("#views", TabbedContent)
