@@ -11,6 +11,7 @@ from dozer_tui.app import DozerApp
 from dozer_tui.messages import CalibrationFinished, CalibrationProgress
 from dozer_tui.screens.calibration import RepositionDialog
 from dozer_tui.screens.calibration.plan import FIT_COLUMNS
+from dozer_tui.screens.calibration.plots import floor_extent
 from dozer_tui.options import RunOptions
 from dozer_tui.services import setup_for_screens
 from dozer_tui.widgets.plot import PlotView
@@ -52,6 +53,13 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert [fits.get_row_at(i)[0] for i in range(2)] == ["70", "130"]
         kind = FIT_COLUMNS.index("kind")
         assert all(fits.get_row_at(i)[kind] == "circle" for i in range(2))
+        # at 80x24 the fit's columns up to the radius are whole in the table's width
+        radius = FIT_COLUMNS.index("R m")
+        widths = [c.get_render_width(fits) for c in fits.columns.values()]
+        assert sum(widths[:radius + 1]) <= screen.query_one("#views").content_region.width
+        # the drive plot spans the floor (and a margin), not the data
+        assert screen.query_one("#live", PlotView)._extent == floor_extent(
+            screen._cfg.calibration)
         # a message is seen by the hook at the screen and again where it bubbles to the app
         progress = list({id(m): m for m in messages
                          if isinstance(m, CalibrationProgress)}.values())
@@ -63,13 +71,22 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert any(isinstance(m, CalibrationFinished) for m in messages)
         assert app.calibration_job.rig.sink.stopped
         await wait_until(pilot, lambda: screen.query_one("#plot", PlotView).builds >= 1)
-        assert "speed 0.100 m/s" in str(screen.query_one("#report").render())
-        assert screen.query_one("#name").value.startswith("sim-nominal-")
+        report = str(screen.query_one("#report").render())
+        assert "speed 0.100 m/s" in report
+        assert "\n  kind: simulated-total-station\n" in report  # one item a line, not cut
+        name = screen.query_one("#name")
+        assert name.value.startswith("sim-nominal-")
+        assert name.content_region.width > len(name.value)  # the whole name shows at 80x24
         screen.query_one("#name").value = "lab-short"
         await pilot.press("s")
         lib = tmp_path / "calibrations"
         await wait_until(pilot, lambda: app.options.calibration is not None, timeout=15)
         assert (lib / "lab-short.json").is_file() and (lib / "lab-short.png").is_file()
+        # the confirmation, in the status bar (not a toast over the plots)
+        assert app.status_text.startswith(f"saved as lab-short in {lib}")
+        assert not app._notifications
+        await wait_until(pilot, lambda: "saved as lab-short" in str(
+            screen.query_one("#status-bar").render()))
         assert app.options.calibration.name == "lab-short"
         assert app.options.calibration_ref == str(lib / "lab-short.json")
         setup = setup_for_screens(app.options)  # what the next lap session gets

@@ -65,8 +65,9 @@ def test_a_lap_started_and_quit_in_a_real_terminal(tmp_path):
     env = f"cd {shlex.quote(str(Path(__file__).resolve().parent.parent))} && "
     tmux.start(f"{env}{cmd}; echo EXIT=$?; sleep 60", 100, 30)
     try:
-        screen = tmux.wait_for("Connect: where positions come from")
-        assert "Simulator" in screen and "10x" in screen
+        tmux.wait_for("Connect: where positions come from")
+        screen = tmux.wait_for("Simulator")  # the rest of the screen draws a moment later
+        assert "10x" in screen
         assert "E-STOP" in screen  # the footer names the emergency stop
         tmux.keys("F5")
         tmux.wait_for("press s to start")
@@ -128,3 +129,77 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return True
+
+
+def _footer(screen: str) -> str:
+    lines = [line for line in screen.splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
+def _wait_footer(tmux: Tmux, text: str = "q Quit", timeout: float = 20.0) -> str:
+    """The screen once its last line (the footer, drawn after the body) holds `text`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        screen = tmux.screen()
+        if text in _footer(screen):
+            return screen
+        if time.monotonic() > deadline:
+            raise AssertionError(f"footer without {text!r}:\n{screen}")
+        time.sleep(0.1)
+
+
+def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
+    """Issue 14's truncations, read off a real 80x24 terminal: each label whole, `q Quit` in
+    every footer, help from the top, a completed run's Live numbers, the Sessions columns."""
+    sessions = tmp_path / "sessions"
+    tmux = Tmux(f"dozer-tui-80x24-{os.getpid()}")
+    cmd = " ".join(shlex.quote(a) for a in (
+        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(sessions), "--speed-factor", "20",
+        "--laps", "1", "--speed", "0.2"))
+    tmux.start(f"cd {shlex.quote(str(Path(__file__).resolve().parent.parent))} && {cmd}; "
+               "echo EXIT=$?; sleep 60", 80, 24)
+    try:
+        screen = tmux.wait_for("Connect: where positions come from")
+        assert "F2-F7 screens" in _footer(_wait_footer(tmux))
+        tmux.keys("F3")
+        tmux.wait_for("[ ] ask before each drive")
+        screen = _wait_footer(tmux, "l Library")
+        assert "q Quit" in _footer(screen)
+        assert "[x] extend p to the library" in screen
+        assert "p values %, comma-separated" in screen
+        assert " 60,70,80,90,95,105,110,120,130,140\n" in screen + "\n"  # the field, whole
+        tmux.keys("l")  # the library, below the fold: one key away
+        tmux.wait_for("none: ideal eq. (9)")
+        tmux.keys("F4")
+        tmux.wait_for("[x] Pre-control (feed-forward) ")
+        screen = _wait_footer(tmux, "l File")
+        assert "[x] Kalman filter" in screen and "q Quit" in _footer(screen)
+        tmux.keys("F1")
+        screen = tmux.wait_for("Escape closes this help")
+        first = next(line for line in screen.splitlines() if "Escape" in line)
+        assert screen.splitlines().index(first) <= 2  # at the top, not under the fold
+        assert "Everywhere" in screen and "Sessions" in screen and "o enter" in screen
+        tmux.keys("Escape")
+        tmux.keys("F5")
+        tmux.wait_for("press s to start")
+        tmux.keys("s")
+        screen = tmux.wait_for("left out: lap 1 (e)", timeout=40)  # the Summary, after the run
+        screen = _wait_footer(tmux, "e Lap 1")
+        assert "deviations [mm]" in screen and "q Quit" in _footer(screen)
+        assert "run completed: 1 laps driven" in screen  # the status bar
+        tmux.keys("F5")
+        screen = tmux.wait_for("phase       completed")
+        assert "lap         1 of 1" in screen and "station     11.00 m" in screen
+        assert "completed: 1 laps driven" in screen.splitlines()[0]
+        tmux.keys("F7")
+        tmux.wait_for(" calib. ")
+        screen = _wait_footer(tmux, "o Open")
+        header = next(line for line in screen.splitlines() if " calib. " in line)
+        for label in ("date", "traj.", "ctrl", "status", "exit", "laps", "RMS", "true"):
+            assert f" {label} " in header + " ", (label, header)
+        assert "ideal" in screen and "completed  done" in screen
+        assert "q Quit" in _footer(screen)
+        tmux.keys("q")
+        tmux.wait_for("EXIT=0", timeout=10)
+    finally:
+        tmux.kill()

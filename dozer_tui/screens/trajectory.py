@@ -160,6 +160,7 @@ class TrajectoryScreen(Screen):
     @on(Select.Changed, "#shape")
     def _shape(self, event: Select.Changed) -> None:
         if self.locked:
+            self._show_active()  # the field keeps showing what the run drives
             return
         if event.value != FILE:
             self._load(str(event.value))

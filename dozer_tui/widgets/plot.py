@@ -74,7 +74,7 @@ class StickyRange:
     only when that bulk leaves the range, or fills less than `shrink_below` of it (hysteresis).
     Points outside the range are clipped to its edge and counted by `clip`."""
 
-    def __init__(self, margin: float = 0.2, shrink_below: float = 0.3,
+    def __init__(self, margin: float = 0.2, shrink_below: float = 0.25,
                  min_span: float = 1.0) -> None:
         self.margin, self.shrink_below, self.min_span = margin, shrink_below, min_span
         self.limits: tuple[float, float] | None = None
