@@ -383,8 +383,11 @@ class DozerApp(App):
             await self._close_instruments(ctx)
         # the same words as the safe stop's, which this message may arrive after
         self.last_status = f"run {message.status}: {message.reason}; session {message.session_path}"
-        self.notify(f"run {message.status}: {message.reason}", severity="information" if message.status == "completed"
-                    else "error", timeout=8)
+        # a toast only for an end nobody asked for (lost lock, a write error): an operator's stop
+        # or e-stop has had its own, and the status bar says how the run ended either way
+        unasked = message.status != "completed" and "operator" not in message.reason
+        self.notify(f"run {message.status}: {message.reason}",
+                    severity="error" if unasked else "information", timeout=8)
         if not self._stopping:
             self.compare_paths = []  # Table 3 of marked sessions is not about this new run
             self.show_summary(message.session_path)

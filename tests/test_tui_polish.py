@@ -279,3 +279,30 @@ async def test_sessions_columns_partial_rms_and_a_dead_writer(tmp_path):
         # the whole row but the name fits 80 columns: the true column is not cut
         widths = [c.get_render_width(table) for c in table.columns.values()]
         assert sum(widths[:-1]) <= 78
+
+
+# ---- Summary -------------------------------------------------------------------------------------
+
+async def test_summary_histogram_and_table_3_at_80x24(tmp_path):
+    a = _fake_session(tmp_path, "first")
+    b = _fake_session(tmp_path, "second", rms_scale=2.0)
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        app.compare_paths = [Path(a.path), Path(b.path)]
+        app.show_summary(Path(a.path))
+        await wait_until(pilot, lambda: getattr(app.screen, "summary", None) is not None)
+        hist = app.screen.query_one("#hist", PlotView)
+        await wait_until(pilot, lambda: hist.builds >= 1)
+        assert all(c > 0 for c in hist._series[0].y)  # no empty bins drawn as solid cells
+        text = str(hist.render())
+        assert "deviations [mm]" in text  # the title, at 80 columns
+        ticks = [w for w in text.split() if w.lstrip("-").replace(".", "").isdigit()]
+        assert ticks and all(len(t) <= 5 for t in ticks)  # round ticks, no -9.811602634536271
+        head = text_of(app, "#head")
+        assert all(len(line) <= 54 for line in head.splitlines())  # (e) not split over lines
+        await wait_until(pilot, lambda: "Table 3" in text_of(app, "#compare"))
+        panel = app.screen.query_one("#compare")
+        width = max(len(line) for line in text_of(app, "#compare").splitlines())
+        await wait_until(pilot, lambda: panel.size.width >= width)  # whole, scrolled sideways
+        tables = app.screen.query_one("#tables")
+        assert tables.max_scroll_x > 0 or width <= tables.content_region.width

@@ -51,7 +51,7 @@ class SummaryScreen(Screen):
                 Binding("o", "sessions", "Sessions")]
 
     DEFAULT_CSS = """
-    SummaryScreen #tables { width: 56; overflow-x: auto; overflow-y: auto; }
+    SummaryScreen #tables { width: 2fr; max-width: 64; overflow-x: auto; overflow-y: auto; }
     SummaryScreen #tables TextPanel { width: auto; }
     SummaryScreen #hist { width: 1fr; min-width: 22; }
     SummaryScreen #head { height: auto; padding: 0 1; }
