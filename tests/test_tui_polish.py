@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -31,7 +32,7 @@ def text_of(app, selector: str) -> str:
     return str(app.screen.query_one(selector).render())
 
 
-# ---- plots: pure parts ---------------------------------------------------------------------------
+# ---- plots: pure parts --------------------------------------------------------------------------
 
 def test_ticks_are_round_1_2_5_steps():
     assert nice_ticks(-4.1, 5.6, 5)[1] == ["-4", "-2", "0", "2", "4"]
@@ -40,7 +41,7 @@ def test_ticks_are_round_1_2_5_steps():
     assert labels == ["-5", "0", "5"]
     for span in (0.037, 1.3, 47.0, 2600.0):
         step = nice_step(span, 5)
-        mantissa = step / 10 ** __import__("math").floor(__import__("math").log10(step))
+        mantissa = step / 10 ** math.floor(math.log10(step))
         assert round(mantissa, 9) in (1.0, 2.0, 5.0)
 
 
@@ -98,7 +99,7 @@ def test_the_drive_plot_spans_the_floor_not_the_data():
     assert e0 > -9.0 and e1 < 12.0  # the data beyond the floor do not widen it
 
 
-# ---- footer, help, status bar ---------------------------------------------------------------------
+# ---- footer, help, status bar -------------------------------------------------------------------
 
 async def test_footer_shows_the_screens_keys_first_and_quit_at_80_columns(tmp_path):
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
@@ -145,7 +146,7 @@ async def test_status_messages_go_to_the_status_bar_and_errors_also_toast(tmp_pa
         await wait_until(pilot, lambda: "cannot be written" in text_of(app, "#status-bar"))
 
 
-# ---- a whole (short) run: Live after completion, Trajectory locked meanwhile ------------------------
+# ---- a whole (short) run: Live after completion, Trajectory locked meanwhile --------------------
 
 @pytest.mark.slow
 async def test_live_after_a_completed_run_and_the_trajectory_locked_during_it(tmp_path):
@@ -191,7 +192,7 @@ async def test_live_after_a_completed_run_and_the_trajectory_locked_during_it(tm
         assert [s.label for s in track._series] == ["reference"]
 
 
-# ---- Trajectory fields ---------------------------------------------------------------------------
+# ---- Trajectory fields --------------------------------------------------------------------------
 
 async def test_trajectory_file_field_keys_escape_and_a_failed_load(tmp_path):
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
@@ -216,7 +217,7 @@ async def test_trajectory_file_field_keys_escape_and_a_failed_load(tmp_path):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "LiveScreen")
 
 
-# ---- Calibration ---------------------------------------------------------------------------------
+# ---- Calibration --------------------------------------------------------------------------------
 
 async def test_calibration_library_key_and_checkbox_states_in_text(tmp_path):
     from core.calibration import Calibration, CurvePoint, SpeedCurve, save_to_library
@@ -244,7 +245,7 @@ async def test_calibration_library_key_and_checkbox_states_in_text(tmp_path):
         assert app.options.calibration is not None and app.options.calibration.name == "lab2"
 
 
-# ---- Sessions ------------------------------------------------------------------------------------
+# ---- Sessions -----------------------------------------------------------------------------------
 
 async def test_sessions_columns_partial_rms_and_a_dead_writer(tmp_path):
     done = _fake_session(tmp_path, "done")
@@ -281,7 +282,7 @@ async def test_sessions_columns_partial_rms_and_a_dead_writer(tmp_path):
         assert sum(widths[:-1]) <= 78
 
 
-# ---- Summary -------------------------------------------------------------------------------------
+# ---- Summary ------------------------------------------------------------------------------------
 
 async def test_summary_histogram_and_table_3_at_80x24(tmp_path):
     a = _fake_session(tmp_path, "first")
