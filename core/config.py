@@ -91,8 +91,43 @@ class PidGains:
 
 
 @dataclass(frozen=True)
+class PurePursuitGains:
+    """`pure-pursuit`: the CG steers along the arc to a point `lookahead_m` ahead on the path."""
+
+    lookahead_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class StanleyGains:
+    """`stanley`: curvature = feed-forward - k_heading_1pm * (heading error + atan(k_dev_1ps e / v))."""
+
+    k_heading_1pm: float = 20.0
+    k_dev_1ps: float = 1.0
+
+
+@dataclass(frozen=True)
+class LqrWeights:
+    """`lqr` and `preview`: state weights on (integral of the deviation [m s], deviation [m],
+    heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
+    `horizon_s` is the preview horizon (`preview` only)."""
+
+    q_integral: float = 1.0
+    q_dev: float = 1.0e4
+    q_heading: float = 1.0
+    q_lag: float = 0.0
+    r_kappa: float = 1.0
+    horizon_s: float = 2.0
+
+
+CONTROLLERS = ("pid", "pure-pursuit", "stanley", "lqr", "preview")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    precontrol: bool = True
+    name: str = "pid"  # one of CONTROLLERS; `--controller NAME`
+    precontrol: bool = True  # False: no feed-forward and the CG guided (`--no-precontrol`)
+    feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
+    guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
     gains_precontrol: PidGains = PidGains(kp=8000.0, ki=400.0, kd=800.0)
     gains_feedback_only: PidGains = PidGains(kp=12800.0, ki=6400.0, kd=1600.0)
     derivative_filter_s: float = 0.2  # first-order filter on the derivative term
@@ -101,6 +136,10 @@ class ControllerConfig:
     p_max: float = 500.0
     lookahead_s: float = 0.15  # pre-control station s + v * lookahead (latency + actuator)
     effective_gauge_m: float = 0.184  # ideal eq. (9) inverse until a calibration is loaded
+    pure_pursuit: PurePursuitGains = PurePursuitGains()
+    stanley: StanleyGains = StanleyGains()
+    lqr: LqrWeights = LqrWeights()
+    preview: LqrWeights = LqrWeights()
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .analysis import summary_from_columns
-from .controller import LateralController
+from .controllers import ControlInput, build_controller, control_period_s, wrap_angle
 from .interfaces import LockState
 from .kalman import DozerFilter
 from .trajectory.geometry import SEGMENT_TYPES
@@ -101,11 +101,12 @@ class Runner:
         self.truth = truth
         self.progress = progress or (lambda msg: None)
         gauge = cfg.controller.effective_gauge_m
-        self.controller = LateralController(cfg.controller, cfg.gains(),
-                                            p_of_kappa or ideal_p_of_kappa(gauge),
-                                            cfg.vehicle.max_track_speed_mps)
-        self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m,
-                                   kappa_of_p or ideal_kappa_of_p(gauge))
+        self.p_of_kappa = p_of_kappa or ideal_p_of_kappa(gauge)
+        self.kappa_of_p = kappa_of_p or ideal_kappa_of_p(gauge)
+        self.guided_offset_m = cfg.vehicle.prism_offset_m if trajectory.guided_point == "prism" else 0.0
+        self.controller = build_controller(cfg, self.p_of_kappa, self.kappa_of_p, self.guided_offset_m)
+        self._period_s = control_period_s(cfg)
+        self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m, self.kappa_of_p)
                        if cfg.filter.enabled else None)
         self._kappa_lookup = CurvatureLookup(trajectory)
         self.meas_projector = Projector(trajectory)
@@ -326,7 +327,22 @@ class Runner:
         else:
             cp = mp
         kappa_ahead = self._kappa_lookup(cp.station_m + speed * cfg.controller.lookahead_s)
-        out = self.controller.step(now, cp.lat_dev_m, kappa_ahead, speed)
+        if filt_pose is not None:
+            cg_pose = filt_pose
+            guided = (ce, cn)
+        else:
+            heading = cp.heading_rad  # no filter, no heading: the path's at the foot point
+            guided = (me, mn)
+            cg_pose = ((*cg_from_prism(me, mn, heading, d), heading) if guided_prism
+                       else (me, mn, heading))
+        out = self.controller.step(ControlInput(
+            t_s=now, period_s=self._period_s, cg_pose=cg_pose, guided_e_m=guided[0],
+            guided_n_m=guided[1], guided_offset_m=self.guided_offset_m, station_m=cp.station_m,
+            lat_dev_m=cp.lat_dev_m, heading_err_rad=wrap_angle(cg_pose[2] - cp.heading_rad),
+            kappa_1pm=self._kappa_lookup(cp.station_m), kappa_ahead_1pm=kappa_ahead,
+            to_end_m=math.inf if self.traj.closed else self.traj.length_m - cp.station_m,
+            speed_mps=speed, p_of_kappa=self.p_of_kappa, kappa_of_p=self.kappa_of_p,
+            curvature_at=self._kappa_lookup, path_pose_at=self.traj.pose_at))
         t0 = time.thread_time()
         cmd = self._send(now, out.v_left_mps, out.v_right_mps)
         io_s += time.thread_time() - t0
@@ -338,7 +354,7 @@ class Runner:
             "p_ff": out.p_ff, "p_fb": out.p_fb, "v_left_mps": cmd.v_left_mps,
             "v_right_mps": cmd.v_right_mps, "u_left_v": cmd.u_left_v, "u_right_v": cmd.u_right_v,
             "ctrl_lat_dev_mm": cp.lat_dev_m * 1000.0, "meas_age_s": now - m.t_meas_s,
-            "clipped": int(out.clipped),
+            "clipped": int(out.clipped), **out.terms,
         }
         if filt_pose is not None:
             row.update(filt_e_m=filt_pose[0], filt_n_m=filt_pose[1], filt_heading_rad=filt_pose[2],

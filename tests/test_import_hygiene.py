@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "core.controller",
+HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "core.controllers",
             "core.plant", "core.runner", "core.session", "core.analysis", "core.calibration",
             "core.circlefit", "drivers.simulated", "drivers.geocom",
             "drivers.geocom_emulator", "drivers.interface_box", "drivers.interface_box_emulator",

@@ -1,4 +1,5 @@
-"""Lateral controller: PID on the lateral deviation plus curvature pre-control (paper, section 3.2).
+"""`pid`: the paper's lateral controller, PID on the lateral deviation plus curvature pre-control
+(paper, section 3.2).
 
 p = p_ff + p_fb, with p_ff the steering parameter that drives the trajectory's curvature at the
 anticipated station (through the steering calibration, or the ideal eq. (9) inverse with an
@@ -9,26 +10,19 @@ saturates. The derivative is taken on the deviation through a first-order filter
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from .config import ControllerConfig, PidGains
-from .vehicle import POfKappa, track_speeds_from_p
-
-@dataclass(frozen=True)
-class ControlOutput:
-    p: float
-    p_ff: float
-    p_fb: float
-    v_left_mps: float
-    v_right_mps: float
-    clipped: bool  # a track speed hit the maximum (both scaled) or p hit its limits
+from ..config import ControllerConfig, PidGains
+from ..vehicle import POfKappa, track_speeds_from_p
+from .base import ControlInput, ControlOutput
 
 
 class LateralController:
+    name = "pid"
+    term_columns: tuple[str, ...] = ()  # p_ff and p_fb are its terms, as the paper records them
+
     def __init__(self, cfg: ControllerConfig, gains: PidGains, p_of_kappa: POfKappa,
                  max_track_speed_mps: float) -> None:
         self.cfg = cfg
-        self.gains = gains
+        self.gains_ = gains
         self.p_of_kappa = p_of_kappa
         self.vmax = max_track_speed_mps
         self.reset()
@@ -39,13 +33,22 @@ class LateralController:
         self._last_e: float | None = None
         self._last_t: float | None = None
 
+    def gains(self) -> dict:
+        return {"kp": self.gains_.kp, "ki": self.gains_.ki, "kd": self.gains_.kd,
+                "derivative_filter_s": self.cfg.derivative_filter_s,
+                "integral_limit_m_s": self.cfg.integral_limit_m_s}
+
     def feedforward(self, kappa_ahead: float, speed_mps: float) -> float:
-        if not self.cfg.precontrol:
+        if not (self.cfg.precontrol and self.cfg.feedforward):
             return 100.0
         return float(self.p_of_kappa(kappa_ahead, speed_mps))
 
-    def step(self, t_s: float, lat_dev_m: float, kappa_ahead: float, speed_mps: float) -> ControlOutput:
-        g = self.gains
+    def step(self, x: ControlInput) -> ControlOutput:
+        return self.step_on(x.t_s, x.lat_dev_m, x.kappa_ahead_1pm, x.speed_mps)
+
+    def step_on(self, t_s: float, lat_dev_m: float, kappa_ahead: float, speed_mps: float) -> ControlOutput:
+        """The law on its four inputs: time [s], deviation [m], curvature ahead [1/m], speed."""
+        g = self.gains_
         c = self.cfg
         e = lat_dev_m
         dt = 0.0 if self._last_t is None else max(0.0, t_s - self._last_t)

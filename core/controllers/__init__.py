@@ -1,0 +1,63 @@
+"""Lateral controllers behind one interface (`base.Controller`): `pid` (the paper's, the default),
+`pure-pursuit`, `stanley`, `lqr` and `preview`. `build_controller` makes the one a config names."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ..config import CONTROLLERS
+from ..interfaces import ConfigError
+from .base import ControlInput, ControlOutput, Controller, wrap_angle
+from .laws import Lqr, PreviewLqr, PurePursuit, Stanley, lqr_gains, path_model
+from .pid import LateralController
+
+if TYPE_CHECKING:
+    from ..config import Config
+    from ..vehicle import KappaOfP, POfKappa
+
+__all__ = ["CONTROLLERS", "ControlInput", "ControlOutput", "Controller", "LateralController",
+           "Lqr", "PreviewLqr", "PurePursuit", "Stanley", "build_controller", "check_controller",
+           "control_period_s", "lqr_gains", "path_model", "term_columns", "wrap_angle"]
+
+
+def check_controller(cfg: Config) -> None:
+    """ConfigError unless cfg names a known controller and guided point."""
+    c = cfg.controller
+    if c.name not in CONTROLLERS:
+        raise ConfigError(f"controller.name: unknown controller '{c.name}' "
+                          f"(known: {', '.join(CONTROLLERS)})")
+    if c.guided_point not in ("", "cg", "prism"):
+        raise ConfigError(f"controller.guided_point must be 'cg' or 'prism', got '{c.guided_point}'")
+
+
+_KINDS = {"pid": LateralController, "pure-pursuit": PurePursuit, "stanley": Stanley, "lqr": Lqr,
+          "preview": PreviewLqr}
+
+
+def term_columns(cfg: Config) -> tuple[str, ...]:
+    """The samples.csv columns of the configured controller's own terms (beyond p_ff, p_fb)."""
+    check_controller(cfg)
+    return _KINDS[cfg.controller.name].term_columns
+
+
+def control_period_s(cfg: Config) -> float:
+    """The control period the gains are computed for: one total-station measurement."""
+    return 1.0 / cfg.total_station.rate_hz
+
+
+def build_controller(cfg: Config, p_of_kappa: POfKappa, kappa_of_p: KappaOfP,
+                     guided_offset_m: float) -> Controller:
+    """The controller cfg.controller.name names, with its gains for the run's speed, the control
+    period, the filter's model lag and the guided point's offset ahead of the CG [m]."""
+    check_controller(cfg)
+    c = cfg.controller
+    v, vmax = cfg.run.speed_mps, cfg.vehicle.max_track_speed_mps
+    if c.name == "pid":
+        return LateralController(c, cfg.gains(), p_of_kappa, vmax)
+    if c.name == "pure-pursuit":
+        return PurePursuit(c, v, p_of_kappa, kappa_of_p, vmax)
+    if c.name == "stanley":
+        return Stanley(c, v, p_of_kappa, kappa_of_p, vmax)
+    kind = Lqr if c.name == "lqr" else PreviewLqr
+    return kind(c, v, p_of_kappa, kappa_of_p, vmax, period_s=control_period_s(cfg),
+                lag_s=cfg.filter.model_lag_s, offset_m=guided_offset_m)
