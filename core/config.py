@@ -92,28 +92,29 @@ class PidGains:
 
 @dataclass(frozen=True)
 class PurePursuitGains:
-    """`pure-pursuit`: the CG steers along the arc to a point `lookahead_m` ahead on the path."""
+    """`pure-pursuit`: the guided point steers along the arc to the path `lookahead_m` ahead."""
 
-    lookahead_m: float = 0.05
+    lookahead_m: float = 0.03
 
 
 @dataclass(frozen=True)
 class StanleyGains:
     """`stanley`: curvature = feed-forward - k_heading_1pm * (heading error + atan(k_dev_1ps e / v))."""
 
-    k_heading_1pm: float = 20.0
-    k_dev_1ps: float = 1.0
+    k_heading_1pm: float = 10.0
+    k_dev_1ps: float = 8.0
 
 
 @dataclass(frozen=True)
 class LqrWeights:
     """`lqr` and `preview`: state weights on (integral of the deviation [m s], deviation [m],
     heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
-    `horizon_s` is the preview horizon (`preview` only)."""
+    `horizon_s` is the preview horizon (`preview` only). Defaults tuned on the nominal profile
+    (tools/tune_controllers.py, seeds 1-3); the stress profile has its own."""
 
-    q_integral: float = 1.0
-    q_dev: float = 1.0e4
-    q_heading: float = 1.0
+    q_integral: float = 1.0e5
+    q_dev: float = 1.0e6
+    q_heading: float = 1.0e3
     q_lag: float = 0.0
     r_kappa: float = 1.0
     horizon_s: float = 2.0
@@ -129,7 +130,9 @@ class ControllerConfig:
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
     gains_precontrol: PidGains = PidGains(kp=8000.0, ki=400.0, kd=800.0)
-    gains_feedback_only: PidGains = PidGains(kp=12800.0, ki=6400.0, kd=1600.0)
+    # without pre-control the CG is guided: no prism offset to damp the loop, so the damping is
+    # kd's (tools/tune_controllers.py on seeds 1-3, see docs/precontrol.md)
+    gains_feedback_only: PidGains = PidGains(kp=6000.0, ki=8000.0, kd=8000.0)
     derivative_filter_s: float = 0.2  # first-order filter on the derivative term
     integral_limit_m_s: float = 0.01  # anti-windup clamp on the integral of e
     p_min: float = 20.0
@@ -248,7 +251,11 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "filter": {"model_lag_s": 0.30, "sigma_meas_m": 0.003, "sigma_omega_base_radps": 0.08},
         "controller": {
             "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
-            "gains_feedback_only": {"kp": 4800.0, "ki": 3200.0, "kd": 1600.0},
+            "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
+            # tools/tune_controllers.py on seeds 1-3 (docs/controllers.md)
+            "stanley": {"k_heading_1pm": 30.0, "k_dev_1ps": 4.0},
+            "lqr": {"q_integral": 1.0e6, "q_dev": 1.0e7, "q_heading": 300.0},
+            "preview": {"q_integral": 1.0e6, "q_dev": 1.0e7, "q_heading": 300.0},
         },
     },
 }

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
-from core.config import Config, build_config
+from core.config import CONTROLLERS, Config, build_config
+from core.controllers import check_controller
 from core.session import resolve_sessions_dir
 
 if TYPE_CHECKING:
@@ -31,7 +32,15 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--trajectory", metavar="NAME|FILE", help="oval (default), eight, kidney, or a point file")
     g.add_argument("--laps", type=int, help="laps to drive (default 4)")
     g.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed in m/s (default 0.10)")
-    g.add_argument("--no-precontrol", action="store_true", help="PID only, no curvature pre-control")
+    g.add_argument("--no-precontrol", action="store_true",
+                   help="no pre-control: no curvature feed-forward and the CG guided, with the "
+                        "feedback-only gains")
+    g.add_argument("--no-feedforward", action="store_true", help="no curvature feed-forward")
+    g.add_argument("--guided-point", choices=("cg", "prism"),
+                   help="the point whose deviation is regulated (default: the trajectory's)")
+    g.add_argument("--controller", metavar="NAME",
+                   help=f"lateral controller: {', '.join(CONTROLLERS)} (default pid); its gains "
+                        "from the [controller.NAME] config table")
     g.add_argument("--no-filter", action="store_true", help="use the raw positions, no Kalman filter")
     g.add_argument("--seed", type=int, help="simulator seed (default 1)")
     g.add_argument("--sim-profile", choices=("nominal", "stress"), help="simulator profile (default nominal)")
@@ -68,6 +77,9 @@ class RunOptions:
     laps: int = 4
     speed_mps: float = 0.10
     precontrol: bool = True
+    feedforward: bool = True
+    guided_point: str = ""  # "" = the trajectory's
+    controller: str = "pid"
     filter: bool = True
     config_file: str | None = None
     sessions_dir: Path = Path("sessions")
@@ -94,14 +106,26 @@ class RunOptions:
             if value is not None:
                 run[key] = value
         overrides: dict = {"run": run} if run else {}
+        ctl: dict = {}
         if args.no_precontrol:
-            overrides["controller"] = {"precontrol": False}
+            ctl["precontrol"] = False
+        if args.no_feedforward:
+            ctl["feedforward"] = False
+        if args.guided_point:
+            ctl["guided_point"] = args.guided_point
+        if args.controller is not None:
+            ctl["name"] = args.controller
+        if ctl:
+            overrides["controller"] = ctl
         if args.no_filter:
             overrides["filter"] = {"enabled": False}
         cfg = build_config(profile=args.sim_profile, config_file=args.config, overrides=overrides)
         opts.trajectory, opts.laps = cfg.run.trajectory, cfg.run.laps
         opts.speed_mps, opts.seed, opts.sim_profile = cfg.run.speed_mps, cfg.run.seed, cfg.run.sim_profile
+        check_controller(cfg)
         opts.precontrol, opts.filter = cfg.controller.precontrol, cfg.filter.enabled
+        opts.feedforward, opts.guided_point = cfg.controller.feedforward, cfg.controller.guided_point
+        opts.controller = cfg.controller.name
         opts.sessions_dir = resolve_sessions_dir(args.sessions_dir)
         if args.calibration:
             path = resolve_calibration(args.calibration, opts.sessions_dir)
@@ -113,7 +137,8 @@ class RunOptions:
         then the choices made here; validated (ConfigError)."""
         overrides = {"run": {"trajectory": self.trajectory, "laps": self.laps,
                              "speed_mps": self.speed_mps, "seed": self.seed},
-                     "controller": {"precontrol": self.precontrol},
+                     "controller": {"precontrol": self.precontrol, "feedforward": self.feedforward,
+                                    "guided_point": self.guided_point, "name": self.controller},
                      "filter": {"enabled": self.filter}}
         return build_config(profile=self.sim_profile, config_file=self.config_file,
                             overrides=overrides)

@@ -23,11 +23,13 @@ from core.calibration import (Calibration, default_calibration_name, plot_calibr
 from core.calibration.drives import (PlannedDrive, plan_calibration, run_calibration,
                                   trajectory_kappa_range)
 from core.config import Config, to_dict
+from core.controllers import build_controller, guided_point_for, term_columns
 from core.interfaces import (Clock, ConfigError, DozerError, PositionSource, RealClock,
                              TrackCommandSink, VirtualClock)
 from core.plant import Plant
-from core.session import SessionWriter, recover_crashed, software_version
+from core.session import SAMPLE_COLUMNS, SessionWriter, recover_crashed, software_version
 from core.trajectory import Trajectory, export_csv, load_trajectory
+from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
 from drivers.geocom import GeoComSetup, GeoComTotalStation
 from drivers.interface_box import InterfaceBox
 from drivers.simulated import simulated_rig
@@ -245,6 +247,7 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
         "laps": c.run.laps,
         "speed_mps": c.run.speed_mps,
         "precontrol": c.controller.precontrol,
+        "controller": controller_record(setup),
         "filter": c.filter.enabled,
         "excluded_laps": list(c.run.excluded_laps),
         "total_station": setup.total_station,
@@ -254,10 +257,22 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
     }
 
 
+def controller_record(setup: Setup) -> dict:
+    """The controller of a session and its gains as used (the LQR forms: in curvature units,
+    computed for this run's speed and period; they do not depend on the steering map)."""
+    c = setup.cfg.controller
+    ideal = ideal_p_of_kappa(c.effective_gauge_m), ideal_kappa_of_p(c.effective_gauge_m)
+    offset = setup.cfg.vehicle.prism_offset_m if setup.trajectory.guided_point == "prism" else 0.0
+    ctl = build_controller(setup.cfg, *ideal, offset)
+    return {"name": c.name, "feedforward": c.precontrol and c.feedforward,
+            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains()}
+
+
 def session_label(setup: Setup) -> str:
     c = setup.cfg
     parts = [setup.trajectory.name,
              "sim-" + c.run.sim_profile if setup.simulated else "hw",
+             *([c.controller.name] if c.controller.name != "pid" else []),
              "ff" if c.controller.precontrol else "noff",
              "kf" if c.filter.enabled else "nokf",
              f"s{c.run.seed}"]
@@ -276,8 +291,13 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None
     from core.runner import Runner
 
     recover_crashed(setup.sessions_dir)
+    guided = guided_point_for(setup.cfg, setup.trajectory.guided_point)
+    if guided != setup.trajectory.guided_point:
+        setup = dataclasses.replace(setup, trajectory=setup.trajectory.with_guided_point(guided))
     p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
-    writer = SessionWriter(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc))
+    columns = SAMPLE_COLUMNS + [c for c in term_columns(setup.cfg) if c not in SAMPLE_COLUMNS]
+    writer = SessionWriter(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc),
+                           sample_columns=columns)
     try:
         inst = open_instruments(setup, clock, writer.path)
         writer.update_manifest(raw_logs=[Path(path).name for path in inst.raw_logs],

@@ -1,5 +1,6 @@
 """Lateral controllers behind one interface (`base.Controller`): `pid` (the paper's, the default),
-`pure-pursuit`, `stanley`, `lqr` and `preview`. `build_controller` makes the one a config names."""
+`pure-pursuit`, `stanley`, `lqr` and `preview` (`laws.py`). `build_controller` makes the one a
+config names. This module stays light (no scipy): the CLI checks names through it."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ from typing import TYPE_CHECKING
 from ..config import CONTROLLERS
 from ..interfaces import ConfigError
 from .base import ControlInput, ControlOutput, Controller, wrap_angle
-from .laws import Lqr, PreviewLqr, PurePursuit, Stanley, lqr_gains, path_model
 from .pid import LateralController
 
 if TYPE_CHECKING:
@@ -16,8 +16,13 @@ if TYPE_CHECKING:
     from ..vehicle import KappaOfP, POfKappa
 
 __all__ = ["CONTROLLERS", "ControlInput", "ControlOutput", "Controller", "LateralController",
-           "Lqr", "PreviewLqr", "PurePursuit", "Stanley", "build_controller", "check_controller",
-           "control_period_s", "lqr_gains", "path_model", "term_columns", "wrap_angle"]
+           "build_controller", "check_controller", "control_period_s", "guided_point_for",
+           "term_columns", "wrap_angle"]
+
+# each controller's own terms in samples.csv, beyond p_ff and p_fb (the classes' term_columns)
+TERM_COLUMNS = {"pid": (), "pure-pursuit": ("pp_alpha_rad",), "stanley": ("stanley_steer_rad",),
+                "lqr": ("lqr_integral_m_s", "lqr_kappa_act_1pm"),
+                "preview": ("lqr_integral_m_s", "lqr_kappa_act_1pm")}
 
 
 def check_controller(cfg: Config) -> None:
@@ -30,14 +35,19 @@ def check_controller(cfg: Config) -> None:
         raise ConfigError(f"controller.guided_point must be 'cg' or 'prism', got '{c.guided_point}'")
 
 
-_KINDS = {"pid": LateralController, "pure-pursuit": PurePursuit, "stanley": Stanley, "lqr": Lqr,
-          "preview": PreviewLqr}
-
-
 def term_columns(cfg: Config) -> tuple[str, ...]:
     """The samples.csv columns of the configured controller's own terms (beyond p_ff, p_fb)."""
     check_controller(cfg)
-    return _KINDS[cfg.controller.name].term_columns
+    return TERM_COLUMNS[cfg.controller.name]
+
+
+def guided_point_for(cfg: Config, declared: str) -> str:
+    """The point whose deviation is regulated: the CG without pre-control (the paper's shifted
+    prism is half of the pre-control), else controller.guided_point, else the trajectory's."""
+    c = cfg.controller
+    if not c.precontrol:
+        return "cg"
+    return c.guided_point or declared
 
 
 def control_period_s(cfg: Config) -> float:
@@ -54,6 +64,8 @@ def build_controller(cfg: Config, p_of_kappa: POfKappa, kappa_of_p: KappaOfP,
     v, vmax = cfg.run.speed_mps, cfg.vehicle.max_track_speed_mps
     if c.name == "pid":
         return LateralController(c, cfg.gains(), p_of_kappa, vmax)
+    from .laws import Lqr, PreviewLqr, PurePursuit, Stanley  # scipy: only when one is used
+
     if c.name == "pure-pursuit":
         return PurePursuit(c, v, p_of_kappa, kappa_of_p, vmax)
     if c.name == "stanley":

@@ -20,6 +20,14 @@ from ..vehicle import KappaOfP, POfKappa
 from .base import ControlInput, ControlOutput, output_for_kappa
 
 
+def heading_error(x: ControlInput) -> float:
+    """The heading error against the one the guided point has on the path in steady turning:
+    a point d ahead of the CG on a circle of curvature kappa moves at atan(kappa d) to the body
+    axis, so the body heads that much inside the tangent at the guided point's foot (0.09 rad
+    on the oval's 0.75 m arcs with the prism guided)."""
+    return x.heading_err_rad + math.atan(x.kappa_1pm * x.guided_offset_m)
+
+
 class CurvatureLaw:
     """What the curvature laws share: the feed-forward switch, the curvature limits of
     [p_min, p_max] at the run's speed, the map to p."""
@@ -51,7 +59,9 @@ class CurvatureLaw:
 
 class PurePursuit(CurvatureLaw):
     """The arc from the guided point through the path point `lookahead_m` ahead of its foot
-    point: kappa = 2 sin(alpha) / L, alpha the bearing of that point from the heading."""
+    point: kappa = 2 sin(alpha) / L, alpha the bearing of that point from the heading, L its
+    distance. (Pursued from the CG instead, with the look-ahead counted from the prism's foot
+    point, it tracked 30 % worse on the training seeds: the CG's arc is not the prism's.)"""
 
     name = "pure-pursuit"
     term_columns = ("pp_alpha_rad",)
@@ -87,7 +97,7 @@ class Stanley(CurvatureLaw):
 
     def step(self, x: ControlInput) -> ControlOutput:
         g = self.cfg.stanley
-        steer = x.heading_err_rad + math.atan(g.k_dev_1ps * x.lat_dev_m / max(x.speed_mps, 1e-3))
+        steer = heading_error(x) + math.atan(g.k_dev_1ps * x.lat_dev_m / max(x.speed_mps, 1e-3))
         kappa_ff = x.kappa_ahead_1pm if self.feedforward else 0.0
         return self.output(kappa_ff - g.k_heading_1pm * steer, kappa_ff, x.speed_mps,
                            {"stanley_steer_rad": steer})
@@ -169,7 +179,7 @@ class Lqr(CurvatureLaw):
     def _feedback(self, x: ControlInput, kappa_ref: float) -> float:
         k = self.K
         delta = self._kappa_act - kappa_ref
-        return -(k[0] * self._integral + k[1] * x.lat_dev_m + k[2] * x.heading_err_rad
+        return -(k[0] * self._integral + k[1] * x.lat_dev_m + k[2] * heading_error(x)
                  + k[3] * delta)
 
     def _finish(self, x: ControlInput, kappa_cmd: float, kappa_ff: float, terms: dict) -> ControlOutput:

@@ -33,7 +33,7 @@ from drivers.lab_emulator import EmulatedLab
 from ..latency import epoch_to_command_s
 from ..services import Setup, calibrate_simulated, prepare_run, run_simulated
 
-SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui")
+SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui", "controllers")
 SLOW_SECTIONS = ("hil",)  # real time: 4 laps take 7.5 minutes; only with --only hil
 SEEDS = (11, 12)
 
@@ -393,6 +393,71 @@ def bench_tui(tmp: Path, speed_mps: float = 0.2, seconds_sim: float = 120.0) -> 
     }
 
 
+CONTROLLER_SEEDS = (11, 12, 13)  # held out: the gains were tuned on seeds 1-3
+SEGMENTS = ("straight", "clothoid", "circle", "total")
+
+
+def _mean_cells(tables: list[dict]) -> dict:
+    return {k: round(sum(t[k] for t in tables) / len(tables), 3) for k in SEGMENTS}
+
+
+def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
+    """Every controller, and the PID without pre-control or either half of it (the paper's
+    Table 2), on held-out seeds under both profiles:
+    the oval at 0.10 m/s, 4 laps, lap 1 excluded, through the ideal map. Measured and true RMS
+    per segment, the mean over the seeds, each seed's true total, per-cycle compute p99; a
+    table on stderr. `goal`: the default controller's true total against the best baseline."""
+    from core.config import CONTROLLERS, ControllerConfig
+
+    variants = [(name, {"name": name}) for name in CONTROLLERS]
+    variants += [("pid-no-precontrol", {"name": "pid", "precontrol": False}),  # the paper's Table 2
+                 ("pid-no-feedforward", {"name": "pid", "feedforward": False}),  # each half alone
+                 ("pid-cg-guided", {"name": "pid", "guided_point": "cg"})]
+    out: dict = {"seeds": list(seeds), "laps": laps, "default": ControllerConfig().name}
+    lines = [f"{'controller':<18} {'profile':<8} {'measured str/clo/arc/total mm':>31}  "
+             f"{'true str/clo/arc/total mm':>27}  p99 ms"]
+    for profile in ("nominal", "stress"):
+        rows = {}
+        for label, ctl in variants:
+            measured, true, compute, per_seed = [], [], [], []
+            for seed in seeds:
+                cfg = build_config(profile, overrides={"run": {"seed": seed, "laps": laps},
+                                                       "controller": ctl})
+                result, summary, _ = run_simulated(cfg, tmp / "controllers")
+                if result.status != "completed":
+                    rows[label] = {"status": result.status, "reason": result.reason}
+                    break
+                measured.append(_cells(summary["rms_mm"]))
+                true.append(_cells(summary["true_rms_mm"]))
+                per_seed.append(true[-1]["total"])
+                compute.extend(result.cycle_compute_s)
+            else:
+                rows[label] = {"measured_mm": _mean_cells(measured), "true_mm": _mean_cells(true),
+                               "true_total_per_seed_mm": per_seed,
+                               "cycle_compute_ms_p99": _ms(compute, 99)}
+            r = rows[label]
+            if "true_mm" in r:
+                m, t = r["measured_mm"], r["true_mm"]
+                lines.append(f"{label:<18} {profile:<8} "
+                             + " ".join(f"{m[k]:7.2f}" for k in SEGMENTS) + "  "
+                             + " ".join(f"{t[k]:6.2f}" for k in SEGMENTS)
+                             + f"  {r['cycle_compute_ms_p99']:.3f}")
+            else:
+                lines.append(f"{label:<18} {profile:<8} {r['status']}: {r['reason']}")
+            _progress(lines[-1])
+        default = rows.get(out["default"], {}).get("true_mm", {}).get("total")
+        baselines = {k: v["true_mm"]["total"] for k, v in rows.items()
+                     if k in ("pure-pursuit", "stanley", "lqr") and "true_mm" in v}
+        best = min(baselines, key=baselines.get) if baselines else None
+        rows["goal"] = {"default_true_total_mm": default, "best_baseline": best,
+                        "best_baseline_true_total_mm": baselines.get(best),
+                        "reduction": (round(1 - default / baselines[best], 3)
+                                      if default and best else None)}
+        out[profile] = rows
+    print("\n".join(lines), file=sys.stderr, flush=True)
+    return out
+
+
 def handler(args) -> int:
     wanted = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in wanted if s not in SECTIONS + SLOW_SECTIONS]
@@ -415,6 +480,8 @@ def handler(args) -> int:
                 report["geocom"] = bench_geocom(tmp)
             elif section == "tui":
                 report["tui"] = bench_tui(tmp)
+            elif section == "controllers":
+                report["controllers"] = bench_controllers(tmp)
             elif section == "hil":
                 report["hil"] = bench_hil(tmp)
             _progress(f"{section} done in {time.perf_counter() - t0:.1f} s")
