@@ -162,6 +162,6 @@ class RunOptions:
         cal = Path(self.calibration_ref).stem if self.calibration_ref else "none (ideal eq. 9)"
         traj = Path(self.trajectory).name
         return (f"{where} | {traj}"
-                f", {self.laps} laps at {self.speed_mps:.2f} m/s | pre-control "
+                f", {self.laps} laps at {self.speed_mps:.2f} m/s | {self.controller}, pre-control "
                 f"{'on' if self.precontrol else 'off'}, filter {'on' if self.filter else 'off'} | "
                 f"calibration {cal}")
