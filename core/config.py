@@ -96,16 +96,58 @@ class PidGains:
 
 
 @dataclass(frozen=True)
+class PurePursuitGains:
+    """`pure-pursuit`: the guided point steers along the arc to the path `lookahead_m` ahead."""
+
+    lookahead_m: float = 0.03
+
+
+@dataclass(frozen=True)
+class StanleyGains:
+    """`stanley`: curvature = feed-forward - k_heading_1pm * (heading error + atan(k_dev_1ps e / v))."""
+
+    k_heading_1pm: float = 10.0
+    k_dev_1ps: float = 8.0
+
+
+@dataclass(frozen=True)
+class LqrWeights:
+    """`lqr` and `preview`: state weights on (integral of the deviation [m s], deviation [m],
+    heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
+    `horizon_s` is the preview horizon (`preview` only). Defaults tuned on the nominal profile
+    (tools/tune_controllers.py, seeds 1-3); the stress profile has its own."""
+
+    q_integral: float = 1.0e5
+    q_dev: float = 1.0e6
+    q_heading: float = 1.0e3
+    q_lag: float = 0.0
+    r_kappa: float = 1.0
+    horizon_s: float = 2.0
+
+
+CONTROLLERS = ("pid", "pure-pursuit", "stanley", "lqr", "preview")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    precontrol: bool = True
+    name: str = "pid"  # one of CONTROLLERS; `--controller NAME`
+    precontrol: bool = True  # False: no feed-forward and the CG guided (`--no-precontrol`)
+    feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
+    guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
     gains_precontrol: PidGains = PidGains(kp=8000.0, ki=400.0, kd=800.0)
-    gains_feedback_only: PidGains = PidGains(kp=12800.0, ki=6400.0, kd=1600.0)
+    # without pre-control the CG is guided: no prism offset to damp the loop, so the damping is
+    # kd's (tools/tune_controllers.py on seeds 1-3, see docs/precontrol.md)
+    gains_feedback_only: PidGains = PidGains(kp=6000.0, ki=8000.0, kd=8000.0)
     derivative_filter_s: float = 0.2  # first-order filter on the derivative term
     integral_limit_m_s: float = 0.01  # anti-windup clamp on the integral of e
     p_min: float = 20.0
     p_max: float = 500.0
     lookahead_s: float = 0.15  # pre-control station s + v * lookahead (latency + actuator)
     effective_gauge_m: float = 0.184  # ideal eq. (9) inverse until a calibration is loaded
+    pure_pursuit: PurePursuitGains = PurePursuitGains()
+    stanley: StanleyGains = StanleyGains()
+    lqr: LqrWeights = LqrWeights()
+    preview: LqrWeights = LqrWeights()
 
 
 @dataclass(frozen=True)
@@ -217,7 +259,11 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "filter": {"model_lag_s": 0.30, "sigma_meas_m": 0.003, "sigma_omega_base_radps": 0.08},
         "controller": {
             "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
-            "gains_feedback_only": {"kp": 4800.0, "ki": 3200.0, "kd": 1600.0},
+            "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
+            # tools/tune_controllers.py on seeds 1-3 (docs/controllers.md)
+            "stanley": {"k_heading_1pm": 30.0, "k_dev_1ps": 4.0},
+            "lqr": {"q_integral": 1.0e6, "q_dev": 1.0e7, "q_heading": 300.0},
+            "preview": {"q_integral": 1.0e6, "q_dev": 1.0e7, "q_heading": 300.0},
         },
     },
 }
@@ -316,6 +362,17 @@ BOUNDS: dict[str, Bound] = {
     "sps930.lost_after_s": _above(0.0, 60.0),
     "sps930.baud": _in(300, 921600),
     "controller.precontrol": FLAG,
+    "controller.name": Bound(choices=CONTROLLERS),
+    "controller.feedforward": FLAG,
+    "controller.guided_point": Bound(choices=("", "cg", "prism")),
+    "controller.pure_pursuit.lookahead_m": _above(0.0, 2.0),
+    "controller.stanley.k_heading_1pm": _above(0.0, 1e4),
+    "controller.stanley.k_dev_1ps": _above(0.0, 1e4),
+    **{f"controller.{table}.{k}": _in(0.0, 1e12)
+       for table in ("lqr", "preview")
+       for k in ("q_integral", "q_dev", "q_heading", "q_lag")},
+    **{f"controller.{table}.r_kappa": _above(0.0, 1e12) for table in ("lqr", "preview")},
+    **{f"controller.{table}.horizon_s": _in(0.0, 10.0) for table in ("lqr", "preview")},
     **{f"controller.{gains}.{k}": _in(0.0, 1e6)
        for gains in ("gains_precontrol", "gains_feedback_only") for k in ("kp", "ki", "kd")},
     "controller.derivative_filter_s": _in(0.0, 10.0),
