@@ -34,13 +34,12 @@ async def wait_for_summary(app, pilot, timeout: float = 10.0) -> None:
 async def test_full_simulated_session_through_the_ui(tmp_path):
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
-        # Connect: the simulator at 10x (2 laps of 11 m at 0.2 m/s = 110 s simulated, 11 s wall).
-        # The control loop costs about 2 ms of CPU (and GIL) per 10 Hz cycle: at 50x it needs a
-        # whole core, at 20x 40 % of the GIL beside the drawing UI, which a loaded 2-core VM
-        # does not reliably give; then the loop lags and the dozer leaves the path.
+        # Connect: the simulator at 50x at most (2 laps of 11 m at 0.2 m/s = 110 s simulated). The
+        # simulation runs in lockstep with the loop, so a host that cannot keep up only makes the
+        # run slower, never different.
         await wait_until(pilot, lambda: screen_name(app) == "ConnectScreen")
-        app.screen.query_one("#factor").value = 10.0
-        await wait_until(pilot, lambda: app.options.speed_factor == 10.0)
+        app.screen.query_one("#factor").value = 50.0
+        await wait_until(pilot, lambda: app.options.speed_factor == 50.0)
         await pilot.press("n")
         # Trajectory: the oval, 2 laps at 0.2 m/s, typed in
         await wait_until(pilot, lambda: screen_name(app) == "TrajectoryScreen")
