@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .interfaces import ConfigError
+from .numeric import wrap_pi
 
 ELEMENT_KINDS = ("straight", "clothoid", "circle")
 
@@ -691,7 +692,7 @@ def fit_alignment(e_m, n_m, *, closed: bool | None = None, max_residual_m: float
 
     turns = 0
     if closed:
-        turns = int(round((ths[-1] - ths[0] + _wrap(ths[0] - ths[-1])) / (2.0 * math.pi)))
+        turns = int(round((ths[-1] - ths[0] + wrap_pi(ths[0] - ths[-1])) / (2.0 * math.pi)))
         th_ext = np.concatenate([ths, ths + 2.0 * math.pi * turns])
         s_ext = np.concatenate([s_mid, s_mid + nodes.length])
         if len(segs) > 1:  # the first point usually lies inside an element: join its two parts
@@ -752,9 +753,6 @@ def _refuse_spikes(x: np.ndarray, y: np.ndarray, max_residual_m: float) -> None:
                              f"(limit {max_residual_m * 1e3:g} mm): an outlier", worst_index=i,
                              max_residual_m=float(dev[j] / 2))
 
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _refine_points(nodes: _Nodes, closed: bool, s_start: float):

@@ -31,6 +31,7 @@ import numpy as np
 
 from .alignment import Alignment
 from .interfaces import ConfigError
+from .numeric import wrap_pi
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
@@ -230,9 +231,6 @@ def _heading_from_direction(d: float, convention: str) -> float:
     return d
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
 
 def _element(rd: _Reader, node: _Node):
     """(kind, length, k0, k1, start (E, N), heading from coordinates or None, declared dirStart,
@@ -334,7 +332,7 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
         if declared is None or heading is None:
             continue
         ok = [c for c in candidates
-              if abs(_wrap(_heading_from_direction(declared, c) - heading)) <= _DIR_TOL_RAD]
+              if abs(wrap_pi(_heading_from_direction(declared, c) - heading)) <= _DIR_TOL_RAD]
         if not ok:
             raw = child.attrib.get("dir", child.attrib.get("dirStart"))
             rd.fail(child, f"direction {raw!r} ({dir_unit}) does not match its coordinates under the "
@@ -362,14 +360,14 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
             if off > _POS_TOL_M:
                 rd.fail(child, f"{label} is {off * 1e3:.1f} mm from where the elements before put it "
                                f"(point order is 'northing easting'; rot, radius and length must agree)")
-        if heading is not None and abs(_wrap(heading - th[i])) > _DIR_TOL_RAD:
-            rd.fail(child, f"is not tangent to the element before ({math.degrees(_wrap(heading - th[i])):.3f} deg)")
+        if heading is not None and abs(wrap_pi(heading - th[i])) > _DIR_TOL_RAD:
+            rd.fail(child, f"is not tangent to the element before ({math.degrees(wrap_pi(heading - th[i])):.3f} deg)")
         sta = rd.number(child, "staStart", required=False)
         if sta is not None and abs(sta - (sta0 + s_total)) > _POS_TOL_M:
             rd.fail(child, f"staStart {sta:.4f} m disagrees with the lengths before ({sta0 + s_total:.4f} m)")
         s_total += length
     end = (x[-1], y[-1], th[-1])
-    closed = math.hypot(end[0], end[1]) < 1e-6 and abs(_wrap(end[2] - h0)) < 1e-6
+    closed = math.hypot(end[0], end[1]) < 1e-6 and abs(wrap_pi(end[2] - h0)) < 1e-6
     if closed:
         result = Alignment(result.start, specs, closed=True, origin_e_m=origin[0], origin_n_m=origin[1])
     return LandXMLAlignment(name, result, sta0, unit_name, scale, dir_unit, convention)

@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .analysis import summary_from_columns
-from .controllers import ControlInput, build_controller, control_period_s, wrap_angle
+from .controllers import ControlInput, build_controller, control_period_s
+from .numeric import wrap_pi
 from .interfaces import LockState
 from .kalman import DozerFilter
 from .trajectory.geometry import SEGMENT_TYPES
@@ -146,10 +147,6 @@ class Envelope:
                     f"plus [run] floor_margin_m)")
         return ""
 
-
-def wrap_angle(a_rad: float) -> float:
-    """An angle difference in [-pi, pi)."""
-    return (a_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 class StopRequested(Exception):
@@ -435,7 +432,7 @@ class Runner:
         out = self.controller.step(ControlInput(
             t_s=now, period_s=self._period_s, cg_pose=cg_pose, guided_e_m=guided[0],
             guided_n_m=guided[1], guided_offset_m=self.guided_offset_m, station_m=cp.station_m,
-            lat_dev_m=cp.lat_dev_m, heading_err_rad=wrap_angle(cg_pose[2] - cp.heading_rad),
+            lat_dev_m=cp.lat_dev_m, heading_err_rad=wrap_pi(cg_pose[2] - cp.heading_rad),
             kappa_1pm=self._kappa_lookup(cp.station_m), kappa_ahead_1pm=kappa_ahead,
             to_end_m=math.inf if self.traj.closed else self.traj.length_m - cp.station_m,
             speed_mps=speed, p_of_kappa=self.p_of_kappa, kappa_of_p=self.kappa_of_p,
@@ -481,7 +478,7 @@ class Runner:
             heading = filt_pose[2]
         else:
             heading = env.chord_heading(m.e_m, m.n_m)
-        heading_err = None if heading is None else wrap_angle(heading - cp.heading_rad)
+        heading_err = None if heading is None else wrap_pi(heading - cp.heading_rad)
         reason = env.check(cp.lat_dev_m, heading_err, me, mn)
         if not reason and env.frozen(m.e_m, m.n_m, moving=abs(sum(self._last_cmd)) > 1e-6):
             reason = (f"safety stop: the total station repeated one position "

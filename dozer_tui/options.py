@@ -14,8 +14,6 @@ from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
 from core.config import CONTROLLERS, Bound, Config, build_config
-from core.controllers import check_controller
-from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 
 if TYPE_CHECKING:
@@ -160,10 +158,7 @@ class RunOptions:
         cfg = build_config(profile=args.sim_profile, config_file=args.config, overrides=overrides)
         opts.trajectory, opts.laps = cfg.run.trajectory, cfg.run.laps
         opts.speed_mps, opts.seed, opts.sim_profile = cfg.run.speed_mps, cfg.run.seed, cfg.run.sim_profile
-        check_controller(cfg)
         opts.precontrol, opts.filter = cfg.controller.precontrol, cfg.filter.enabled
-        if not opts.speed_factor > 0:
-            raise ConfigError(f"--speed-factor {args.speed_factor}: must be above 0")
         opts.feedforward, opts.guided_point = cfg.controller.feedforward, cfg.controller.guided_point
         opts.controller = cfg.controller.name
         opts.sessions_dir = resolve_sessions_dir(args.sessions_dir)

@@ -19,7 +19,7 @@ import pytest
 
 from core.config import build_config
 from core.interfaces import VirtualClock
-from core.runner import wrap_angle
+from core.numeric import wrap_pi
 from core.session import load_session
 from core.trajectory import load_trajectory
 from dozer_tui.cli import main
@@ -80,7 +80,7 @@ def test_the_heading_stop_within_one_cycle(tmp_path):
 
     def heading_err(i: int) -> float:
         foot = table.project(s["pred_cg_e_m"][i], s["pred_cg_n_m"][i])
-        return abs(wrap_angle(s["pred_heading_rad"][i] - foot.heading_rad))
+        return abs(wrap_pi(s["pred_heading_rad"][i] - foot.heading_rad))
 
     overshoot = heading_err(-1) - 0.8
     msg = f"heading stop at t = {s['t_s'][-1]:.2f} s, overshoot {overshoot:.3f} rad"
@@ -187,5 +187,5 @@ def test_an_unknown_track_fault_is_a_config_error(tmp_path):
 
 
 def test_wrap_angle():
-    assert wrap_angle(2 * math.pi + 0.1) == pytest.approx(0.1)
-    assert wrap_angle(-math.pi - 0.1) == pytest.approx(math.pi - 0.1)
+    assert wrap_pi(2 * math.pi + 0.1) == pytest.approx(0.1)
+    assert wrap_pi(-math.pi - 0.1) == pytest.approx(math.pi - 0.1)

@@ -7,8 +7,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from ..config import CONTROLLERS
-from ..interfaces import ConfigError
-from .base import ControlInput, ControlOutput, Controller, wrap_angle
+from .base import ControlInput, ControlOutput, Controller
 from .pid import LateralController
 
 if TYPE_CHECKING:
@@ -16,8 +15,8 @@ if TYPE_CHECKING:
     from ..vehicle import KappaOfP, POfKappa
 
 __all__ = ["CONTROLLERS", "ControlInput", "ControlOutput", "Controller", "LateralController",
-           "build_controller", "check_controller", "control_period_s", "guided_point_for",
-           "term_columns", "wrap_angle"]
+           "build_controller", "control_period_s", "guided_point_for",
+           "term_columns"]
 
 # each controller's own terms in samples.csv, beyond p_ff and p_fb (the classes' term_columns)
 TERM_COLUMNS = {"pid": (), "pure-pursuit": ("pp_alpha_rad",), "stanley": ("stanley_steer_rad",),
@@ -25,19 +24,9 @@ TERM_COLUMNS = {"pid": (), "pure-pursuit": ("pp_alpha_rad",), "stanley": ("stanl
                 "preview": ("lqr_integral_m_s", "lqr_kappa_act_1pm")}
 
 
-def check_controller(cfg: Config) -> None:
-    """ConfigError unless cfg names a known controller and guided point."""
-    c = cfg.controller
-    if c.name not in CONTROLLERS:
-        raise ConfigError(f"controller.name: unknown controller '{c.name}' "
-                          f"(known: {', '.join(CONTROLLERS)})")
-    if c.guided_point not in ("", "cg", "prism"):
-        raise ConfigError(f"controller.guided_point must be 'cg' or 'prism', got '{c.guided_point}'")
-
-
 def term_columns(cfg: Config) -> tuple[str, ...]:
-    """The samples.csv columns of the configured controller's own terms (beyond p_ff, p_fb)."""
-    check_controller(cfg)
+    """The samples.csv columns of the configured controller's own terms (beyond p_ff, p_fb).
+    cfg comes from core.config.build_config, whose bounds admit only known names."""
     return TERM_COLUMNS[cfg.controller.name]
 
 
@@ -59,7 +48,6 @@ def build_controller(cfg: Config, p_of_kappa: POfKappa, kappa_of_p: KappaOfP,
                      guided_offset_m: float) -> Controller:
     """The controller cfg.controller.name names, with its gains for the run's speed, the control
     period, the filter's model lag and the guided point's offset ahead of the CG [m]."""
-    check_controller(cfg)
     c = cfg.controller
     v, vmax = cfg.run.speed_mps, cfg.vehicle.max_track_speed_mps
     if c.name == "pid":

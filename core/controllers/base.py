@@ -12,7 +12,6 @@ the path.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -79,10 +78,6 @@ class Controller(Protocol):
         """The gains as used (for the manifest), plain JSON-able values."""
         ...
 
-
-def wrap_angle(a_rad: float) -> float:
-    """a_rad wrapped to [-pi, pi)."""
-    return (a_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def output_for_kappa(kappa_cmd_1pm: float, kappa_ff_1pm: float, x_speed_mps: float,
