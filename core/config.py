@@ -155,7 +155,11 @@ class ControllerConfig:
 @dataclass(frozen=True)
 class FilterConfig:
     enabled: bool = True
+    # the total station's noise: sigma_meas_m along the line of sight (its distance), sigma_cross_m
+    # across it (its angles at the working range), from the instrument's specification or a static
+    # test (a still prism's scatter); sigma_cross_m 0: sigma_meas_m in every direction
     sigma_meas_m: float = 0.0015
+    sigma_cross_m: float = 0.0005
     sigma_speed_rel: float = 0.03  # process noise on the mean speed, fraction of v
     sigma_omega_base_radps: float = 0.05  # tuned on the simulator: floor and slip variability
     sigma_omega_rel: float = 0.05  # plus this fraction of |omega|
@@ -270,7 +274,7 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        "filter": {"sigma_meas_m": 0.003, "sigma_omega_base_radps": 0.08},
+        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08},
         "controller": {
             "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
             "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
@@ -398,6 +402,7 @@ BOUNDS: dict[str, Bound] = {
     "controller.effective_gauge_m": _in(0.0, 2.0),  # 0: the geometric gauge
     "filter.enabled": FLAG,
     "filter.sigma_meas_m": _above(0.0, 1.0),
+    "filter.sigma_cross_m": _in(0.0, 1.0),
     "filter.sigma_speed_rel": _in(0.0, 1.0),
     "filter.sigma_omega_base_radps": _in(0.0, 10.0),
     "filter.sigma_omega_rel": _in(0.0, 10.0),

@@ -91,12 +91,18 @@ class _Ekf(ExtendedKalmanFilter):
 
 
 class DozerFilter:
-    def __init__(self, cfg: FilterConfig, prism_offset_m: float, kappa_of_p: KappaOfP) -> None:
+    def __init__(self, cfg: FilterConfig, prism_offset_m: float, kappa_of_p: KappaOfP,
+                 station_en_m: tuple[float, float] | None = None) -> None:
+        """station_en_m: where the total station stands (E, N) in the filter's frame, for each
+        measurement's line of sight. With it and a `sigma_cross_m`, the measurement noise is
+        `sigma_meas_m` along the line of sight (the distance) and `sigma_cross_m` across it
+        (the angles); without either, `sigma_meas_m` in every direction."""
         self.cfg = cfg
         self.prism_offset_m = prism_offset_m
         self.kappa_of_p = kappa_of_p
         self.ekf = _Ekf(dim_x=3, dim_z=2)
         self.ekf.R = np.eye(2) * cfg.sigma_meas_m ** 2
+        self._station = station_en_m if cfg.sigma_cross_m > 0 else None
         # the motion Jacobian, process noise and measurement Jacobian are refilled in place
         # each step (cheaper than building them from nested lists); only their few varying
         # entries are written
@@ -210,6 +216,8 @@ class DozerFilter:
             x, self._v_model = self._motion(x, self._v_model, self.t_s, m.t_meas_s, with_cov=True)
             ekf.x = np.array(x)
             self.t_s = m.t_meas_s
+        if self._station is not None:
+            ekf.R = self._measurement_noise(m)
         d = self.prism_offset_m
         s, c = _sin(x[2]), _cos(x[2])
         H = self._H
@@ -231,6 +239,19 @@ class DozerFilter:
         ekf.update_prism(np.array([m.e_m, m.n_m]), H, np.array([nu_e, nu_n]))
         self.accepted += 1
         return True
+
+    def _measurement_noise(self, m: Measurement) -> np.ndarray:
+        """R of one measurement: the variance sigma_meas_m^2 along the line of sight from the
+        station, sigma_cross_m^2 across it (a total station's distance and angle noise)."""
+        de, dn = m.e_m - self._station[0], m.n_m - self._station[1]
+        dist = math.hypot(de, dn)
+        var_r, var_t = self.cfg.sigma_meas_m ** 2, self.cfg.sigma_cross_m ** 2
+        if dist < 1e-6:  # on the station itself: no direction, the larger noise everywhere
+            return np.eye(2) * max(var_r, var_t)
+        ue, un = de / dist, dn / dist
+        cross = (var_r - var_t) * ue * un
+        return np.array([[var_r * ue * ue + var_t * un * un, cross],
+                         [cross, var_r * un * un + var_t * ue * ue]])
 
     def predict_to(self, t_s: float) -> tuple[float, float, float]:
         """CG pose predicted to t_s from the filter epoch (a copy: the filter is not changed)."""

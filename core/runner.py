@@ -198,7 +198,10 @@ class Runner:
         self.guided_offset_m = cfg.vehicle.prism_offset_m if trajectory.guided_point == "prism" else 0.0
         self.controller = build_controller(cfg, self.p_of_kappa, self.kappa_of_p, self.guided_offset_m)
         self._period_s = control_period_s(cfg)
-        self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m, self.kappa_of_p)
+        station = (cfg.total_station.station_e_m, cfg.total_station.station_n_m)
+        if self._instruments_to_local:  # the configured station is in the instruments' frame
+            station = (station[0] - self.frame.e_m, station[1] - self.frame.n_m)
+        self.filter = (DozerFilter(cfg.filter, cfg.vehicle.prism_offset_m, self.kappa_of_p, station)
                        if cfg.filter.enabled else None)
         self._kappa_lookup = CurvatureLookup(trajectory)
         self.meas_projector = Projector(trajectory)

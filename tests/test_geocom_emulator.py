@@ -236,7 +236,9 @@ def test_driver_tracks_a_circle_with_dedupe_and_mapped_epochs(tracked, tmp_path)
         t_true = emu.clock_time(emu.time_of_systime(int(m.instrument_time_ms)))
         assert abs(m.t_meas_s - t_true) < 0.01  # mapped instrument epoch
     for m in ms:
-        assert m.t_meas_s < m.t_arrival_s
+        # never after its arrival; equal when the reply carrying it had the smallest delay seen
+        # (the envelope passes through it) and the coordinate's epoch is the reply's own
+        assert m.t_meas_s <= m.t_arrival_s
         e, n, h = path_fn(emu.time_of_systime(int(m.instrument_time_ms)))
         assert math.hypot(m.e_m - e, m.n_m - n) < 0.05  # noise + 30 ms angle-distance latency
     drv.stop()

@@ -154,3 +154,64 @@ def test_update_is_filterpys_update_to_the_bit():
         ekf.update_prism(z, H, z - hx)
         assert np.array_equal(ekf.x, ref.x) and np.array_equal(ekf.P, ref.P)
         assert np.array_equal(ekf.K, ref.K) and np.array_equal(ekf.S, ref.S)
+
+
+STATION = (-3.0, 0.5)
+
+
+def _los_measurements(vl, vr, sigma_r, sigma_t, n=150, seed=3):
+    """Measurements with the total station's noise: sigma_r along the line of sight from
+    STATION, sigma_t across it."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(1, n + 1):
+        t = k / 10.0
+        pe, pn = prism_position(*_truth(t, vl, vr), D)
+        de, dn = pe - STATION[0], pn - STATION[1]
+        dist = math.hypot(de, dn)
+        ue, un = de / dist, dn / dist
+        r, q = rng.normal(0, sigma_r), rng.normal(0, sigma_t)
+        out.append(Measurement(t, t + 0.1, pe + r * ue - q * un, pn + r * un + q * ue))
+    return out
+
+
+@pytest.mark.parametrize("where, expected", [((1.0, 0.5), (4e-6, 0.25e-6)),
+                                             ((-3.0, 2.5), (0.25e-6, 4e-6))])
+def test_measurement_noise_is_the_distance_along_and_the_angles_across_the_line_of_sight(
+        where, expected):
+    f = DozerFilter(dataclasses.replace(FilterConfig(), sigma_meas_m=0.002, sigma_cross_m=0.0005),
+                    D, ideal_kappa_of_p(GAUGE), STATION)
+    R = f._measurement_noise(Measurement(0.0, 0.0, *where))
+    assert np.allclose(R, np.diag(expected), rtol=1e-12, atol=1e-18)
+    # at 45 degrees: the eigenvector of the larger variance points at the station
+    R = f._measurement_noise(Measurement(0.0, 0.0, STATION[0] + 1.0, STATION[1] + 1.0))
+    values, vectors = np.linalg.eigh(R)
+    assert values == pytest.approx([0.25e-6, 4e-6])
+    assert abs(vectors[:, 1] @ np.array([1.0, 1.0]) / math.sqrt(2)) == pytest.approx(1.0)
+
+
+def _mean_nis(meas, vl, vr, cross, **noise):
+    """The mean normalised innovation squared of a filter with sigma_cross_m `cross` on the
+    measurements, after its first 30 updates."""
+    cfg = dataclasses.replace(_filter().cfg, sigma_meas_m=0.0015, sigma_cross_m=cross, **noise)
+    f = DozerFilter(cfg, D, ideal_kappa_of_p(GAUGE), STATION)
+    f.command(0.0, vl, vr)
+    f.initialise(meas[0], 0.0)
+    nis = []
+    for m in meas[1:]:
+        assert f.update(m)
+        nis.append(float(f.ekf.y @ f.ekf.SI @ f.ekf.y))
+    return np.mean(nis[30:])
+
+
+def test_the_line_of_sight_model_matches_the_stations_noise_and_the_isotropic_one_does_not():
+    """On a straight east, across the station's view, with the station's anisotropic noise.
+    Next to no process noise (the drive is exactly the model's, so S is nearly R): the filter
+    that knows the noise sees a mean squared Mahalanobis distance near 2 (two degrees of
+    freedom), the one assuming sigma_r everywhere about 1 + 1/9. (Whether the better noise model
+    tracks better is a closed-loop question: `dozer-tui bench --only controllers`.)"""
+    vl, vr, _ = track_speeds_from_p(0.1, 100.0)
+    meas = _los_measurements(vl, vr, 0.0015, 0.0005)
+    quiet = {"sigma_speed_rel": 1e-3, "sigma_omega_base_radps": 1e-3, "sigma_omega_rel": 0.0}
+    assert 1.4 < _mean_nis(meas, vl, vr, 0.0005, **quiet) < 2.8
+    assert _mean_nis(meas, vl, vr, 0.0, **quiet) < 1.4

@@ -31,9 +31,10 @@ def _oval(tmp_path, origin):
     return path
 
 
-def _run(tmp_path, trajectory, name):
+def _run(tmp_path, trajectory, name, **filter_settings):
     cfg = build_config(overrides={"run": {"trajectory": str(trajectory), "laps": 1,
-                                          "excluded_laps": [], "seed": 3}})
+                                          "excluded_laps": [], "seed": 3},
+                                  "filter": filter_settings})
     result, summary, path = run_simulated(cfg, tmp_path / name)
     assert result.status == "completed", result.reason
     return summary, load_session(path)
@@ -101,12 +102,15 @@ class _FileFrameSource:
 
 def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path, monkeypatch):
     """A source reporting in the file's frame runs as the simulator in the local frame, and
-    measurements.csv holds its numbers bit for bit."""
+    measurements.csv holds its numbers bit for bit. (The relabelled simulator's station stands at
+    the configured position plus the origin, which its configuration cannot say, so both runs
+    take the measurement noise as the same in every direction: the filter's station is not
+    used; `test_the_filter_sees_a_real_stations_position_in_the_local_frame` checks it.)"""
     frame = LocalFrame(*ORIGIN)
     for x in (ORIGIN[0] + 1.23456789012345, ORIGIN[0] - 3.000000000001):
         assert frame.e_m + (x - frame.e_m) == x  # exact both ways
     trajectory = _oval(tmp_path, ORIGIN)
-    local, s_local = _run(tmp_path, trajectory, "local")
+    local, s_local = _run(tmp_path, trajectory, "local", sigma_cross_m=0.0)
     sent: list[float] = []
     opened = services.open_instruments
 
@@ -118,11 +122,24 @@ def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path, monkeypa
         return services.Instruments(source, inst.sink, raw_logs=inst.raw_logs, closers=inst.closers)
 
     monkeypatch.setattr(services, "open_instruments", file_frame_instruments)
-    summary, s_file = _run(tmp_path, trajectory, "file")
+    summary, s_file = _run(tmp_path, trajectory, "file", sigma_cross_m=0.0)
     assert summary["rms_mm"]["all"]["total"] == pytest.approx(local["rms_mm"]["all"]["total"], rel=1e-6)
     written = s_file.measurements["e_m"]
     assert len(written) == len(sent) and all(a == b for a, b in zip(written, sent))
     assert summary["true_rms_mm"] is None  # no truth from a "real" instrument
+
+
+def test_the_filter_sees_a_real_stations_position_in_the_local_frame(tmp_path):
+    """A real station's configured position is in its own frame, the file's (it is set on the
+    instrument): the filter, in the local frame, gets it moved there, as the positions are. The
+    simulator stands in the local frame already."""
+    from core.runner import Runner
+
+    far = load_trajectory(str(_oval(tmp_path, ORIGIN)))
+    cfg = build_config(overrides={"total_station": {"station_e_m": 90.0, "station_n_m": -20.0}})
+    for local, expected in ((False, (90.0 - ORIGIN[0], -20.0 - ORIGIN[1])), (True, (90.0, -20.0))):
+        runner = Runner(cfg, far, source=None, sink=None, clock=None, instruments_local=local)
+        assert runner.filter._station == expected
 
 
 def test_a_floor_stop_names_the_files_coordinates(tmp_path):
