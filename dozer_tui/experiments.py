@@ -25,13 +25,16 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from core.analysis import CELL_KEYS
 from core.config import Config, build_config
 from core.interfaces import ConfigError
 from core.session import SessionWriter, recover_crashed
 from core.session.reader import read_manifest
+
+if TYPE_CHECKING:
+    from core.calibration import Calibration
 
 # Names that stand for several config keys set to one value. The anticipation distance is the
 # prism offset the software assumes (vehicle) and the one the simulated dozer carries (plant).
@@ -256,10 +259,25 @@ def add_sweep_arguments(parser) -> None:
     parser.add_argument("--laps", type=int, help="laps per run (default 4)")
     parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
     parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
+    parser.add_argument("--calibration", metavar="NAME|PATH",
+                        help="every run through this saved steering calibration (its map, lag "
+                             "and gauge), as a lab's runs are; default none")
     parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
                         help="send the runs to this Dask scheduler instead (needs the cluster "
                              "extra: pip install 'dozer-tui[cluster]')")
+
+
+def calibration_of(args) -> tuple[Calibration | None, str]:
+    """The calibration `--calibration` names (a file, or a library entry of the sessions
+    folder) and its path; (None, "") without one. CalibrationError names what is wrong."""
+    if not getattr(args, "calibration", None):
+        return None, ""
+    from core.calibration import load_calibration, resolve_calibration
+    from core.session import resolve_sessions_dir
+
+    path = resolve_calibration(args.calibration, resolve_sessions_dir())
+    return load_calibration(path), str(path)
 
 
 def base_overrides(args) -> dict:
@@ -304,6 +322,7 @@ class RunJob:
     sessions_dir: str | None
     summary_only: bool = False
     label: str = ""
+    calibration: Calibration | None = None  # the steering calibration the run goes through
 
 
 def _cells(table: dict | None) -> dict:
@@ -323,8 +342,8 @@ def run_job(job: RunJob) -> dict:
     cpu0 = time.process_time()
     with tempfile.TemporaryDirectory(prefix="dozer-run-") as tmp:
         result, summary, path = run_simulated(
-            job.cfg, Path(job.sessions_dir or tmp), label=job.label, writer_class=TallyWriter,
-            per_cycle_files=not job.summary_only, recover=False)
+            job.cfg, Path(job.sessions_dir or tmp), calibration=job.calibration, label=job.label,
+            writer_class=TallyWriter, per_cycle_files=not job.summary_only, recover=False)
         manifest = read_manifest(path)
     seen = int(manifest.get("cycles_seen") or 0)
     row = {"status": result.status, "reason": result.reason,
@@ -584,8 +603,11 @@ class SweepOutcome:
 
 
 def run_sweep(plan: SweepPlan, out_dir: Path, pool, *, summary_only: bool = False,
-              progress: ProgressBar | None = None, label: str = "sweep") -> SweepOutcome:
+              progress: ProgressBar | None = None, label: str = "sweep",
+              calibration: Calibration | None = None, calibration_ref: str = "") -> SweepOutcome:
     """Run the runs of `plan` not yet in `out_dir/results.csv` on `pool`; returns the outcome.
+    `calibration`: every run goes through it; `calibration_ref` (its file) joins the settings a
+    resumed sweep must match.
     ConfigError (before any run) for bad keys or values, or a folder holding another sweep.
     KeyboardInterrupt ends it cleanly: finished rows are kept, `interrupted` is set."""
     configs = plan.configs()
@@ -593,6 +615,8 @@ def run_sweep(plan: SweepPlan, out_dir: Path, pool, *, summary_only: bool = Fals
     out_dir.mkdir(parents=True, exist_ok=True)
     fp_path = out_dir / "sweep.json"
     fingerprint = plan.fingerprint()
+    if calibration is not None:
+        fingerprint["calibration"] = calibration_ref
     if fp_path.exists():
         old = json.loads(fp_path.read_text())
         if old != json.loads(json.dumps(fingerprint)):
@@ -607,7 +631,8 @@ def run_sweep(plan: SweepPlan, out_dir: Path, pool, *, summary_only: bool = Fals
     todo = [s for s in configs if s.key() not in results.done]
     skipped = len(configs) - len(todo)
     jobs = [RunJob(configs[s], str(sessions), summary_only,
-                   f"{label}_{s.profile}_s{s.seed}_" + "_".join(cell_text(v) for _, v in s.values))
+                   f"{label}_{s.profile}_s{s.seed}_" + "_".join(cell_text(v) for _, v in s.values),
+                   calibration)
             for s in todo]
     bar = progress or ProgressBar(len(todo), label)
     bar.total = len(todo)
@@ -812,8 +837,10 @@ class GainsObjective:
     `pool`; evaluations are remembered (Nelder-Mead revisits points)."""
 
     def __init__(self, base: Config, keys: Sequence[str], seeds: Sequence[int], pool,
-                 objective: str = "measured", on_evaluation: Callable[[], None] | None = None):
+                 objective: str = "measured", on_evaluation: Callable[[], None] | None = None,
+                 calibration: Calibration | None = None):
         self.base, self.keys, self.seeds, self.pool = base, tuple(keys), tuple(seeds), pool
+        self.calibration = calibration
         self.objective = objective
         self.on_evaluation = on_evaluation or (lambda: None)
         self.cache: dict[tuple[float, ...], tuple[float, int]] = {}
@@ -838,7 +865,8 @@ class GainsObjective:
         memo = (values, seeds)
         if memo in self.cache:
             return self.cache[memo]
-        jobs = [RunJob(self.config(values, s), None, True) for s in seeds]
+        jobs = [RunJob(self.config(values, s), None, True, calibration=self.calibration)
+                for s in seeds]
         scores, failed = [], 0
         for _, row in self.pool.map_completed(run_job, jobs):
             if isinstance(row, Exception):
@@ -854,10 +882,11 @@ class GainsObjective:
 
 def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
                test_seeds: Sequence[int], pool, budget: int = 60, objective: str = "measured",
-               on_evaluation: Callable[[], None] | None = None) -> TuneResult:
+               on_evaluation: Callable[[], None] | None = None,
+               calibration: Calibration | None = None) -> TuneResult:
     """Nelder-Mead on the log-gains of `controller`'s TUNABLES from the config's own values,
-    at most `budget` evaluations (each one run per training seed); the best on the held-out
-    seeds too."""
+    at most `budget` evaluations (each one run per training seed, through `calibration` if
+    given); the best on the held-out seeds too."""
     import numpy as np
     from scipy.optimize import minimize
 
@@ -875,7 +904,7 @@ def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
     low = np.log([t.low for t in tunables])
     high = np.log([t.high for t in tunables])
     x0 = np.clip(np.log(np.maximum(start, 1e-9)), low, high)
-    fn = GainsObjective(base, keys, train_seeds, pool, objective, on_evaluation)
+    fn = GainsObjective(base, keys, train_seeds, pool, objective, on_evaluation, calibration)
     # a simplex of 0.5 in log (x1.65) around the start: the gains' scale is unknown within
     # a factor of a few, and a smaller one stalls on the runs' seed-to-seed noise
     simplex = np.vstack([x0] + [np.clip(x0 + 0.5 * np.eye(len(x0))[i], low, high)

@@ -308,3 +308,40 @@ def test_ctrl_c_stops_cleanly_and_the_same_command_goes_on(tmp_path):
     assert again.returncode == 0, again.stderr
     assert f"{len(kept)} already in results.csv" in again.stderr
     assert len(read_results(results)) == 3
+
+
+def _small_calibration(tmp_path) -> Path:
+    """A hand-made steering table at 0.10 m/s (steeper than the ideal map), saved as a file."""
+    from core.calibration import Calibration, CurvePoint, SpeedCurve, save_calibration
+
+    curve = SpeedCurve(0.1, tuple(CurvePoint(k, p, 0.01, 2, 0.0) for k, p in
+                                  ((-2.0, 40.0), (-1.0, 68.0), (0.0, 100.0), (1.0, 135.0),
+                                   (2.0, 175.0))))
+    cal = Calibration("steep", "2026-01-01T00:00:00Z", {}, {"track_gauge_m": 0.16,
+                                                          "prism_offset_m": 0.07},
+                      (0.1,), (), (curve,))
+    return save_calibration(cal, tmp_path / "steep.json")
+
+
+def test_sweep_and_tune_run_through_a_calibration_as_batch_does(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("DOZER_TUI_SESSIONS", str(tmp_path / "library"))  # where names are looked up
+    cal = _small_calibration(tmp_path)
+    rows = {}
+    for name, extra in (("through", ["--calibration", str(cal)]), ("without", [])):
+        out = tmp_path / name
+        assert main(["sweep", "--param", "prism_offset_m=0.07", "--seeds", "3", "--laps", "2",
+                     "--jobs", "1", "--summary-only", "--no-plots", "--out", str(out), *extra]) == 0
+        (rows[name],) = read_results(out / "results.csv")
+    assert json.loads((tmp_path / "through" / "sweep.json").read_text())["calibration"] == str(cal)
+    capsys.readouterr()
+    assert main(["--batch", "--calibration", str(cal), "--seed", "3", "--laps", "2",
+                 "--sessions-dir", str(tmp_path / "batch")]) == 0
+    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
+    summary = json.loads((Path(session) / "summary.json").read_text())
+    assert float(rows["through"]["true_rms_total_mm"]) == summary["true_rms_mm"]["all"]["total"]
+    assert rows["through"]["true_rms_total_mm"] != rows["without"]["true_rms_total_mm"]
+    # a name that is neither a file nor in the library: refused before any run, named, with
+    # batch's exit code for it
+    assert main(["tune", "--controller", "stanley", "--calibration", "no-such-cal", "--budget", "2",
+                 "--train-seeds", "1", "--test-seeds", "2", "--out", str(tmp_path / "t.toml")]) == 1
+    assert "no-such-cal" in capsys.readouterr().err and not (tmp_path / "t.toml").exists()

@@ -17,6 +17,7 @@ from core.config import CONTROLLERS
 from core.interfaces import ConfigError
 
 from ..experiments import (ALIASES, SweepPlan, add_sweep_arguments, aggregate, base_overrides,
+                           calibration_of,
                            format_aggregate, open_pool, parse_param, parse_profiles, parse_seeds,
                            plot_sweep, run_sweep, write_aggregate)
 
@@ -60,12 +61,14 @@ def handler(args) -> int:
     plan = SweepPlan(params, tuple(parse_seeds(args.seeds)), tuple(parse_profiles(args.sim_profile)),
                      args.config, base_overrides(args))
     plan.configs()  # every key and value checked before the pool starts
+    calibration, calibration_ref = calibration_of(args)
     out = Path(args.out)
     pool = open_pool(args.jobs, args.scheduler)
     try:
         print(f"sweep: {len(plan.specs())} runs on {pool.describe()}, into {out}",
               file=sys.stderr, flush=True)
-        outcome = run_sweep(plan, out, pool, summary_only=args.summary_only)
+        outcome = run_sweep(plan, out, pool, summary_only=args.summary_only,
+                            calibration=calibration, calibration_ref=calibration_ref)
     finally:
         pool.close()
     table = aggregate(outcome.rows, names)

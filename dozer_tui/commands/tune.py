@@ -14,8 +14,8 @@ from core.config import build_config
 from core.interfaces import ConfigError
 
 from ..experiments import (CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, ProgressBar,
-                           add_sweep_arguments, base_overrides, open_pool, parse_seeds, tune_gains,
-                           tuned_toml)
+                           add_sweep_arguments, base_overrides, calibration_of, open_pool,
+                           parse_seeds, tune_gains, tuned_toml)
 
 
 def register(subparsers) -> None:
@@ -51,6 +51,7 @@ def handler(args) -> int:
     if not base.controller.precontrol and args.controller == "pid":
         raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
                           "is off in this configuration")
+    calibration, calibration_ref = calibration_of(args)
     out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
     pool = open_pool(args.jobs, args.scheduler)
     bar = ProgressBar(args.budget + 2, f"tune {args.controller}")
@@ -59,14 +60,15 @@ def handler(args) -> int:
         print(f"tune: {args.controller} on {len(train)} training seeds, at most {args.budget} "
               f"evaluations, on {pool.describe()}", file=sys.stderr, flush=True)
         result = tune_gains(base, args.controller, train, test, pool, args.budget,
-                            args.objective, on_evaluation=bar.update)
+                            args.objective, on_evaluation=bar.update, calibration=calibration)
     finally:
         bar.finish()
         pool.close()
     what = "true" if args.objective == "true" else "measured"
     header = [f"dozer-tui tune --controller {args.controller} --sim-profile {args.sim_profile} "
               f"--train-seeds {args.train_seeds} --test-seeds {args.test_seeds} "
-              f"--objective {args.objective} --trajectory {args.trajectory}",
+              f"--objective {args.objective} --trajectory {args.trajectory}"
+              + (f" --calibration {calibration_ref}" if calibration_ref else ""),
               f"mean {what} total RMS: training {result.train_mm:.3f} mm "
               f"({result.train_failures} failed), held-out {result.test_mm:.3f} mm "
               f"({result.test_failures} failed); from {result.start_train_mm:.3f} mm",
