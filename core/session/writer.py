@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import errno
 import io
+import itertools
 import os
 import queue
 import re
@@ -49,7 +50,8 @@ def _safe_label(label: str) -> str:
     return s[:60] or "session"
 
 
-_NEEDS_QUOTING = re.compile(r'["\r\n]')
+_PLAIN_CELLS = frozenset({float, int, str})  # types whose str() is the CSV cell (NaN aside)
+_EMPTY_CELLS = itertools.repeat("")  # the default of every column's row.get (never exhausted)
 
 
 class Disk:
@@ -180,15 +182,21 @@ class _CsvAppender(_Appender):
     def append(self, row: dict) -> set[str]:
         """Buffer one row (written to the OS by the next `flush`); returns the keys of `row`
         that are not columns, first sightings only."""
-        # floats (nearly every cell) inline; csv.writer only for a line that needs quoting
-        cells = [(repr(v) if v == v else "") if type(v) is float else format_value(v)
-                 for v in map(row.get, self.columns)]
-        line = ",".join(cells)
-        if line.count(",") == self._separators and not _NEEDS_QUOTING.search(line):
+        # When every cell is a float, int or str, its str() is its `format_value` (a float's str
+        # is its repr), NaN aside: one join instead of a call per cell. A missing key is "".
+        values = list(map(row.get, self.columns, _EMPTY_CELLS))
+        plain = set(map(type, values)) <= _PLAIN_CELLS
+        line = ",".join(map(str if plain else format_value, values))
+        if plain and "nan" in line:  # a NaN (or a text holding "nan"): cell by cell
+            line = ",".join(map(format_value, values))
+        # csv.writer quotes a cell holding a comma, a quote or a line break (substring scans:
+        # a tenth of the time of a regex character class on a 400-byte line)
+        if (line.count(",") == self._separators and '"' not in line and "\n" not in line
+                and "\r" not in line):
             self._buf.write(line)
             self._buf.write("\n")
-        else:
-            self._csv.writerow(cells)
+        else:  # csv.writer only for a line that needs quoting
+            self._csv.writerow(list(map(format_value, values)))
         self._pending += 1
         if len(row) > len(self._known) or not row.keys() <= self._known:
             new = set(row) - self._known - self.unknown_keys
