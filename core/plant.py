@@ -19,6 +19,7 @@ epochs, which is what a total station with latency needs.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 import threading
 
@@ -56,7 +57,7 @@ class Plant:
         self._ou_a = math.exp(-cfg.step_s / cfg.speed_noise_corr_s)
         self._ou_b = math.sqrt(1 - self._ou_a ** 2) * cfg.speed_noise_rel
         self._inv_gauge = 1.0 / (cfg.gauge_expansion * cfg.track_gauge_m)
-        self._w: list[float] = []
+        self._w: list[float] = []  # noise draws, left and right in turn
         self._w_pos = 0
         self._hist_keep = int(self.HISTORY_S / cfg.step_s) + 2
         self._ht: list[float] = [self.t_s]
@@ -99,17 +100,21 @@ class Plant:
         x, y, th, t = self._x, self._y, self._theta, self.t_s
         ht, hp = self._ht, self._hp
         ht_append, hp_append = ht.append, hp.append
-        if noisy and self._w_pos + 2 * n > len(self._w):
-            fresh = (self._rng.standard_normal(max(8192, 2 * n)) * self._ou_b).tolist()
-            self._w = self._w[self._w_pos:] + fresh
-            self._w_pos = 0
-        w, wi = self._w, self._w_pos
-        for j in range(wi, wi + 2 * n, 2):  # j: this step's pair of noise draws
+        if noisy:  # this chunk's noise draws, a (left, right) pair per step
+            if self._w_pos + 2 * n > len(self._w):
+                fresh = (self._rng.standard_normal(max(8192, 2 * n)) * self._ou_b).tolist()
+                self._w = self._w[self._w_pos:] + fresh
+                self._w_pos = 0
+            it = iter(self._w[self._w_pos:self._w_pos + 2 * n])
+            draws = zip(it, it)  # zip reuses its pair tuple: no allocation per step
+            self._w_pos += 2 * n
+        else:  # zero draws leave the noise at exactly 0.0, and a speed times 1.0 is itself
+            draws = itertools.repeat((0.0, 0.0), n)
+        for wl, wr in draws:
             al = cl + (al - cl) * decay  # first-order lag, exact per step
             ar = cr + (ar - cr) * decay
-            if noisy:  # multiplicative Ornstein-Uhlenbeck speed noise per track
-                nl = a * nl + w[j]
-                nr = a * nr + w[j + 1]
+            nl = a * nl + wl  # multiplicative Ornstein-Uhlenbeck speed noise per track
+            nr = a * nr + wr
             vl = al * (1.0 + nl)
             vr = ar * (1.0 + nr)
             vs = vl + vr
@@ -134,8 +139,6 @@ class Plant:
             t += dt
             ht_append(t)
             hp_append((x, y, th))
-        if noisy:
-            self._w_pos = wi + 2 * n
         self._act_l, self._act_r = al, ar
         self._noise_l, self._noise_r = nl, nr
         self._x, self._y, self._theta, self.t_s = x, y, th, t
@@ -166,7 +169,7 @@ class Plant:
     def truth(self, t_s: float) -> TruthSample:
         x, y, th = self.pose_at(t_s)
         pe, pn = prism_position(x, y, th, self.cfg.prism_offset_m)
-        return TruthSample(t_s, x, y, th, pe, pn)
+        return TruthSample.of(t_s=t_s, cg_e_m=x, cg_n_m=y, heading_rad=th, prism_e_m=pe, prism_n_m=pn)
 
     def track_speeds(self) -> tuple[float, float]:
         """Current actual track speeds after the lag (before noise and slip)."""

@@ -104,29 +104,28 @@ class SimulatedTotalStation:
         if self._frozen is None:
             self._frozen = m
         f = self._frozen
-        return Measurement(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=f.e_m, n_m=f.n_m, h_m=f.h_m,
-                           instrument_time_ms=m.instrument_time_ms, rc=m.rc, source=m.source)
+        return Measurement.of(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=f.e_m, n_m=f.n_m, h_m=f.h_m,
+                              instrument_time_ms=m.instrument_time_ms, rc=m.rc, source=m.source)
 
     def _measure_true(self, t_meas: float, t_arr: float) -> Measurement:
         c = self.cfg
         e, n = self.plant.prism_at(t_meas)
         de, dn = e - c.station_e_m, n - c.station_n_m
         dist = math.hypot(de, dn) or 1.0
-        ur = (de / dist, dn / dist)  # line of sight
-        ut = (-ur[1], ur[0])
-        z_r, z_t, u_out, u_ang = self._draws()
+        ux, uy = de / dist, dn / dist  # line of sight; (-uy, ux) across it
+        (z_r, z_t), (u_out, u_ang) = self._draws()
         r_err, t_err = z_r * c.sigma_radial_m, z_t * c.sigma_tangential_m
-        e_m = e + r_err * ur[0] + t_err * ut[0]
-        n_m = n + r_err * ur[1] + t_err * ut[1]
+        e_m = e + r_err * ux + t_err * -uy
+        n_m = n + r_err * uy + t_err * ux
         if u_out < c.outlier_prob:
             ang = 2 * math.pi * u_ang
             e_m += c.outlier_size_m * math.cos(ang)
             n_m += c.outlier_size_m * math.sin(ang)
-        return Measurement(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=float(e_m), n_m=float(n_m),
-                           h_m=c.station_h_m, instrument_time_ms=round(t_meas * 1000.0, 3),
-                           rc=1284, source="sim")
+        return Measurement.of(t_meas_s=t_meas, t_arrival_s=t_arr, e_m=e_m, n_m=n_m,
+                              h_m=c.station_h_m, instrument_time_ms=round(t_meas * 1000.0, 3),
+                              rc=1284, source="sim")
 
-    def _draws(self) -> tuple[float, float, float, float]:
+    def _draws(self) -> tuple[list[float], list[float]]:
         """Two normals and two uniforms per measurement, drawn in blocks (numpy calls are slow)."""
         if self._draw_pos >= len(self._normals):
             self._normals = self._rng.standard_normal((1024, 2)).tolist()
@@ -134,7 +133,7 @@ class SimulatedTotalStation:
             self._draw_pos = 0
         i = self._draw_pos
         self._draw_pos += 1
-        return (*self._normals[i], *self._uniforms[i])
+        return self._normals[i], self._uniforms[i]
 
     def lock_state(self) -> str:
         if not self._running:
@@ -172,7 +171,8 @@ class SimulatedRemoteControl:
         u_r = self.voltage.right.volts(v_right_mps)
         self.plant.command(now_s, self.voltage.left.speed(u_l), self.voltage.right.speed(u_r))
         self.stopped = False
-        return TrackCommand(now_s, v_left_mps, v_right_mps, u_l, u_r)
+        return TrackCommand.of(t_s=now_s, v_left_mps=v_left_mps, v_right_mps=v_right_mps,
+                               u_left_v=u_l, u_right_v=u_r)
 
     def stop_tracks(self, now_s: float) -> None:
         self.plant.command(now_s, 0.0, 0.0)

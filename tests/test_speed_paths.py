@@ -1,12 +1,19 @@
 """The control loop's fast paths give exactly what the plain forms give."""
 
+import csv
 import dataclasses
+import io
 import math
+import random
 
 import numpy as np
 import pytest
 
 from core.controllers import ControlInput
+from core.interfaces import Measurement, TrackCommand, TruthSample
+from core.session import writer as writer_mod
+from core.session.schema import format_value
+from core.trajectory import Projection, load_trajectory
 
 FIELDS = dict(t_s=1.0, period_s=0.1, cg_pose=(1.0, 2.0, 0.3), guided_e_m=1.05, guided_n_m=2.02,
               guided_offset_m=0.07, station_m=3.0, lat_dev_m=0.001, heading_err_rad=0.01,
@@ -39,3 +46,60 @@ def test_uniform_is_the_scaled_random_draw():
         assert a.uniform(lo, hi) == lo + (hi - lo) * b.random()
         if k % 5 == 0:  # other draws in between, as the station's dropout draw
             assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("cls, fields", [
+    (Measurement, dict(t_meas_s=1.0, t_arrival_s=1.1, e_m=2.0, n_m=3.0, h_m=0.5,
+                       instrument_time_ms=1000.0, rc=1284, source="sim")),
+    (TrackCommand, dict(t_s=1.0, v_left_mps=0.1, v_right_mps=0.12, u_left_v=1.2, u_right_v=1.3)),
+    (TruthSample, dict(t_s=1.0, cg_e_m=2.0, cg_n_m=3.0, heading_rad=0.1, prism_e_m=2.1,
+                       prism_n_m=3.0)),
+    (Projection, dict(station_m=1.0, lat_dev_m=-0.002, segment="circle", curvature_1pm=1.3,
+                      heading_rad=0.4, e_m=1.0, n_m=2.0)),
+])
+def test_fast_of_is_the_dataclass(cls, fields):
+    fast, plain = cls.of(**fields), cls(**fields)
+    assert fast == plain and repr(fast) == repr(plain) and hash(fast) == hash(plain)
+    assert dataclasses.asdict(fast) == dataclasses.asdict(plain)
+    name = next(iter(fields))
+    assert dataclasses.replace(fast, **{name: 9.0}) == dataclasses.replace(plain, **{name: 9.0})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(fast, name, 0.0)
+    with pytest.raises(TypeError, match=name):
+        cls.of(**{k: v for k, v in fields.items() if k != name})
+    with pytest.raises(TypeError, match="unknown_field"):
+        cls.of(**fields, unknown_field=1.0)
+
+
+def test_plain_csv_lines_are_what_csv_writer_writes(tmp_path):
+    """The writer joins str() of the cells when every one is a float, int or str: the bytes are
+    those of csv.writer over format_value, NaN, quoting and missing columns included."""
+    rnd = random.Random(5)
+    cols = ["a", "b", "c", "d", "e"]
+    cells = [0.1 + 0.2, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 3, -7, 0, "circle",
+             "banana", "a,b", 'say "hi"', "two\nlines", "", " nan ", 12345678901234567890]
+    rows = [{c: rnd.choice(cells) for c in cols if rnd.random() < 0.9} for _ in range(3000)]
+    app = writer_mod._CsvAppender(tmp_path / "x.csv", cols)
+    for r in rows:
+        app.append(r)
+    app.close()
+    ref = io.StringIO()
+    w = csv.writer(ref, lineterminator="\n")
+    w.writerow(cols)
+    for r in rows:
+        w.writerow([format_value(r.get(c)) for c in cols])
+    assert (tmp_path / "x.csv").read_bytes().decode("utf-8") == ref.getvalue()
+
+
+@pytest.mark.parametrize("name", ["oval", "eight"])
+def test_kappa_label_from_the_last_piece_is_the_search(name):
+    """PieceGeometry.kappa_label starts from the piece it answered last; the answer is the one
+    of the search over all pieces, for a moving station and for jumps, ends and beyond."""
+    geo = load_trajectory(name)._geo
+    length = geo.length
+    stations = list(np.linspace(-0.5, length + 0.5, 4001))
+    stations += [geo._starts[i] + d for i in range(len(geo._starts)) for d in (-1e-12, 0.0, 1e-12)]
+    stations += random.Random(2).sample(stations, len(stations))
+    for s in map(float, stations):
+        piece = geo.pieces[geo._index(s)]
+        assert geo.kappa_label(s) == (piece.k0 + piece.dk * (s - piece.s0), piece.kind)

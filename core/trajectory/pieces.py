@@ -80,6 +80,14 @@ class PieceGeometry:
         self.length = pieces[-1].s0 + pieces[-1].length
         self._starts = [piece.s0 for piece in pieces]
         self.end_pose = pieces[-1].end()
+        self._hint = self._span(0)
+
+    def _span(self, i: int) -> tuple[float, float, Piece]:
+        """The stations piece i answers for (those `_index` maps to i) and the piece itself."""
+        starts = self._starts
+        lo = starts[i] if i > 0 else -math.inf
+        hi = starts[i + 1] if i + 1 < len(starts) else math.inf
+        return lo, hi, self.pieces[i]
 
     def _index(self, s: float) -> int:
         return max(0, min(len(self.pieces) - 1, bisect.bisect_right(self._starts, s) - 1))
@@ -107,7 +115,10 @@ class PieceGeometry:
         return np.array([piece.kind for piece in self.pieces], dtype=object)[self._indices(s)]
 
     def kappa_label(self, s: float) -> tuple[float, str]:
-        piece = self.pieces[self._index(s)]
+        # a moving vehicle asks about the piece it asked about last: check that first
+        lo, hi, piece = self._hint
+        if not lo <= s < hi:
+            self._hint = lo, hi, piece = self._span(self._index(s))
         return piece.k0 + piece.dk * (s - piece.s0), piece.kind
 
     def segment_table(self) -> list[dict]:

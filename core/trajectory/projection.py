@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import atan2, cos, sin
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..interfaces import with_fast_of
 from .geometry import KAPPA_ZERO_1PM, Geometry, TrajectoryError
 
 if TYPE_CHECKING:
@@ -24,6 +26,7 @@ if TYPE_CHECKING:
 DENSE_SPACING_M = 0.005  # projection samples; sagitta 0.004 mm at R 0.75 m before the arc refinement
 
 
+@with_fast_of
 @dataclass(frozen=True)
 class Projection:
     """The foot point of a position on the smooth path.
@@ -109,12 +112,12 @@ class SampleTable:
         for _ in range(6):
             m = i % N
             x0, y0, th, k = lx[m], ly[m], lth[m], lk[m]
-            c, sn = math.cos(th), math.sin(th)
+            c, sn = cos(th), sin(th)
             ex, ny = e - x0, n - y0
             dx = ex * c + ny * sn
             dy = -ex * sn + ny * c
-            u = math.atan2(k * dx, 1.0 - k * dy) / k if abs(k) > KAPPA_ZERO_1PM else dx
-            j = i + int(round(u / h))
+            u = atan2(k * dx, 1.0 - k * dy) / k if abs(k) > KAPPA_ZERO_1PM else dx
+            j = i + round(u / h)  # round() of a float is an int
             if j == i:  # settled: what `refine` would find from here, without its first step again
                 return self._foot(i, lo, hi, x0, y0, th, k, c, sn, dx, dy, u) if lo < i < hi else None
             if not lo < j < hi:
@@ -132,12 +135,12 @@ class SampleTable:
         for _ in range(8):
             m = i % N
             x0, y0, th, k = lx[m], ly[m], lth[m], lk[m]
-            c, sn = math.cos(th), math.sin(th)
+            c, sn = cos(th), sin(th)
             ex, ny = e - x0, n - y0
             dx = ex * c + ny * sn  # along the tangent
             dy = -ex * sn + ny * c  # along the left normal
-            u = math.atan2(k * dx, 1.0 - k * dy) / k if abs(k) > KAPPA_ZERO_1PM else dx
-            j = min(max(i + int(round(u / h)), lo), hi)
+            u = atan2(k * dx, 1.0 - k * dy) / k if abs(k) > KAPPA_ZERO_1PM else dx
+            j = min(max(i + round(u / h), lo), hi)
             if j == i:
                 break
             i = j
@@ -154,7 +157,7 @@ class SampleTable:
         if i == lo or i == hi:  # the foot point lies outside the window: stop at its edge
             u = min(max(u, (lo - i) * h), (hi - i) * h)
         if abs(k) > KAPPA_ZERO_1PM:
-            fx, fy = math.sin(k * u) / k, 2.0 * math.sin(0.5 * k * u) ** 2 / k
+            fx, fy = sin(k * u) / k, 2.0 * sin(0.5 * k * u) ** 2 / k
         else:
             fx, fy = u, 0.0
         heading = th + u * (k + 0.5 * self._ldk[i % N] * u)
@@ -169,8 +172,9 @@ class SampleTable:
         else:
             s = min(max(s, 0.0), L)
         kappa, label = self._geo.kappa_label(s)
-        return Projection(station_m=s, lat_dev_m=lat, segment=label, curvature_1pm=kappa,
-                          heading_rad=heading, e_m=x0 + c * fx - sn * fy, n_m=y0 + sn * fx + c * fy)
+        return Projection.of(station_m=s, lat_dev_m=lat, segment=label, curvature_1pm=kappa,
+                             heading_rad=heading, e_m=x0 + c * fx - sn * fy,
+                             n_m=y0 + sn * fx + c * fy)
 
 
 class Projector:
@@ -203,7 +207,7 @@ class Projector:
         # Between two control cycles the foot point moves a few samples: walk to it from the last
         # station (osculating-circle steps, bounded by the window) instead of scanning the whole
         # window. A walk that does not settle falls back to the nearest sample in the window.
-        i = int(round(self._s / table.h))
+        i = round(self._s / table.h)
         lo, hi = i + self._first_off, i + self._last_off
         foot = table.walk(e_m, n_m, i, lo, hi)
         if foot is None:
