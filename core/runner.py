@@ -308,7 +308,9 @@ class Runner:
         t_start = self.clock.now()
         nominal_s = laps_total * self.traj.length_m / speed
         deadline_s = t_start + cfg.run.max_duration_factor * nominal_s + 10.0
-        grace_s = cfg.run.max_measurement_age_s + 2.0  # the first fix takes lock + latency
+        max_age_s = cfg.run.max_measurement_age_s
+        grace_s = max_age_s + 2.0  # the first fix takes lock + latency
+        keepalive_s, poll_s = cfg.run.command_keepalive_s, cfg.run.poll_period_s
         compute: list[float] = []
         lateness: list[float] = []
         state = {"laps_done": 0, "cycles": 0}
@@ -344,11 +346,8 @@ class Runner:
                 if meas:
                     last_arrival = meas[-1].t_arrival_s
                     self._arrivals.append(now)
-                    # CPU time of this thread: what the cycle costs, not how long it waited for
-                    # the GIL while the session writer ran
-                    t0 = time.thread_time()
                     cycle = self._cycle(now, meas, speed, first, late_s)
-                    compute.append(time.thread_time() - t0 - cycle["_io_s"])
+                    compute.append(cycle["compute_s"])
                     first = False
                     state["cycles"] += 1
                     if cycle["laps_done"] > state["laps_done"]:
@@ -366,7 +365,7 @@ class Runner:
                         self.progress(cycle["envelope"])
                         return stop("aborted", cycle["envelope"] + "; tracks stopped", now)
                 age = now - last_arrival
-                limit = cfg.run.max_measurement_age_s + (grace_s if first else 0.0)
+                limit = max_age_s + (grace_s if first else 0.0)
                 if not first and self.source.lock_state() == LockState.LOST:
                     return stop("aborted", "the total station lost the prism; tracks stopped. "
                                 "Check the line of sight to the prism, then start again", now)
@@ -376,21 +375,21 @@ class Runner:
                                 f"{self.writer.error_advice}", now)
                 if age > limit:
                     return stop("aborted", f"stale measurements: no position arrived for "
-                                f"{age:.2f} s (limit {cfg.run.max_measurement_age_s:.2f} s); tracks "
+                                f"{age:.2f} s (limit {max_age_s:.2f} s); tracks "
                                 "stopped. Check the prism's line of sight and the instrument "
                                 "link, then start again", now)
                 if now > deadline_s:
                     return stop("aborted", f"the laps took longer than "
                                 f"{cfg.run.max_duration_factor:.1f} x their nominal time", now)
                 self._age = (now, age)
-                keepalive_at = self._last_send_t + cfg.run.command_keepalive_s
+                keepalive_at = self._last_send_t + keepalive_s
                 if now >= keepalive_at:
                     # no position for a while: keep the interface box's watchdog fed with the
                     # last command (the stale check above stops the tracks if it goes on)
                     self._send(now, *self._last_cmd)
-                    keepalive_at = now + cfg.run.command_keepalive_s
+                    keepalive_at = now + keepalive_s
                 hint = self.source.next_arrival_hint(now)
-                wake = now + cfg.run.poll_period_s
+                wake = now + poll_s
                 if hint is not None:
                     wake = max(now, min(hint, now + limit - age + 1e-6))
                 wake = min(wake, max(now, keepalive_at))
@@ -406,6 +405,12 @@ class Runner:
 
     def _cycle(self, now: float, meas: list[Measurement], speed: float, first: bool,
                late_s: float) -> dict:
+        """One control cycle on the measurements that arrived. Returns the laps done, the
+        envelope's stop reason ("" inside it) and the cycle's compute time `compute_s`: the CPU
+        time of this thread (not how long it waited for the GIL while the session writer ran)
+        less the sending of the command and the session rows. The sample row is handed to the
+        writer last, after the clock is read: a clock read costs 1-4 us here."""
+        t_start = time.thread_time()
         cfg = self.cfg
         io_s = 0.0
         flt = self.filter
@@ -493,13 +498,6 @@ class Runner:
                        true_lat_dev_mm=tp.lat_dev_m * 1000.0)
         recorded = laps_now < self.laps_total  # the cycle that ends the last lap is not a row
         if self.writer is not None and recorded:
-            file_row = self.frame.row_to_file(row, SAMPLE_COORDINATES) if self._rows_to_file else row
-            if self._measurement_rows:  # the row goes to the session files: not compute
-                t0 = time.thread_time()
-                self.writer.sample(file_row)
-                io_s += time.thread_time() - t0
-            else:  # even summary-only: a writer may tally the rows (untimed: a clock read is
-                self.writer.sample(file_row)  # 1-4 us here, more than such a call)
             self._rows["lap"].append(lap)
             self._rows["segment"].append(mp.segment)
             self._rows["lat_dev_mm"].append(lat_dev_mm)
@@ -519,7 +517,11 @@ class Runner:
         if not reason and env.frozen(m.e_m, m.n_m, moving=abs(sum(self._last_cmd)) > 1e-6):
             reason = (f"safety stop: the total station repeated one position "
                       f"{env.FROZEN_REPEATS} times while the dozer was commanded to move")
-        return {"laps_done": laps_now, "_io_s": io_s, "envelope": reason}
+        compute_s = time.thread_time() - t_start - io_s
+        if self.writer is not None and recorded:  # even summary-only: a writer may tally rows
+            self.writer.sample(self.frame.row_to_file(row, SAMPLE_COORDINATES)
+                               if self._rows_to_file else row)
+        return {"laps_done": laps_now, "compute_s": compute_s, "envelope": reason}
 
     def _laps_covered(self, station_m: float, e_m: float, n_m: float) -> int:
         """Laps (passes, on an open path) whose length the measured point has covered forwards.
