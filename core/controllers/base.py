@@ -16,9 +16,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from ..interfaces import with_fast_of
 from ..vehicle import KappaOfP, POfKappa, track_speeds_from_p
 
 
+@with_fast_of  # the runner builds one per cycle: ControlInput.of(**fields)
 @dataclass(frozen=True)
 class ControlInput:
     """One cycle's view of the vehicle and the path, at the command time `t_s`.
@@ -50,22 +52,6 @@ class ControlInput:
     kappa_of_p: KappaOfP
     curvature_at: Callable[[float], float]
     path_pose_at: Callable[[float], tuple[float, float, float]]
-
-    @classmethod
-    def of(cls, **fields) -> ControlInput:
-        """The same input as `ControlInput(**fields)` (equal, frozen, the same repr), built in
-        a fifth of the time: the frozen dataclass's `__init__` sets each of its 17 fields
-        through `object.__setattr__` (about 6 us, the runner builds one per cycle); this checks
-        the names and puts them into the instance's dict at once."""
-        if fields.keys() != _INPUT_FIELDS:
-            raise TypeError(f"ControlInput fields: missing {sorted(_INPUT_FIELDS - fields.keys())}, "
-                            f"unknown {sorted(fields.keys() - _INPUT_FIELDS)}")
-        x = object.__new__(cls)
-        x.__dict__.update(fields)
-        return x
-
-
-_INPUT_FIELDS = frozenset(ControlInput.__dataclass_fields__)
 
 
 @dataclass(frozen=True)
