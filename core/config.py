@@ -134,7 +134,9 @@ class ControllerConfig:
     precontrol: bool = True  # False: no feed-forward and the CG guided (`--no-precontrol`)
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
-    gains_precontrol: PidGains = PidGains(kp=8000.0, ki=400.0, kd=800.0)
+    # `dozer-tui tune --controller pid` through a simulator calibration, training seeds 1-3,
+    # true RMS (docs/controllers.md); were 8000 / 400 / 800
+    gains_precontrol: PidGains = PidGains(kp=8260.0, ki=466.0, kd=2230.0)
     # without pre-control the CG is guided: no prism offset to damp the loop, so the damping is
     # kd's (tools/tune_controllers.py on seeds 1-3, see docs/precontrol.md)
     gains_feedback_only: PidGains = PidGains(kp=6000.0, ki=8000.0, kd=8000.0)
@@ -276,7 +278,7 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         },
         "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08},
         "controller": {
-            "gains_precontrol": {"kp": 8000.0, "ki": 800.0, "kd": 3200.0},
+            "gains_precontrol": {"kp": 9160.0, "ki": 743.0, "kd": 5580.0},  # tuned the same way
             "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
             # tools/tune_controllers.py on seeds 1-3 (docs/controllers.md)
             "stanley": {"k_heading_1pm": 30.0, "k_dev_1ps": 4.0},
