@@ -5,7 +5,9 @@ import argparse
 import csv
 import io
 import json
+import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -149,12 +151,9 @@ def test_csv_is_plain_utf8_with_full_precision(tmp_path):
     assert any("not_a_column" in e.get("message", "") for e in events)
 
 
-def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
-    cols = ["t_s", "segment", "source", "rc", "filt_used"]
-    rows = [{"t_s": 0.1, "segment": "circle", "source": "sim", "rc": 0, "filt_used": True},
-            {"t_s": float("nan"), "segment": 'say "hi"', "source": "a,b", "rc": None},
-            {"t_s": -0.0, "segment": "two\nlines", "source": "tab\there", "rc": np.int64(7)},
-            {"t_s": 1e300, "segment": "", "source": " spaced ", "rc": 3}]
+def _appended_as_csv_writer_writes(tmp_path, cols, rows) -> str:
+    """Append the rows with the session writer's appender; assert the file's text is what
+    csv.writer writes over format_value, and return it."""
     app = writer_mod._CsvAppender(tmp_path / "x.csv", cols)
     for r in rows:
         app.append(r)
@@ -165,8 +164,29 @@ def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
     for r in rows:
         w.writerow([format_value(r.get(c)) for c in cols])
     assert (tmp_path / "x.csv").read_bytes().decode("utf-8") == ref.getvalue()
-    back = list(csv.reader(io.StringIO(ref.getvalue())))
+    return ref.getvalue()
+
+
+def test_rows_are_what_csv_writer_writes_quoting_included(tmp_path):
+    cols = ["t_s", "segment", "source", "rc", "filt_used"]
+    rows = [{"t_s": 0.1, "segment": "circle", "source": "sim", "rc": 0, "filt_used": True},
+            {"t_s": float("nan"), "segment": 'say "hi"', "source": "a,b", "rc": None},
+            {"t_s": -0.0, "segment": "two\nlines", "source": "tab\there", "rc": np.int64(7)},
+            {"t_s": 1e300, "segment": "", "source": " spaced ", "rc": 3}]
+    text = _appended_as_csv_writer_writes(tmp_path, cols, rows)
+    back = list(csv.reader(io.StringIO(text)))
     assert back[2][1:3] == ['say "hi"', "a,b"] and back[3][1] == "two\nlines"
+
+
+def test_plain_csv_lines_are_what_csv_writer_writes(tmp_path):
+    """The writer joins str() of the cells when every one is a float, int or str: the bytes are
+    those of csv.writer over format_value, NaN, quoting and missing columns included."""
+    rnd = random.Random(5)
+    cols = ["a", "b", "c", "d", "e"]
+    cells = [0.1 + 0.2, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 3, -7, 0, "circle",
+             "banana", "a,b", 'say "hi"', "two\nlines", "", " nan ", 12345678901234567890]
+    rows = [{c: rnd.choice(cells) for c in cols if rnd.random() < 0.9} for _ in range(3000)]
+    _appended_as_csv_writer_writes(tmp_path, cols, rows)
 
 
 def test_summary_given_by_caller_is_written(tmp_path):

@@ -1,8 +1,6 @@
 """The control loop's fast paths give exactly what the plain forms give."""
 
-import csv
 import dataclasses
-import io
 import math
 import random
 
@@ -11,8 +9,6 @@ import pytest
 
 from core.controllers import ControlInput
 from core.interfaces import Measurement, TrackCommand, TruthSample
-from core.session import writer as writer_mod
-from core.session.schema import format_value
 from core.trajectory import Projection, load_trajectory
 
 FIELDS = dict(t_s=1.0, period_s=0.1, cg_pose=(1.0, 2.0, 0.3), guided_e_m=1.05, guided_n_m=2.02,
@@ -69,26 +65,6 @@ def test_fast_of_is_the_dataclass(cls, fields):
         cls.of(**{k: v for k, v in fields.items() if k != name})
     with pytest.raises(TypeError, match="unknown_field"):
         cls.of(**fields, unknown_field=1.0)
-
-
-def test_plain_csv_lines_are_what_csv_writer_writes(tmp_path):
-    """The writer joins str() of the cells when every one is a float, int or str: the bytes are
-    those of csv.writer over format_value, NaN, quoting and missing columns included."""
-    rnd = random.Random(5)
-    cols = ["a", "b", "c", "d", "e"]
-    cells = [0.1 + 0.2, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 3, -7, 0, "circle",
-             "banana", "a,b", 'say "hi"', "two\nlines", "", " nan ", 12345678901234567890]
-    rows = [{c: rnd.choice(cells) for c in cols if rnd.random() < 0.9} for _ in range(3000)]
-    app = writer_mod._CsvAppender(tmp_path / "x.csv", cols)
-    for r in rows:
-        app.append(r)
-    app.close()
-    ref = io.StringIO()
-    w = csv.writer(ref, lineterminator="\n")
-    w.writerow(cols)
-    for r in rows:
-        w.writerow([format_value(r.get(c)) for c in cols])
-    assert (tmp_path / "x.csv").read_bytes().decode("utf-8") == ref.getvalue()
 
 
 @pytest.mark.parametrize("name", ["oval", "eight"])
