@@ -276,7 +276,8 @@ def calibration_of(args) -> tuple[Calibration | None, str]:
     from core.calibration import load_calibration, resolve_calibration
     from core.session import resolve_sessions_dir
 
-    path = resolve_calibration(args.calibration, resolve_sessions_dir())
+    given = Path(args.calibration)  # a file needs no sessions folder (which resolving creates)
+    path = given if given.is_file() else resolve_calibration(given, resolve_sessions_dir())
     return load_calibration(path), str(path)
 
 
