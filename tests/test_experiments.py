@@ -88,19 +88,29 @@ def plan(values="0.05,0.09", seeds=(3,), profiles=("nominal",)):
                      None, {"run": {"laps": 2}})
 
 
+def _batch_summary(capsys, *args) -> dict:
+    """summary.json of one `dozer-tui --batch ARGS` run (the session path is its last line)."""
+    capsys.readouterr()
+    assert main(["--batch", *args]) == 0
+    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
+    return json.loads((Path(session) / "summary.json").read_text())
+
+
+def _assert_row_is_batch(row, summary) -> None:
+    """A results row holds the batch run's measured and true RMS, to the bit, per segment type."""
+    for cell in ("straight", "clothoid", "circle", "total"):
+        assert float(row[f"rms_{cell}_mm"]) == summary["rms_mm"]["all"][cell]
+        assert float(row[f"true_rms_{cell}_mm"]) == summary["true_rms_mm"]["all"][cell]
+
+
 def test_a_sweep_run_gives_the_batch_numbers(tmp_path, pool, capsys):
     outcome = run_sweep(plan("0.06"), tmp_path / "sweep", pool)
     assert outcome.ran == 1 and outcome.failed == 0
     row = outcome.rows[0]
     cfg_file = tmp_path / "offset.toml"
     cfg_file.write_text("[vehicle]\nprism_offset_m = 0.06\n[plant]\nprism_offset_m = 0.06\n")
-    assert main(["--batch", "--config", str(cfg_file), "--seed", "3", "--laps", "2",
-                 "--sessions-dir", str(tmp_path / "batch")]) == 0
-    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
-    summary = json.loads((Path(session) / "summary.json").read_text())
-    for cell in ("straight", "clothoid", "circle", "total"):
-        assert float(row[f"rms_{cell}_mm"]) == summary["rms_mm"]["all"][cell]
-        assert float(row[f"true_rms_{cell}_mm"]) == summary["true_rms_mm"]["all"][cell]
+    _assert_row_is_batch(row, _batch_summary(capsys, "--config", str(cfg_file), "--seed", "3",
+                                             "--laps", "2", "--sessions-dir", str(tmp_path / "batch")))
     # the sweep's own session is a normal one, with its per-cycle files
     assert {"samples.csv", "measurements.csv", "events.jsonl", "trajectory.csv"} <= {
         p.name for p in Path(row["session"]).iterdir()}
@@ -266,14 +276,8 @@ def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
     (row,) = read_results(out / "results.csv")
     manifest = json.loads((Path(row["session"]) / "manifest.json").read_text())
     assert manifest["config"]["controller"]["name"] == "lqr"
-    capsys.readouterr()
-    assert main(["--batch", "--controller", "lqr", "--seed", "3", "--laps", "2",
-                 "--sessions-dir", str(tmp_path / "batch")]) == 0
-    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
-    summary = json.loads((Path(session) / "summary.json").read_text())
-    for cell in ("straight", "clothoid", "circle", "total"):
-        assert float(row[f"rms_{cell}_mm"]) == summary["rms_mm"]["all"][cell]
-        assert float(row[f"true_rms_{cell}_mm"]) == summary["true_rms_mm"]["all"][cell]
+    _assert_row_is_batch(row, _batch_summary(capsys, "--controller", "lqr", "--seed", "3",
+                                             "--laps", "2", "--sessions-dir", str(tmp_path / "batch")))
 
 
 def test_the_engine_and_its_commands_import_no_textual():
@@ -333,12 +337,9 @@ def test_sweep_and_tune_run_through_a_calibration_as_batch_does(tmp_path, capsys
                      "--jobs", "1", "--summary-only", "--no-plots", "--out", str(out), *extra]) == 0
         (rows[name],) = read_results(out / "results.csv")
     assert json.loads((tmp_path / "through" / "sweep.json").read_text())["calibration"] == str(cal)
-    capsys.readouterr()
-    assert main(["--batch", "--calibration", str(cal), "--seed", "3", "--laps", "2",
-                 "--sessions-dir", str(tmp_path / "batch")]) == 0
-    session = capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: ")
-    summary = json.loads((Path(session) / "summary.json").read_text())
-    assert float(rows["through"]["true_rms_total_mm"]) == summary["true_rms_mm"]["all"]["total"]
+    _assert_row_is_batch(rows["through"], _batch_summary(
+        capsys, "--calibration", str(cal), "--seed", "3", "--laps", "2",
+        "--sessions-dir", str(tmp_path / "batch")))
     assert rows["through"]["true_rms_total_mm"] != rows["without"]["true_rms_total_mm"]
     # a name that is neither a file nor in the library: refused before any run, named, with
     # batch's exit code for it

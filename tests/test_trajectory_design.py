@@ -133,13 +133,19 @@ def test_landxml_export_and_load_round_trip(tmp_path, name, capsys):
     assert np.max(np.hypot(e1 - e0, n1 - n0)) < 1e-9
 
 
-def test_landxml_alignment_by_name_and_show(tmp_path, capsys):
-    a, b = tmp_path / "a.xml", tmp_path / "two.xml"
+def two_alignments(tmp_path):
+    """A LandXML file with the oval twice, as alignments "A" and "B", in projected coordinates."""
+    a, two = tmp_path / "a.xml", tmp_path / "two.xml"
     (_, _, th0), specs = load_trajectory("oval").elements()
     write_landxml(a, "A", (0.0, 0.0, th0), specs, origin=(E0, N0))
     text = a.read_text()
     body = text[text.index("<Alignment "):text.index("</Alignments>")]
-    b.write_text(text.replace("</Alignments>", body.replace('name="A"', 'name="B"') + "</Alignments>"))
+    two.write_text(text.replace("</Alignments>", body.replace('name="A"', 'name="B"') + "</Alignments>"))
+    return two
+
+
+def test_landxml_alignment_by_name_and_show(tmp_path, capsys):
+    b = two_alignments(tmp_path)
     assert _load(b, alignment="B").name == "B"
     assert main(["trajectory", "show", str(b), "--alignment", "A"]) == 0
     out = capsys.readouterr().out

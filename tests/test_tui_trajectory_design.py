@@ -5,30 +5,18 @@ from __future__ import annotations
 
 import functools
 
-from test_trajectory_design import E0, N0, _surveyed
+from test_trajectory_design import _surveyed, two_alignments
 from textual.widgets import DataTable, Input, Static
 from waits import wait_until_ui
 
-from core.landxml import write_landxml
-from core.trajectory import load_trajectory
 from dozer_tui.app import DozerApp
 from dozer_tui.options import RunOptions
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 
 
-def _two_alignments(tmp_path):
-    a, two = tmp_path / "a.xml", tmp_path / "two.xml"
-    (_, _, th0), specs = load_trajectory("oval").elements()
-    write_landxml(a, "A", (0.0, 0.0, th0), specs, origin=(E0, N0))
-    text = a.read_text()
-    body = text[text.index("<Alignment "):text.index("</Alignments>")]
-    two.write_text(text.replace("</Alignments>", body.replace('name="A"', 'name="B"') + "</Alignments>"))
-    return two
-
-
 async def test_landxml_by_name_then_a_fitted_file_with_its_residuals(tmp_path):
-    two, survey = _two_alignments(tmp_path), _surveyed(tmp_path, "oval")
+    two, survey = two_alignments(tmp_path), _surveyed(tmp_path, "oval")
     strict = tmp_path / "strict.toml"
     strict.write_text("[run]\nmax_fit_residual_m = 0.0001\n")
     options = RunOptions(sessions_dir=tmp_path, trajectory=str(two), alignment="B")
