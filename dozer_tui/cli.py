@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         options = RunOptions.from_args(args)
         if args.batch:
             return batch.run_batch(options)
-        from .app import run_app  # textual: never loaded for --batch and the subcommands
+        from .tui.app import run_app  # textual: never loaded for --batch and the subcommands
 
         return run_app(options)
     except ConfigError as exc:

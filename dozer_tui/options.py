@@ -8,6 +8,7 @@ which the batch command and the TUI's screens read and edit (the screens through
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,6 +17,7 @@ from core.calibration import load_calibration, resolve_calibration
 from core.config import CONTROLLERS, Bound, Config, build_config
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
+from core.trajectory import check_drivable, load_for_run
 
 if TYPE_CHECKING:
     from core.calibration import Calibration
@@ -221,3 +223,45 @@ class RunOptions:
                 f", {self.laps} laps at {self.speed_mps:.2f} m/s | {self.controller}, pre-control "
                 f"{'on' if self.precontrol else 'off'}, filter {'on' if self.filter else 'off'} | "
                 f"calibration {cal}")
+
+
+@dataclass
+class Setup:
+    """Everything the operator chose for one lap session, resolved: config and trajectory."""
+
+    cfg: Config
+    trajectory: Trajectory
+    sessions_dir: Path
+    calibration: Calibration | None = None
+    calibration_ref: str = ""
+    total_station: str = "sim"  # "sim", "geocom:PORT" or "sps930:PORT"
+    box_port: str | None = None
+    baud: int | None = None
+    label: str = ""
+
+    @property
+    def simulated(self) -> bool:
+        return self.total_station == "sim"
+
+
+def setup_for(options: RunOptions) -> Setup:
+    """The Setup of a lap session with these options (as given on the command line)."""
+    cfg = options.to_config()
+    if options.trajectory_obj is not None:
+        traj = options.trajectory_obj
+        check_drivable(traj, cfg)
+    else:
+        traj = load_for_run(cfg)
+    return Setup(cfg=cfg, trajectory=traj, sessions_dir=Path(options.sessions_dir),
+                 calibration=options.calibration, calibration_ref=options.calibration_ref,
+                 total_station=options.total_station, box_port=options.box_port or None,
+                 baud=options.baud, label=options.label)
+
+
+def setup_for_screens(options: RunOptions) -> Setup:
+    """As `setup_for`, for a session chosen on the screens: real instruments need both ports
+    (Connect screen); the simulator ignores a box port left over from a real choice."""
+    if not options.simulated and (not options.ts_port or not options.box_port):
+        raise ConfigError("real instruments need a total-station port and the interface box "
+                          "port: choose both on the Connect screen (F2)")
+    return setup_for(dataclasses.replace(options, box_port="") if options.simulated else options)

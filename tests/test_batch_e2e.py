@@ -13,7 +13,7 @@ from waits import wait_until
 
 from core.config import build_config
 from core.session import load_session, recompute_summary
-from dozer_tui.services import run_simulated
+from dozer_tui.assembly import run_simulated
 
 CLI = [sys.executable, "-m", "dozer_tui"]
 
@@ -126,7 +126,8 @@ from core.config import build_config
 from core.interfaces import VirtualClock
 from core.trajectory import load_trajectory
 from dozer_tui.commands.batch import SignalStop
-from dozer_tui.services import Setup, prepare_run
+from dozer_tui.assembly import prepare_run
+from dozer_tui.options import Setup
 
 class SignalOnAppend(collections.deque):  # the runner appends to its path under its lock
     def append(self, item):
@@ -213,7 +214,8 @@ def test_commands_keep_flowing_through_a_measurement_gap(tmp_path):
     # a dropout-heavy total station: the box must still get a command at least every keepalive
     from core.interfaces import VirtualClock
     from core.trajectory import load_trajectory
-    from dozer_tui.services import Setup, prepare_run
+    from dozer_tui.assembly import prepare_run
+    from dozer_tui.options import Setup
 
     cfg = build_config("nominal", overrides={"run": {"laps": 1},
                                              "total_station": {"dropout_prob": 0.3}})

@@ -29,7 +29,7 @@ def test_unknown_bench_section_is_a_clear_error(capsys):
 
 
 def test_child_peak_rss_is_the_childs_own(tmp_path):
-    from dozer_tui.commands.bench import child_peak_rss
+    from dozer_tui.benchmarks.resources import child_peak_rss
 
     ballast = bytearray(400 * 2 ** 20)  # this process's memory must not count
     row = child_peak_rss(["sessions", "list", "--sessions-dir", str(tmp_path)])

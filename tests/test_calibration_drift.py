@@ -17,7 +17,8 @@ from core.calibration.drives import (drift_duration_s, plan_calibration,
 from core.calibration.store import calibration_to_dict, load_calibration, save_calibration
 from core.config import build_config
 from core.trajectory import load_trajectory
-from dozer_tui.services import calibrate_simulated, run_simulated
+from dozer_tui.assembly import run_simulated
+from dozer_tui.services import calibrate_simulated
 
 # one speed, the default p set, a 2 % target: the drives are a quarter as long as the lab's
 QUICK = {"speeds_mps": [0.1], "target_sigma_rel": 0.02}

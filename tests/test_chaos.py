@@ -37,7 +37,8 @@ from core.session.schema import FINAL_STATUSES, SessionError
 from core.session.writer import SPACE_RESERVE, SessionWriter
 from core.trajectory import load_trajectory
 from dozer_tui.commands.batch import SignalStop
-from dozer_tui.services import Setup, prepare_run
+from dozer_tui.assembly import prepare_run
+from dozer_tui.options import Setup
 from drivers.serial_lines import PortLost, port_failure
 from tests.faults import CallbackClock, FullDisk, RefusingDisk
 

@@ -16,9 +16,12 @@ from scipy import stats
 from core.config import build_config
 from core.interfaces import ConfigError
 from dozer_tui.cli import main
-from dozer_tui.experiments import (FAILURE_PENALTY_MM, LocalPool, SweepPlan, aggregate,
-                                   parse_param, parse_seeds, read_results, run_sweep, score_row,
-                                   tune_gains, tuned_toml)
+from dozer_tui.experiments.aggregate import aggregate
+from dozer_tui.experiments.plan import SweepPlan, parse_param, parse_seeds
+from dozer_tui.experiments.pool import LocalPool
+from dozer_tui.experiments.results import read_results
+from dozer_tui.experiments.sweep import run_sweep
+from dozer_tui.experiments.tune import FAILURE_PENALTY_MM, score_row, tune_gains, tuned_toml
 
 FIGURES = ("rms_straight_mm", "rms_clothoid_mm", "rms_circle_mm", "rms_total_mm",
            "true_rms_total_mm")
@@ -179,7 +182,7 @@ def test_aggregate_mean_sd_and_t_interval():
 
 def test_dask_cluster_gives_the_local_results(tmp_path, pool):
     distributed = pytest.importorskip("distributed")
-    from dozer_tui.experiments import DaskPool
+    from dozer_tui.experiments.pool import DaskPool
 
     local = run_sweep(plan(), tmp_path / "local", pool, summary_only=True)
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
@@ -221,7 +224,7 @@ def test_tune_reports_training_and_held_out_and_writes_a_usable_snippet(tmp_path
 
 def test_every_controller_has_tunables_inside_the_config_bounds():
     from core.config import BOUNDS, CONTROLLERS
-    from dozer_tui.experiments import TUNABLES, _value_at
+    from dozer_tui.experiments.tune import TUNABLES, _value_at
 
     assert set(TUNABLES) == set(CONTROLLERS)
     defaults = [build_config(profile) for profile in ("nominal", "stress")]
@@ -242,7 +245,7 @@ class _ScoringPool:
         self.keys, self.optimum, self.controllers = keys, optimum, []
 
     def map_completed(self, fn, jobs):
-        from dozer_tui.experiments import _value_at
+        from dozer_tui.experiments.tune import _value_at
 
         for i, job in enumerate(jobs):
             self.controllers.append(job.cfg.controller.name)
@@ -253,7 +256,7 @@ class _ScoringPool:
 
 @pytest.mark.parametrize("controller", ["pure-pursuit", "stanley", "lqr", "preview"])
 def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller, tmp_path):
-    from dozer_tui.experiments import TUNABLES, _value_at
+    from dozer_tui.experiments.tune import TUNABLES, _value_at
 
     base = build_config()  # names pid: the tuner must drive `controller` all the same
     keys = [t.key for t in TUNABLES[controller]]
@@ -281,7 +284,8 @@ def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
 
 
 def test_the_engine_and_its_commands_import_no_textual():
-    code = ("import sys, dozer_tui.experiments, dozer_tui.commands.sweep, "
+    code = ("import sys, dozer_tui.experiments.sweep, dozer_tui.experiments.tune, "
+            "dozer_tui.experiments.aggregate, dozer_tui.commands.sweep, "
             "dozer_tui.commands.tune; print('textual' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

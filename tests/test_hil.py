@@ -14,7 +14,8 @@ from core.session import load_session
 from core.trajectory import load_trajectory
 from drivers.lab_emulator import EmulatedLab
 from dozer_tui.latency import epoch_to_command_s
-from dozer_tui.services import Setup, prepare_run
+from dozer_tui.assembly import prepare_run
+from dozer_tui.options import Setup
 
 
 @pytest.fixture

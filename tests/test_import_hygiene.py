@@ -1,4 +1,5 @@
-"""core/ and drivers/ load without textual; --batch never imports it; the bare package names
+"""core/ and drivers/ load without textual; --batch never imports it; the headless program in
+dozer_tui never reaches the Textual app (dozer_tui.tui); no import circles; the bare package names
 resolve to this project's folders."""
 
 import subprocess
@@ -13,10 +14,13 @@ HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "co
             "core.circlefit", "drivers.simulated", "drivers.geocom",
             "drivers.geocom_emulator", "drivers.interface_box", "drivers.interface_box_emulator",
             "drivers.serial_lines", "drivers.prism_paths", "drivers.sps930",
-            "dozer_tui.cli", "dozer_tui.options", "dozer_tui.services", "dozer_tui.latency",
+            "dozer_tui.cli", "dozer_tui.options", "dozer_tui.assembly", "dozer_tui.instruments",
+            "dozer_tui.services", "dozer_tui.latency",
             "dozer_tui.commands.batch", "dozer_tui.commands.calibration", "dozer_tui.commands.bench",
             "dozer_tui.commands.sessions", "dozer_tui.commands.trajectory",
-            "dozer_tui.commands.instrument"]
+            "dozer_tui.commands.instrument", "dozer_tui.commands.sweep", "dozer_tui.commands.tune",
+            "dozer_tui.experiments.run", "dozer_tui.experiments.sweep", "dozer_tui.experiments.tune",
+            "dozer_tui.experiments.aggregate", "dozer_tui.benchmarks.sections"]
 
 
 @pytest.mark.parametrize("module", HEADLESS)
@@ -154,9 +158,9 @@ def test_no_import_cycles():
 
 
 # who may import an entry point: cli builds the parser from the commands and starts the app;
-# the bench's `tui` section measures the app itself (a function-level import)
+# the bench's `tui` section (dozer_tui.tui.bench) measures the app itself
 ENTRY_IMPORTERS = {"dozer_tui.cli": {"dozer_tui.__main__"},
-                   "dozer_tui.app": {"dozer_tui.cli", "dozer_tui.commands.bench"}}
+                   "dozer_tui.tui.app": {"dozer_tui.cli", "dozer_tui.tui.bench"}}
 
 
 def test_only_the_cli_imports_the_entry_points():
@@ -174,3 +178,57 @@ def test_only_the_cli_imports_the_entry_points():
             if not allowed:
                 wrong.append(f"{module} -> {target}")
     assert wrong == []
+
+
+# The only ways from the headless program into the Textual app (dozer_tui.tui), both
+# function-level imports: cli starts the app, and the bench's `tui` section, which measures the
+# app, is reached through its one entry point `dozer_tui.tui.bench.bench_tui`
+# (from `dozer_tui.benchmarks.sections.bench_tui`).
+APP = "dozer_tui.tui"
+INTO_THE_APP = {("dozer_tui.cli", "dozer_tui.tui.app"),
+                ("dozer_tui.benchmarks.sections", "dozer_tui.tui.bench")}
+
+
+def _in_app(module: str) -> bool:
+    return module == APP or module.startswith(APP + ".")
+
+
+def _ways_into_the_app(graph: dict[str, set[str]]) -> list[str]:
+    """Each headless module that reaches the app other than through INTO_THE_APP, with the edge."""
+    headless = [m for m in graph if not _in_app(m) and m != "dozer_tui.__main__"]
+    wrong = []
+    for start in headless:
+        seen, todo = {start}, [start]
+        while todo:
+            module = todo.pop()
+            for target in graph[module]:
+                if (module, target) in INTO_THE_APP or target in seen:
+                    continue
+                if _in_app(target):
+                    wrong.append(f"{start}: {module} -> {target}")
+                    continue
+                seen.add(target)
+                todo.append(target)
+    return sorted(wrong)
+
+
+def test_nothing_headless_reaches_the_app():
+    """No module of core, drivers or the headless dozer_tui imports the app package, directly or
+    through others, at module level or inside a function; the two entries above excepted. A sweep
+    worker (dozer_tui.experiments.run) is one of these modules."""
+    graph = _module_imports(ROOT)
+    assert {"dozer_tui.experiments.run", "dozer_tui.assembly", "dozer_tui.tui.app"} <= set(graph)
+    wrong = _ways_into_the_app(graph)
+    assert wrong == [], "headless modules reaching the app: " + "; ".join(wrong)
+
+
+def test_the_app_check_sees_a_way_in():
+    """The check is not vacuous: the entries it allows are real edges, and a headless module
+    reaching the app through another one is found."""
+    graph = _module_imports(ROOT)
+    for module, target in INTO_THE_APP:
+        assert target in graph[module], f"{module} no longer imports {target}: update INTO_THE_APP"
+    bad = {"dozer_tui.assembly": {"dozer_tui.options"}, "dozer_tui.options": {"dozer_tui.tui.messages"},
+           "dozer_tui.tui.messages": set()}
+    assert _ways_into_the_app(bad) == ["dozer_tui.assembly: dozer_tui.options -> dozer_tui.tui.messages",
+                                       "dozer_tui.options: dozer_tui.options -> dozer_tui.tui.messages"]

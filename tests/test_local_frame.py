@@ -17,8 +17,8 @@ from core.session import load_session
 from core.session.reader import recompute_summary
 from core.trajectory import load_trajectory
 from core.trajectory.frame import LocalFrame
-from dozer_tui import services
-from dozer_tui.services import run_simulated
+from dozer_tui import assembly, instruments
+from dozer_tui.assembly import run_simulated
 
 ORIGIN = (500000.0, 5000000.0)
 
@@ -112,16 +112,16 @@ def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path, monkeypa
     trajectory = _oval(tmp_path, ORIGIN)
     local, s_local = _run(tmp_path, trajectory, "local", sigma_cross_m=0.0)
     sent: list[float] = []
-    opened = services.open_instruments
+    opened = assembly.open_instruments
 
     def file_frame_instruments(setup, clock, session_path=None):
         inst = opened(setup, clock, session_path)
         source = _FileFrameSource(inst.source, ORIGIN)
         poll = source.poll
         source.poll = lambda now_s: [sent.append(m.e_m) or m for m in poll(now_s)]
-        return services.Instruments(source, inst.sink, raw_logs=inst.raw_logs, closers=inst.closers)
+        return instruments.Instruments(source, inst.sink, raw_logs=inst.raw_logs, closers=inst.closers)
 
-    monkeypatch.setattr(services, "open_instruments", file_frame_instruments)
+    monkeypatch.setattr(assembly, "open_instruments", file_frame_instruments)
     summary, s_file = _run(tmp_path, trajectory, "file", sigma_cross_m=0.0)
     assert summary["rms_mm"]["all"]["total"] == pytest.approx(local["rms_mm"]["all"]["total"], rel=1e-6)
     written = s_file.measurements["e_m"]

@@ -25,7 +25,8 @@ from drivers.prism_paths import static_point
 from drivers.reconnect import Backoff, ReconnectCancelled, retry_with_backoff
 from drivers.serial_lines import open_serial
 from dozer_tui.commands import instrument
-from dozer_tui.services import Setup, prepare_run
+from dozer_tui.assembly import prepare_run
+from dozer_tui.options import Setup
 from waits import wait_until, wait_until_ui
 
 BAUD = 115200
@@ -247,9 +248,9 @@ def test_a_vanished_station_port_aborts_the_run_and_a_new_run_needs_no_restart(l
 
 
 async def test_connect_screen_waits_for_a_gone_port_and_shows_it(linked_lab, monkeypatch):
-    from dozer_tui.app import DozerApp
+    from dozer_tui.tui.app import DozerApp
     from dozer_tui.options import RunOptions
-    from dozer_tui.screens.connect import ConnectScreen
+    from dozer_tui.tui.screens.connect import ConnectScreen
 
     lab, setup, ts_link, box_link = linked_lab
     monkeypatch.setattr(ConnectScreen, "LISTEN_S", 0.3)

@@ -131,7 +131,7 @@ def test_the_cli_leaves_matplotlib_and_textual_unloaded_until_a_report_is_asked(
 
 
 async def test_the_summary_key_writes_the_report(sessions):
-    from dozer_tui.app import DozerApp
+    from dozer_tui.tui.app import DozerApp
     from dozer_tui.options import RunOptions
 
     path = sessions[1]

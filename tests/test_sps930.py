@@ -370,7 +370,8 @@ def test_lap_session_setup_takes_the_sps930_settings_from_the_config(tmp_path):
     from core.config import build_config
     from core.interfaces import RealClock
     from core.trajectory import load_trajectory
-    from dozer_tui.services import Setup, open_instruments
+    from dozer_tui.instruments import open_instruments
+    from dozer_tui.options import Setup
 
     cfg_file = tmp_path / "lab.toml"
     cfg_file.write_text('[sps930]\nrecord_format = "havasd"\nangle_unit = "gon"\nlatency_s = 0.08\n'

@@ -98,7 +98,7 @@ def test_surveyed_builtin_comes_back_as_its_elements(tmp_path, name, angle_rad):
 
 def test_fitted_oval_tracks_like_its_exact_design(tmp_path):
     """Same seed, same frame, one lap: the fitted oval within 5 % of the exact design's RMS."""
-    from dozer_tui.services import run_simulated
+    from dozer_tui.assembly import run_simulated
 
     rms = {}
     for kind, path in (("design", _rotated_design(tmp_path, "oval")), ("fit", _surveyed(tmp_path, "oval"))):

@@ -7,14 +7,14 @@ import time
 
 from textual.widgets import DataTable, ProgressBar
 
-from dozer_tui.app import DozerApp
-from dozer_tui.messages import CalibrationFinished, CalibrationProgress
-from dozer_tui.screens.calibration import RepositionDialog
-from dozer_tui.screens.calibration.plan import FIT_COLUMNS
-from dozer_tui.screens.calibration.plots import floor_extent
+from dozer_tui.tui.app import DozerApp
+from dozer_tui.tui.messages import CalibrationFinished, CalibrationProgress
+from dozer_tui.tui.screens.calibration import RepositionDialog
+from dozer_tui.tui.screens.calibration.plan import FIT_COLUMNS
+from dozer_tui.tui.screens.calibration.plots import floor_extent
 from dozer_tui.options import RunOptions
-from dozer_tui.services import setup_for_screens
-from dozer_tui.widgets.plot import PlotView
+from dozer_tui.options import setup_for_screens
+from dozer_tui.tui.widgets.plot import PlotView
 
 from waits import wait_until_ui as wait_until
 

@@ -15,11 +15,11 @@ from textual.widgets import Static
 from waits import wait_until_ui
 
 from core.runner import RunnerSnapshot
-from dozer_tui.app import DozerApp
-from dozer_tui.messages import RunStarted
+from dozer_tui.tui.app import DozerApp
+from dozer_tui.tui.messages import RunStarted
 from dozer_tui.options import RunOptions
-from dozer_tui.widgets.panels import LiveNumbers
-from dozer_tui.widgets.plot import PlotView, Series
+from dozer_tui.tui.widgets.panels import LiveNumbers
+from dozer_tui.tui.widgets.plot import PlotView, Series
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 

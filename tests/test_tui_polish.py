@@ -14,13 +14,13 @@ from textual.widgets import Input
 from textual.widgets._footer import FooterKey
 from waits import wait_until_ui
 
-from dozer_tui.app import DozerApp
+from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
-from dozer_tui.screens.calibration.plots import floor_extent
-from dozer_tui.screens.help import HelpScreen
-from dozer_tui.screens.sessions import short_calibration
-from dozer_tui.widgets.histogram import HistogramView, bar, histogram_rows
-from dozer_tui.widgets.plot import PlotView, Series, StickyRange, nice_step, nice_ticks
+from dozer_tui.tui.screens.calibration.plots import floor_extent
+from dozer_tui.tui.screens.help import HelpScreen
+from dozer_tui.tui.screens.sessions import short_calibration
+from dozer_tui.tui.widgets.histogram import HistogramView, bar, histogram_rows
+from dozer_tui.tui.widgets.plot import PlotView, Series, StickyRange, nice_step, nice_ticks
 from test_tui_screens import _fake_session
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)

@@ -1,4 +1,4 @@
-"""The run's garbage collections wait for the quiet slot after a control cycle (dozer_tui.quiet)."""
+"""The run's garbage collections wait for the quiet slot after a control cycle (dozer_tui.tui.quiet)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import gc
 from types import SimpleNamespace
 
 from dozer_tui import quiet
-from dozer_tui.quiet import QuietCollector, due_generation
+from dozer_tui.tui.quiet import QuietCollector, due_generation
 
 
 class Cycle:

@@ -13,7 +13,8 @@ import pytest
 from waits import wait_until_ui
 
 from core.session import load_session
-from dozer_tui.app import DozerApp, measure_live_jitter
+from dozer_tui.tui.app import DozerApp
+from dozer_tui.tui.bench import measure_live_jitter
 from dozer_tui.options import RunOptions
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)  # whole runs: longer waits
@@ -150,7 +151,7 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
 
 
 async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_path, monkeypatch):
-    from dozer_tui.screens import live as live_mod
+    from dozer_tui.tui.screens import live as live_mod
 
     # no fallback within the test: on a loaded host a redraw that waited MAX_DEFER_S for a slot
     # (as designed, for runs without cycles) would otherwise go ahead outside one

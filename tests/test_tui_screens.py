@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dozer_tui.app import DozerApp
+from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
-from dozer_tui.widgets.histogram import HistogramView
-from dozer_tui.widgets.plot import PlotView
+from dozer_tui.tui.widgets.histogram import HistogramView
+from dozer_tui.tui.widgets.plot import PlotView
 
 
 from waits import wait_until_ui as wait_until  # noqa: E402
@@ -193,7 +193,7 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
     """Real drivers against the wire-protocol emulators on pseudo-terminals, via the Connect test."""
     from drivers.geocom_emulator import serve_on_pty as geocom_on_pty, static_point
     from drivers.interface_box_emulator import serve_on_pty as box_on_pty
-    from dozer_tui.screens.connect import ConnectScreen
+    from dozer_tui.tui.screens.connect import ConnectScreen
 
     monkeypatch.setattr(ConnectScreen, "LISTEN_S", 0.5)
     ts_emu, ts_path = geocom_on_pty(prism_at=static_point())
@@ -221,7 +221,7 @@ async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
 
 
 async def test_a_run_ending_while_quitting_does_not_switch_screens(tmp_path):
-    from dozer_tui.messages import RunFinished
+    from dozer_tui.tui.messages import RunFinished
 
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:

@@ -19,7 +19,8 @@ from core.session import recover_session
 from core.session.reader import recompute_summary, read_events
 from core.session.writer import SPACE_RESERVE, SessionWriter
 from core.trajectory import load_trajectory
-from dozer_tui.services import Setup, prepare_run
+from dozer_tui.assembly import prepare_run
+from dozer_tui.options import Setup
 from tests.faults import CallbackClock, FullDisk, RefusingDisk
 
 AT_CYCLE = 150  # the disk fails about 15 s into the first of two laps (55 s each)

@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 from core.config import build_config
-from dozer_tui.services import run_simulated
+from dozer_tui.assembly import run_simulated
 
 TABLES = {"pid": None, "pure-pursuit": "pure_pursuit", "stanley": "stanley", "lqr": "lqr",
           "preview": "preview"}
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     calibration = None
     if args.calibrated:
-        from dozer_tui.commands.bench import fitted_calibration
+        from dozer_tui.benchmarks.accuracy import fitted_calibration
         calibration, _ = fitted_calibration(args.profile)
     grid = json.loads(args.grid)
     seeds = [int(s) for s in args.seeds.split(",")]

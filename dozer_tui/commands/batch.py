@@ -17,8 +17,9 @@ from core.analysis import format_rms_table
 from core.controllers import guided_point_for
 from core.interfaces import ConfigError, PacedClock, RealClock, VirtualClock
 
-from ..options import RunOptions
-from ..services import calibrate_for_run, prepare_run, setup_for, stderr_line
+from ..assembly import prepare_run
+from ..options import RunOptions, setup_for
+from ..services import calibrate_for_run, stderr_line
 
 if TYPE_CHECKING:
     from core.runner import Runner

@@ -16,10 +16,11 @@ from pathlib import Path
 from core.config import CONTROLLERS
 from core.interfaces import ConfigError
 
-from ..experiments import (ALIASES, SweepPlan, add_sweep_arguments, aggregate, base_overrides,
-                           calibration_of,
-                           format_aggregate, open_pool, parse_param, parse_profiles, parse_seeds,
-                           plot_sweep, run_sweep, write_aggregate)
+from ..experiments.aggregate import aggregate, format_aggregate, plot_sweep, write_aggregate
+from ..experiments.plan import (ALIASES, SweepPlan, add_sweep_arguments, base_overrides,
+                                calibration_of, parse_param, parse_profiles, parse_seeds)
+from ..experiments.pool import open_pool
+from ..experiments.sweep import run_sweep
 
 
 def register(subparsers) -> None:

@@ -2,7 +2,7 @@
 seeds of the simulator, checked on held-out seeds, written as a TOML snippet for `--config`.
 
 Runs that stop early or clip a track speed persistently score a large penalty. The keys searched
-per controller are `experiments.TUNABLES`. Never imports textual.
+per controller are `experiments.tune.TUNABLES`. Never imports textual.
 """
 
 from __future__ import annotations
@@ -13,9 +13,10 @@ from pathlib import Path
 from core.config import build_config
 from core.interfaces import ConfigError
 
-from ..experiments import (CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, ProgressBar,
-                           add_sweep_arguments, base_overrides, calibration_of, open_pool,
-                           parse_seeds, tune_gains, tuned_toml)
+from ..experiments.plan import add_sweep_arguments, base_overrides, calibration_of, parse_seeds
+from ..experiments.pool import open_pool
+from ..experiments.progress import ProgressBar
+from ..experiments.tune import CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, tune_gains, tuned_toml
 
 
 def register(subparsers) -> None:

@@ -11,7 +11,7 @@ from core.calibration import (Calibration, CalibrationError, list_library, load_
                               resolve_calibration)
 from core.trajectory import load_trajectory
 
-from ...options import RunOptions
+from dozer_tui.options import RunOptions
 
 NONE_ID = "__none__"  # the library entry "no calibration: the ideal eq. (9)"
 

@@ -1,5 +1,5 @@
 """Connect: the simulator (profile, seed, speed factor) or real instruments (ports, baud), and a
-connection check (`services.check_connection`, in a thread worker): identity, lock state, rate.
+connection check (`instruments.check_connection`, in a thread worker): identity, lock state, rate.
 
 A port that went away (an adapter pulled, a run aborted because its port vanished: a port this
 program had open) is waited for: the check is tried again with backoff (drivers.reconnect), and
@@ -26,9 +26,10 @@ from textual.widgets import Button, Input, Label, RadioButton, RadioSet, Select,
 from core.interfaces import InstrumentError
 from drivers.reconnect import Backoff, ReconnectCancelled, gone_ports, retry_with_backoff
 
+from dozer_tui.options import SPEED_FACTORS, RunOptions
+from dozer_tui.instruments import check_connection
+
 from ..messages import ConnectionTested
-from ..options import SPEED_FACTORS, RunOptions
-from ..services import check_connection
 from ..widgets.panels import StatusBar
 from ..widgets.footer import KeysFooter
 

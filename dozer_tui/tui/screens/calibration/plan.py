@@ -11,7 +11,7 @@ from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_ran
 from core.config import CalibrationConfig, Config
 from core.trajectory import builtin_names, load_trajectory
 
-from ...options import RunOptions
+from dozer_tui.options import RunOptions
 
 # the fit first (p, speed, curvature, radius), so that a 40-column table shows it whole
 FIT_COLUMNS = ("p", "cm/s", "kappa", "R m", "rms mm", "s_r mm", "outl", "rep", "kind")

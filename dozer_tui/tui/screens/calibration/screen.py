@@ -28,10 +28,11 @@ from core.calibration import Calibration, default_calibration_name, format_calib
 from core.calibration.drives import plan_calibration
 from core.config import Config
 
+from dozer_tui.options import SPEED_FACTORS
+from dozer_tui.services import CalibrationJob, open_calibration_rig, save_with_figure
+
 from ...messages import (CalibrationFinished, CalibrationProgress, CalibrationSaved,
                          RepositionRequested)
-from ...options import SPEED_FACTORS
-from ...services import CalibrationJob, open_calibration_rig, save_with_figure
 from ...widgets.panels import StateCheckbox, StatusBar, TextPanel
 from ...widgets.plot import PlotView, Series
 from ...widgets.footer import KeysFooter

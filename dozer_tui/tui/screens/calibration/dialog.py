@@ -9,7 +9,7 @@ from textual.binding import Binding
 from textual.screen import ModalScreen
 from textual.widgets import Static
 
-from ...services import RepositionRequest
+from dozer_tui.services import RepositionRequest
 
 
 class RepositionDialog(ModalScreen[bool]):

@@ -10,12 +10,9 @@ run itself, so the control thread never calls into Textual. A calibration is a
 from __future__ import annotations
 
 import asyncio
-import json
-import math
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from collections import deque
@@ -28,12 +25,14 @@ from textual.app import App
 from textual.binding import Binding
 
 from core.interfaces import Clock, PacedClock, RealClock
-from core.numeric import percentile_ms
-from core.session import SessionWriter, resolve_sessions_dir
-from core.trajectory import load_trajectory
+from core.session import SessionWriter
+
+from dozer_tui.assembly import prepare_run
+from dozer_tui.instruments import Instruments
+from dozer_tui.options import RunOptions, Setup, setup_for_screens
+from dozer_tui.services import CalibrationJob
 
 from .messages import RunFailedToStart, RunFinished, RunStarted
-from .options import RunOptions
 from .quiet import QuietCollector
 from .screens.calibration import CalibrationScreen
 from .screens.connect import ConnectScreen
@@ -43,7 +42,6 @@ from .screens.quit_dialog import QuitDialog
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
 from .screens.trajectory import TrajectoryScreen
-from .services import CalibrationJob, Instruments, Setup, prepare_run, setup_for_screens
 
 if TYPE_CHECKING:
     from core.runner import Runner
@@ -452,117 +450,3 @@ def run_app(options: RunOptions) -> int:
     if app.last_status:
         print(f"dozer-tui: {app.last_status}", file=sys.stderr)
     return int(app.return_code or 0)
-
-
-def _jitter_options(seconds_s: float, speed_factor: float, sessions_dir, trajectory: str,
-                    speed_mps: float) -> RunOptions:
-    """The options of a lateness measurement: enough laps that `seconds_s` ends the run first;
-    sessions in a new temporary folder unless `sessions_dir` is given."""
-    if sessions_dir is None:
-        sessions_dir = tempfile.mkdtemp(prefix="dozer-bench-")
-    options = RunOptions(trajectory=trajectory, speed_mps=speed_mps, speed_factor=speed_factor,
-                         sessions_dir=resolve_sessions_dir(sessions_dir))
-    length = load_trajectory(trajectory).length_m
-    options.laps = max(1, math.ceil(seconds_s * speed_mps / length) + 1)
-    return options
-
-
-def _stop_when_done(runner: Runner, t_start_s: float, seconds_s: float) -> bool:
-    """Ask the run to end once `seconds_s` of its clock have passed; True once it has ended.
-    Reads the clock only (no snapshot): the waiting side must not cost the loop."""
-    if runner.wait(0):
-        return True
-    if runner.clock.now() - t_start_s >= seconds_s:
-        runner.request_stop(f"bench: {seconds_s:g} s of run time", status="completed")
-    return False
-
-
-def _jitter_result(runner: Runner, path: Path, late_wall_s: list[float], speed_factor: float,
-                   plot_updates: int | None) -> dict:
-    res = runner.result
-    summary = None
-    try:
-        summary = json.loads((path / "summary.json").read_text())
-    except (OSError, ValueError):
-        pass
-    return {"lateness_s": [x * speed_factor for x in late_wall_s], "status": res.status,
-            "reason": res.reason, "session_path": str(path), "summary": summary,
-            "sim_time_s": res.sim_time_s, "cycles": res.cycles, "plot_updates": plot_updates,
-            "speed_factor": speed_factor,
-            "p50_wall_ms": percentile_ms(late_wall_s, 50),
-            "p99_wall_ms": percentile_ms(late_wall_s, 99),
-            "max_wall_ms": percentile_ms(late_wall_s, 100)}
-
-
-async def measure_live_jitter(seconds_sim: float = 60.0, speed_factor: float = 1.0, *,
-                              sessions_dir: str | os.PathLike | None = None,
-                              trajectory: str = "oval", speed_mps: float = 0.10,
-                              size: tuple[int, int] = (120, 40), real_time: bool = False) -> dict:
-    """Drive a simulated run with the Live screen drawing headless at its normal rates; stop
-    after `seconds_sim` seconds of the run's clock.
-
-    real_time False: the loop runs in lockstep on a `PacedClock` at `speed_factor`, and its
-    lateness is the clock's, how late in wall time each wake-up came after its paced target.
-    real_time True (the bench; `speed_factor` must be 1): the loop runs on a `RealClock`, as with
-    real instruments, and its lateness is the runner's own (wake-up time minus the time it asked
-    for, `RunResult.lateness_s`), measured exactly as `measure_loop_jitter` measures it without
-    a UI. Returns {"lateness_s": [...] (that lateness times `speed_factor`, control-clock
-    seconds), "status", "reason", "session_path", "summary", "sim_time_s", "cycles",
-    "plot_updates", "p50_wall_ms", "p99_wall_ms", "max_wall_ms" (wall ms)}.
-    """
-    if real_time and speed_factor != 1.0:
-        raise ValueError("a real-time measurement runs at 1x")
-    options = _jitter_options(seconds_sim, speed_factor, sessions_dir, trajectory, speed_mps)
-    app = DozerApp(options, install_signals=False, first_screen="live")
-    async with app.run_test(size=size) as pilot:
-        await pilot.pause()
-        if not app.start_run(clock=RealClock() if real_time else None):
-            raise RuntimeError(app.last_status)
-        while app.run_ctx is None:
-            if not app._starting.is_set() and app.run_ctx is None:
-                raise RuntimeError(app.last_status or "the run did not start")
-            await asyncio.sleep(0.02)
-        runner = app.runner
-        live = app.get_screen("live")
-        t_start = runner.clock.now()
-        while not _stop_when_done(runner, t_start, seconds_sim):
-            await asyncio.sleep(0.05)
-        plot_updates = live.plot_updates
-        # the run ends with the instruments closed and then a switch to the Summary: leaving
-        # run_test in between tears the Summary down while it mounts
-        deadline = time.monotonic() + SAFE_STOP_WAIT_S
-        while ((not app.run_ctx.closed or app.screen is not app.get_screen("summary"))
-               and time.monotonic() < deadline):
-            await asyncio.sleep(0.02)
-        await pilot.pause()
-    res = runner.result
-    wall = None if real_time else getattr(runner.clock, "wall_lateness_s", None)
-    late_wall_s = (list(wall) if wall is not None
-                   else [x / speed_factor for x in res.lateness_s])
-    return _jitter_result(runner, app.run_ctx.session_path, late_wall_s, speed_factor,
-                          plot_updates)
-
-
-def measure_loop_jitter(seconds_s: float = 60.0, *,
-                        sessions_dir: str | os.PathLike | None = None, trajectory: str = "oval",
-                        speed_mps: float = 0.10) -> dict:
-    """The other half of `measure_live_jitter(..., real_time=True)`: the same run, set up the
-    same way (options, session, simulated rig, `RealClock`, the runner's own thread, the same
-    stop rule), with no UI at all. Returns the same keys (plot_updates None)."""
-    options = _jitter_options(seconds_s, 1.0, sessions_dir, trajectory, speed_mps)
-    runner, writer, inst = prepare_run(setup_for_screens(options), RealClock())
-    try:
-        runner.start_thread()
-        t_start = runner.clock.now()
-        while not _stop_when_done(runner, t_start, seconds_s):
-            runner.wait(0.05)
-    finally:
-        runner.wait(SAFE_STOP_WAIT_S)
-        inst.close()
-    return _jitter_result(runner, Path(writer.path), list(runner.result.lateness_s), 1.0, None)
-
-
-def measure_live_jitter_sync(seconds_sim: float = 60.0, speed_factor: float = 1.0,
-                             **kwargs) -> dict:
-    """`measure_live_jitter` for callers without an event loop (the bench command)."""
-    return asyncio.run(measure_live_jitter(seconds_sim, speed_factor, **kwargs))

@@ -16,7 +16,7 @@ if TYPE_CHECKING:
     from core.calibration import Calibration
     from core.session import Session
 
-    from .services import RepositionRequest
+    from dozer_tui.services import RepositionRequest
 
 
 @dataclass

@@ -25,7 +25,7 @@ from ..widgets.plot import PlotView, Series
 NUMBERS_PERIOD_S = 0.2  # 5 Hz
 PLOT_PERIOD_S = 0.7  # about 1.5 Hz
 # While a run is active the redraws wait for the quiet time just after a control cycle
-# (dozer_tui.quiet), so a redraw holding the GIL never lands on the control thread's wake-up. A
+# (dozer_tui.tui.quiet), so a redraw holding the GIL never lands on the control thread's wake-up. A
 # tick shorter than the slot sees every slot; without cycles (lost lock, stale data) the redraws
 # go ahead after MAX_DEFER_S.
 TICK_S = 0.02

@@ -1,0 +1,156 @@
+"""A lap session put together from its resolved `options.Setup`: the session folder and its
+manifest, the instruments, the runner. `--batch`, the TUI, sweeps, tuning and the bench all go
+through `prepare_run`, so every path drives the same code. Imports no textual.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from core.calibration import Calibration, apply_calibration, save_calibration
+from core.config import Config, to_dict
+from core.controllers import build_controller, guided_point_for, term_columns
+from core.interfaces import Clock, VirtualClock
+from core.session import SAMPLE_COLUMNS, SessionWriter, recover_crashed, software_version
+from core.trajectory import export_csv, load_for_run
+from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
+
+from .instruments import Instruments, open_instruments
+from .options import Setup
+
+if TYPE_CHECKING:
+    from core.runner import Runner
+
+Progress = Callable[[str], None]
+
+
+def precontrol_maps(setup: Setup):
+    """(p_of_kappa, kappa_of_p, description) from the calibration, or None for the ideal map."""
+    cal = setup.calibration
+    if cal is None:
+        return None, None, (f"none: ideal eq. (9) with effective gauge "
+                            f"{setup.cfg.controller.effective_gauge_m} m")
+    pts = setup.trajectory.points(0.05)["curvature_1pm"]
+    cal.check_covers(float(pts.min()), float(pts.max()), setup.cfg.run.speed_mps)
+    return cal.p_of_kappa, cal.kappa_of_p, setup.calibration_ref or cal.name
+
+
+def manifest_for(setup: Setup, calibration_desc: str) -> dict:
+    traj = setup.trajectory
+    c = setup.cfg
+    return {
+        "label": setup.label,
+        "software": {"name": "dozer-tui", "version": software_version()},
+        "host": socket.gethostname(),
+        "mode": "simulator" if setup.simulated else "hardware",
+        "seed": c.run.seed,
+        "sim_profile": c.run.sim_profile if setup.simulated else None,
+        "trajectory": {"name": traj.name, "source": traj.source, "length_m": traj.length_m,
+                       "closed": traj.closed, "guided_point": traj.guided_point,
+                       "digest": traj.digest()},
+        "calibration": calibration_desc,
+        "laps": c.run.laps,
+        "speed_mps": c.run.speed_mps,
+        "precontrol": c.controller.precontrol,
+        "controller": controller_record(setup),
+        "filter": c.filter.enabled,
+        "excluded_laps": list(c.run.excluded_laps),
+        "total_station": setup.total_station,
+        "rc_port": setup.box_port,  # the interface box's port; the key is kept for old readers
+        "voltage_map": to_dict(c.voltage),
+        "config": to_dict(c),
+    }
+
+
+def controller_record(setup: Setup) -> dict:
+    """The controller of a session and its gains as used (the LQR forms: in curvature units,
+    computed for this run's speed and period; they do not depend on the steering map)."""
+    c = setup.cfg.controller
+    ideal = ideal_p_of_kappa(c.effective_gauge_m), ideal_kappa_of_p(c.effective_gauge_m)
+    offset = setup.cfg.vehicle.prism_offset_m if setup.trajectory.guided_point == "prism" else 0.0
+    ctl = build_controller(setup.cfg, *ideal, offset)
+    return {"name": c.name, "feedforward": c.precontrol and c.feedforward,
+            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains()}
+
+
+def session_label(setup: Setup) -> str:
+    c = setup.cfg
+    parts = [setup.trajectory.name,
+             "sim-" + c.run.sim_profile if setup.simulated else "hw",
+             *([c.controller.name] if c.controller.name != "pid" else []),
+             "ff" if c.controller.precontrol else "noff",
+             "kf" if c.filter.enabled else "nokf",
+             f"s{c.run.seed}"]
+    return setup.label or "_".join(parts)
+
+
+def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
+                writer_class: type[SessionWriter] = SessionWriter, per_cycle_files: bool = True,
+                recover: bool = True) -> tuple[Runner, SessionWriter, Instruments]:
+    """Create the session folder, the instruments and the runner. Returns (runner, writer, inst).
+
+    The session exists before the instruments are opened so that their raw line logs land in it;
+    if opening them fails, the session is closed as aborted with the reason. A sweep passes
+    `per_cycle_files=False` (manifest and summary only) and `recover=False` (it recovers the
+    folder once, not before each of its thousands of runs).
+    """
+    # the runner's Kalman filter (filterpy) takes over a second to import: only a run pays it,
+    # not every `dozer-tui` command
+    from core.runner import Runner
+
+    if recover:
+        damaged: list[tuple[Path, str]] = []
+        recover_crashed(setup.sessions_dir, damaged=damaged)
+        for path, why in damaged if progress is not None else ():
+            progress(f"warning: session {path.name} is damaged and was left as it is: {why}")
+    guided = guided_point_for(setup.cfg, setup.trajectory.guided_point)
+    if guided != setup.trajectory.guided_point:
+        setup = dataclasses.replace(setup, trajectory=setup.trajectory.with_guided_point(guided))
+    if setup.calibration is not None:  # its lag and gauge replace the configured defaults
+        setup = dataclasses.replace(setup, cfg=apply_calibration(setup.cfg, setup.calibration))
+    p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
+    columns = SAMPLE_COLUMNS + [c for c in term_columns(setup.cfg) if c not in SAMPLE_COLUMNS]
+    writer = writer_class(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc),
+                          per_cycle_files=per_cycle_files, sample_columns=columns)
+    inst = None
+    try:
+        inst = open_instruments(setup, clock, writer.path)
+        writer.update_manifest(raw_logs=[Path(path).name for path in inst.raw_logs],
+                               instruments={"total_station": inst.source.identity(),
+                                            "interface_box": inst.sink.identity()})
+        if per_cycle_files:
+            export_csv(setup.trajectory, writer.path / "trajectory.csv")
+        if setup.calibration is not None:
+            save_calibration(setup.calibration, writer.path / "calibration.json")
+        runner = Runner(setup.cfg, setup.trajectory, inst.source, inst.sink, clock, writer=writer,
+                        truth=inst.truth, p_of_kappa=p_of_kappa, kappa_of_p=kappa_of_p,
+                        progress=progress, instruments_local=inst.local)
+    except BaseException as exc:  # a MemoryError or ctrl+c too: the folder exists, close it
+        if inst is not None:
+            inst.close()
+        try:
+            writer.close("aborted", f"could not start: {type(exc).__name__}: {exc}")
+        except Exception:  # noqa: BLE001 - the first error is the one to report
+            pass
+        raise
+    return runner, writer, inst
+
+
+def run_simulated(cfg: Config, sessions_dir: Path, calibration: Calibration | None = None,
+                  calibration_ref: str = "", label: str = "", progress: Progress | None = None,
+                  **writer_options):
+    """One lap session on the simulator, on a virtual clock. Returns (result, summary, path).
+    `writer_options`: those of `prepare_run` (writer_class, per_cycle_files, recover)."""
+    setup = Setup(cfg=cfg, trajectory=load_for_run(cfg),
+                  sessions_dir=Path(sessions_dir), calibration=calibration,
+                  calibration_ref=calibration_ref, label=label)
+    runner, writer, inst = prepare_run(setup, VirtualClock(), progress, **writer_options)
+    try:
+        result = runner.run()
+    finally:
+        inst.close()
+    return result, writer.summary, writer.path

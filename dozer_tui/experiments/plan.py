@@ -1,0 +1,277 @@
+"""What a sweep runs: the swept parameters (`KEY=V1,V2,...`, `KEY=START:STOP:STEP`), the seeds and
+profiles, and the plan that turns them into one validated config per run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from core.config import Config, build_config
+from core.interfaces import ConfigError
+
+if TYPE_CHECKING:
+    from core.calibration import Calibration
+
+
+# Names that stand for several config keys set to one value. The anticipation distance is the
+# prism offset the software assumes (vehicle) and the one the simulated dozer carries (plant).
+ALIASES: dict[str, tuple[str, ...]] = {
+    "prism_offset_m": ("vehicle.prism_offset_m", "plant.prism_offset_m"),
+}
+
+
+# Set by the sweep itself, never by --param.
+RESERVED_KEYS = ("run.seed", "run.sim_profile")
+
+
+@dataclass(frozen=True)
+class SweepParam:
+    """One swept quantity: its column name, the config keys (TOML paths) it sets, its values."""
+
+    name: str
+    keys: tuple[str, ...]
+    values: tuple[Any, ...]
+
+
+def _default_at(key: str) -> Any:
+    """The default value at TOML path `key` (ConfigError naming it if there is no such key)."""
+    obj: Any = Config()
+    where = []
+    for part in key.split("."):
+        if not dataclasses.is_dataclass(obj):
+            raise ConfigError(f"--param: '{'.'.join(where)}' is a value, not a table, in '{key}'")
+        names = [f.name for f in dataclasses.fields(obj)]
+        if part not in names:
+            table = ".".join(where) or "the top level"
+            raise ConfigError(f"--param: unknown config key '{key}' (no '{part}' in {table}; "
+                              f"known: {', '.join(names)})")
+        obj = getattr(obj, part)
+        where.append(part)
+    if dataclasses.is_dataclass(obj):
+        raise ConfigError(f"--param: '{key}' is a table; give one of its keys")
+    return obj
+
+
+def _parse_value(text: str, proto: Any, key: str) -> Any:
+    text = text.strip()
+    try:
+        if isinstance(proto, bool):
+            if text.lower() not in ("true", "false"):
+                raise ValueError
+            return text.lower() == "true"
+        if isinstance(proto, int):
+            return int(text)
+        if isinstance(proto, float):
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        if isinstance(proto, str):
+            return text
+    except ValueError:
+        kind = {bool: "true or false", int: "a whole number", float: "a number"}[type(proto)]
+        raise ConfigError(f"--param {key}: '{text}' is not {kind}") from None
+    raise ConfigError(f"--param {key}: a value of this kind cannot be swept")
+
+
+def parse_param(text: str) -> SweepParam:
+    """`KEY=V1,V2,...` or `KEY=START:STOP:STEP` (STOP included); KEY a TOML path, several joined
+    by commas (`a,b=...`, all set to each value) or an alias (ALIASES). ConfigError if bad."""
+    lhs, sep, rhs = text.partition("=")
+    if not sep or not lhs.strip() or not rhs.strip():
+        raise ConfigError(f"--param '{text}': expected KEY=V1,V2,... or KEY=START:STOP:STEP")
+    lhs = lhs.strip()
+    keys = ALIASES.get(lhs) or tuple(k.strip() for k in lhs.split(","))
+    for key in keys:
+        if key in RESERVED_KEYS:
+            raise ConfigError(f"--param {key}: set by the sweep; use --seeds / --sim-profile")
+    protos = [_default_at(k) for k in keys]
+    if len({type(p) for p in protos}) > 1:
+        raise ConfigError(f"--param {lhs}: the keys hold values of different kinds")
+    proto = protos[0]
+    if ":" in rhs:
+        parts = rhs.split(":")
+        if len(parts) != 3 or isinstance(proto, (bool, str)):
+            raise ConfigError(f"--param {lhs}: a range is START:STOP:STEP of numbers, got '{rhs}'")
+        start, stop, step = (_parse_value(p, 0.0, lhs) for p in parts)
+        if step <= 0 or stop < start:
+            raise ConfigError(f"--param {lhs}: range '{rhs}' needs STEP > 0 and STOP >= START")
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        values = [round(start + i * step, 10) for i in range(n)]
+        if isinstance(proto, int):
+            if any(v != int(v) for v in values):
+                raise ConfigError(f"--param {lhs}: whole numbers only, got range '{rhs}'")
+            values = [int(v) for v in values]
+    else:
+        values = [_parse_value(v, proto, lhs) for v in rhs.split(",") if v.strip()]
+    if not values:
+        raise ConfigError(f"--param {lhs}: no values")
+    if len(set(values)) != len(values):
+        raise ConfigError(f"--param {lhs}: a value is given twice")
+    name = lhs if lhs in ALIASES or len(keys) == 1 else "+".join(keys)
+    return SweepParam(name, tuple(keys), tuple(values))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """`1-20`, `3`, `1,4,7-9` -> the seeds in order, each once. ConfigError if bad."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            lo, dash, hi = part.partition("-")
+            first, last = int(lo), int(hi) if dash else int(lo)
+            if last < first:
+                raise ValueError
+            seeds.extend(s for s in range(first, last + 1) if s not in seeds)
+    except ValueError:
+        raise ConfigError(f"--seeds '{text}': expected e.g. 1-20 or 1,4,7-9") from None
+    if not seeds:
+        raise ConfigError(f"--seeds '{text}': no seeds")
+    return seeds
+
+
+def parse_profiles(text: str) -> list[str]:
+    return [p.strip() for p in text.split(",") if p.strip()]
+
+
+def _nested(key: str, value: Any) -> dict:
+    out: Any = value
+    for part in reversed(key.split(".")):
+        out = {part: out}
+    return out
+
+
+def _merge(into: dict, more: dict) -> dict:
+    for k, v in more.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+    return into
+
+
+def cell_text(value: Any) -> str:
+    """A parameter value as results.csv holds it (and as runs are keyed on)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: the parameter values (by SweepParam.name), seed and profile."""
+
+    values: tuple[tuple[str, Any], ...]
+    seed: int
+    profile: str
+
+    def key(self) -> tuple[str, ...]:
+        return (*(cell_text(v) for _, v in self.values), str(self.seed), self.profile)
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """A sweep: base settings, the swept parameters (their product), seeds and profiles."""
+
+    params: tuple[SweepParam, ...]
+    seeds: tuple[int, ...]
+    profiles: tuple[str, ...] = ("nominal",)
+    config_file: str | None = None
+    base: dict = dataclasses.field(default_factory=dict)  # overrides, e.g. {"run": {"laps": 2}}
+
+    def specs(self) -> list[RunSpec]:
+        grids = itertools.product(*(p.values for p in self.params))
+        combos = [tuple(zip((p.name for p in self.params), vals)) for vals in grids]
+        return [RunSpec(values, seed, profile) for profile in self.profiles for values in combos
+                for seed in self.seeds]
+
+    def overrides(self, values: Iterable[tuple[str, Any]]) -> dict:
+        by_name = {p.name: p for p in self.params}
+        out = json.loads(json.dumps(self.base))
+        for name, value in values:
+            for key in by_name[name].keys:
+                _merge(out, _nested(key, value))
+        return out
+
+    def configs(self) -> dict[RunSpec, Config]:
+        """The config of every run, each combination built (and validated) once: ConfigError
+        naming the parameter values and the key before any run starts."""
+        out: dict[RunSpec, Config] = {}
+        built: dict[tuple, Config] = {}
+        for spec in self.specs():
+            combo = (spec.values, spec.profile)
+            if combo not in built:
+                try:
+                    built[combo] = build_config(profile=spec.profile, config_file=self.config_file,
+                                                overrides=self.overrides(spec.values))
+                except ConfigError as exc:
+                    where = ", ".join(f"{n}={cell_text(v)}" for n, v in spec.values)
+                    raise ConfigError(f"{where or 'the base settings'} (profile {spec.profile}): "
+                                      f"{exc}") from None
+            cfg = built[combo]
+            out[spec] = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=spec.seed))
+        return out
+
+    def fingerprint(self) -> dict:
+        """What must match for a sweep folder to be resumed: the base settings and the file."""
+        digest = None
+        if self.config_file:
+            digest = hashlib.sha256(Path(self.config_file).read_bytes()).hexdigest()[:16]
+        return {"base": self.base, "config_file": self.config_file, "config_sha256": digest,
+                "params": [p.name for p in self.params],
+                "keys": {p.name: list(p.keys) for p in self.params}}
+
+
+# ---- the command line of sweep and tune -------------------------------------------------------
+
+
+def add_sweep_arguments(parser) -> None:
+    """The run settings and the pool options `sweep` and `tune` share (each adds its own
+    `--controller`: optional in sweep, required in tune)."""
+    parser.add_argument("--trajectory", default="oval", metavar="NAME|FILE",
+                        help="oval (default), eight, kidney, or a point file")
+    parser.add_argument("--laps", type=int, help="laps per run (default 4)")
+    parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
+    parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
+    parser.add_argument("--calibration", metavar="NAME|PATH",
+                        help="every run through this saved steering calibration (its map, lag "
+                             "and gauge), as a lab's runs are; default none")
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                        help="send the runs to this Dask scheduler instead (needs the cluster "
+                             "extra: pip install 'dozer-tui[cluster]')")
+
+
+def calibration_of(args) -> tuple[Calibration | None, str]:
+    """The calibration `--calibration` names (a file, or a library entry of the sessions
+    folder) and its path; (None, "") without one. CalibrationError names what is wrong."""
+    if not getattr(args, "calibration", None):
+        return None, ""
+    from core.calibration import load_calibration, resolve_calibration
+    from core.session import resolve_sessions_dir
+
+    given = Path(args.calibration)  # a file needs no sessions folder (which resolving creates)
+    path = given if given.is_file() else resolve_calibration(given, resolve_sessions_dir())
+    return load_calibration(path), str(path)
+
+
+def base_overrides(args) -> dict:
+    run: dict = {"trajectory": args.trajectory}
+    if args.laps is not None:
+        run["laps"] = args.laps
+    if args.speed is not None:
+        run["speed_mps"] = args.speed
+    out: dict = {"run": run}
+    if getattr(args, "controller", None):
+        out["controller"] = {"name": args.controller}
+    return out
