@@ -4,10 +4,14 @@ A TOML file mirrors the dataclass tree: top-level tables `[vehicle]`, `[plant]`,
 `[total_station]`, `[controller]`, `[controller.gains_precontrol]`, `[filter]`, `[voltage]`,
 `[run]`, `[calibration]`, `[sps930]`. Unknown tables or keys and values of the wrong type are errors that name
 the file and the key. Precedence: CLI > config file > simulator profile > defaults.
+`overrides_at` and `value_at` are the one way between a dotted key (`run.laps`) and the tree.
+
+Longer than 600 lines: the dataclasses and BOUNDS, the range of every key, belong together.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 from dataclasses import dataclass, fields, replace
@@ -538,6 +542,40 @@ def apply_overrides(obj, data: dict, where: str):
         else:
             changes[key] = _coerce(value, current, f"{where}.{key}")
     return replace(obj, **changes) if changes else obj
+
+
+def overrides_at(values: dict[str, Any], into: dict | None = None) -> dict:
+    """Dotted keys (TOML paths such as `run.laps`) and their values as the nested table that
+    `apply_overrides` and `build_config` take, merged into a copy of `into` if given (a key set
+    here wins). The one way from a key path to a table: command-line options, sweep parameters
+    and tuned gains all go through it."""
+    out = copy.deepcopy(into) if into else {}
+    for key, value in values.items():
+        table = out
+        *parents, leaf = key.split(".")
+        for part in parents:
+            table = table.setdefault(part, {})
+        table[leaf] = value
+    return out
+
+
+def value_at(obj, key: str) -> Any:
+    """The value at the dotted key `key` of a config dataclass tree (`Config()`, a built one):
+    ConfigError naming the key if there is no such key or it names a table."""
+    where: list[str] = []
+    for part in key.split("."):
+        if not dataclasses.is_dataclass(obj):
+            raise ConfigError(f"'{'.'.join(where)}' is a value, not a table, in '{key}'")
+        names = [f.name for f in fields(obj)]
+        if part not in names:
+            table = ".".join(where) or "the top level"
+            raise ConfigError(f"unknown config key '{key}' (no '{part}' in {table}; "
+                              f"known: {', '.join(names)})")
+        obj = getattr(obj, part)
+        where.append(part)
+    if dataclasses.is_dataclass(obj):
+        raise ConfigError(f"'{key}' is a table; give one of its keys")
+    return obj
 
 
 MAX_CONFIG_BYTES = 1 << 20  # a config file is a page of settings, not data

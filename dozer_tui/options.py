@@ -1,8 +1,13 @@
-"""The options of a lap session: the command line's run arguments, parsed once into `RunOptions`,
-which the batch command and the TUI's screens read and edit (the screens through the app).
+"""The options of a lap session: the run arguments declared once, parsed once into `RunOptions`,
+and resolved into the `Setup` that `assembly.prepare_run` turns into a session.
 
-`RunOptions.to_config()` is the one way from these options to a `core.config.Config`, for
-`--batch` and the TUI alike. Imports no textual.
+`add_run_arguments` declares the arguments of `dozer-tui` (the TUI and --batch); `sweep` and
+`tune` take the ones that define a run through `add_config_arguments`, and
+`config_overrides(args)` is the one way from those arguments to config keys for all of them, as
+`calibration_of` is the one rule for finding a calibration. `RunOptions.from_args` resolves the
+configuration once (defaults, profile, file, arguments); the screens edit the options, and
+`to_config()` resolves it again only when they have changed one of its choices. Imports no
+textual.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
-from core.config import CONTROLLERS, Bound, Config, build_config
+from core.config import CONTROLLERS, Bound, Config, build_config, overrides_at, value_at
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 from core.trajectory import check_drivable, load_for_run
@@ -58,13 +63,29 @@ def bounded(option: str, convert=float):
 
     parse.__name__ = convert.__name__  # argparse names the type in its messages
     return parse
+
+
 SOURCES = ("sim", "geocom", "sps930")
 
+# The run arguments that set a config key: (argparse dest, dotted key), given when not None;
+# and the flags that switch a key off.
+ARGUMENT_KEYS = (("trajectory", "run.trajectory"), ("alignment", "run.alignment"),
+                 ("laps", "run.laps"), ("speed", "run.speed_mps"), ("seed", "run.seed"),
+                 ("guided_point", "controller.guided_point"), ("controller", "controller.name"))
+OFF_FLAGS = (("no_precontrol", "controller.precontrol"), ("no_feedforward", "controller.feedforward"),
+             ("no_filter", "filter.enabled"))
+# The RunOptions fields that are config choices (the screens edit them), by dotted key; the
+# profile is build_config's own argument.
+CHOICE_KEYS = {"trajectory": "run.trajectory", "alignment": "run.alignment", "laps": "run.laps",
+               "speed_mps": "run.speed_mps", "seed": "run.seed",
+               "precontrol": "controller.precontrol", "feedforward": "controller.feedforward",
+               "guided_point": "controller.guided_point", "controller": "controller.name",
+               "filter": "filter.enabled"}
 
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """The lap-session arguments of `dozer-tui` (the TUI and --batch share them)."""
-    g = parser.add_argument_group("lap session (TUI and --batch)")
-    g.add_argument("--batch", action="store_true", help="run headless: drive the laps, print the RMS table")
+
+def add_config_arguments(g, *, controller: bool = True) -> None:
+    """The arguments that define a run, shared by `dozer-tui` (--batch and the TUI), `sweep` and
+    `tune` (which declares its own --controller: `controller=False`)."""
     g.add_argument("--trajectory", metavar="NAME|FILE", help="oval (default), eight, kidney, a point file "
                    "or a LandXML file (.xml)")
     g.add_argument("--alignment", metavar="NAME", help="the alignment of a LandXML file that holds several")
@@ -76,31 +97,63 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-feedforward", action="store_true", help="no curvature feed-forward")
     g.add_argument("--guided-point", choices=("cg", "prism"),
                    help="the point whose deviation is regulated (default: the trajectory's)")
-    g.add_argument("--controller", metavar="NAME",
-                   help=f"lateral controller: {', '.join(CONTROLLERS)} (default pid); its gains "
-                        "from the [controller.NAME] config table")
+    if controller:
+        g.add_argument("--controller", metavar="NAME",
+                       help=f"lateral controller: {', '.join(CONTROLLERS)} (default pid); its gains "
+                            "from the [controller.NAME] config table")
     g.add_argument("--no-filter", action="store_true", help="use the raw positions, no Kalman filter")
+    g.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    g.add_argument("--calibration", metavar="NAME|PATH",
+                   help="use a saved steering calibration (its map, lag and gauge): a file, or a "
+                        "name in the library of the sessions folder")
+    g.add_argument("--sessions-dir", metavar="DIR", help="the sessions folder (default ./sessions "
+                   "or $DOZER_TUI_SESSIONS): --batch and the TUI save there, --calibration NAME "
+                   "looks in its library")
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The lap-session arguments of `dozer-tui` (the TUI and --batch share them)."""
+    g = parser.add_argument_group("lap session (TUI and --batch)")
+    g.add_argument("--batch", action="store_true", help="run headless: drive the laps, print the RMS table")
+    add_config_arguments(g)
     g.add_argument("--seed", type=int, help="simulator seed (default 1)")
     g.add_argument("--sim-profile", choices=("nominal", "stress"), help="simulator profile (default nominal)")
-    g.add_argument("--config", metavar="FILE.toml", help="configuration file")
-    g.add_argument("--sessions-dir", metavar="DIR", help="where sessions are saved (default ./sessions "
-                   "or $DOZER_TUI_SESSIONS)")
     g.add_argument("--total-station", default="sim", metavar="sim|geocom:PORT|sps930:PORT",
                    help="position source (default: the simulator)")
     g.add_argument("--box", "--rc", dest="box", metavar="PORT",
                    help="interface box port (real instruments); --rc is the old name")
     g.add_argument("--baud", type=bounded("--baud", int), help="total-station baud rate")
-    g.add_argument("--calibration", metavar="NAME|PATH", help="use a saved steering calibration")
     g.add_argument("--calibrate", action="store_true",
                    help="run the calibration drives first, then the laps with the new calibration")
     g.add_argument("--label", default="", help="name part of the session folder")
-    t = parser.add_argument_group("TUI")
     g.add_argument("--speed-factor", type=bounded("--speed-factor"), metavar="F",
                    help="simulator: at most F simulated seconds per wall second, in lockstep with the "
                    "loop (TUI default 1; --batch default: as fast as possible); refused with real "
                    "instruments, which run in real time")
+    t = parser.add_argument_group("TUI")
     t.add_argument("--no-mouse", action="store_true", help="no mouse reporting (keyboard only)")
     t.add_argument("--ascii", action="store_true", help="ASCII plots (no braille fonts needed)")
+
+
+def config_overrides(args: argparse.Namespace) -> dict:
+    """The config keys the run arguments given set, as the nested table build_config takes.
+    Arguments a parser does not declare (sweep has no --seed) count as not given."""
+    given = {key: getattr(args, dest) for dest, key in ARGUMENT_KEYS
+             if getattr(args, dest, None) is not None}
+    given.update({key: False for dest, key in OFF_FLAGS if getattr(args, dest, False)})
+    return overrides_at(given)
+
+
+def calibration_of(ref: str | None, sessions_dir: str | Path | None = None
+                   ) -> tuple[Calibration | None, str]:
+    """The calibration `--calibration` names and its path: a file as it is (it needs no sessions
+    folder), else the entry of that name in the library of the sessions folder (`sessions_dir`,
+    as --sessions-dir gives it); (None, "") without one. CalibrationError says what is wrong."""
+    if not ref:
+        return None, ""
+    given = Path(ref)
+    path = given if given.is_file() else resolve_calibration(ref, resolve_sessions_dir(sessions_dir))
+    return load_calibration(path), str(path)
 
 
 @dataclass
@@ -133,64 +186,50 @@ class RunOptions:
     ascii: bool = False
     mouse: bool = True
     trajectory_obj: Trajectory | None = field(default=None, repr=False)  # loaded on its screen
+    # the configuration resolved for the choices above, and those choices (to_config keeps both)
+    config: Config | None = field(default=None, repr=False, compare=False)
+    config_choices: tuple | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> RunOptions:
-        """The options from parsed `add_run_arguments` arguments; values left out come from the
-        config file (or the defaults). ConfigError / CalibrationError if one is bad."""
+        """The options from parsed `add_run_arguments` arguments, the configuration resolved once:
+        values left out come from the config file (or the defaults). ConfigError /
+        CalibrationError if one is bad."""
+        if args.total_station != "sim" and args.speed_factor is not None:
+            # time is not ours to pace with real instruments
+            raise ConfigError(f"--speed-factor {args.speed_factor:g} paces the simulator only: "
+                              f"with real instruments (--total-station {args.total_station}) "
+                              f"the run goes in real time; leave --speed-factor out")
+        cfg = build_config(profile=args.sim_profile, config_file=args.config,
+                           overrides=config_overrides(args))
         opts = cls(config_file=args.config, label=args.label or "", baud=args.baud,
-                   box_port=args.box or "",
+                   box_port=args.box or "", sim_profile=cfg.run.sim_profile,
                    speed_factor=1.0 if args.speed_factor is None else float(args.speed_factor),
                    paced_batch=args.speed_factor is not None,
-                   ascii=bool(args.ascii), mouse=not args.no_mouse, calibrate=bool(args.calibrate))
+                   ascii=bool(args.ascii), mouse=not args.no_mouse, calibrate=bool(args.calibrate),
+                   sessions_dir=resolve_sessions_dir(args.sessions_dir), config=cfg,
+                   **{name: value_at(cfg, key) for name, key in CHOICE_KEYS.items()})
+        opts.config_choices = opts._choices()
         if args.total_station != "sim":
-            if args.speed_factor is not None:  # time is not ours to pace with real instruments
-                raise ConfigError(f"--speed-factor {args.speed_factor:g} paces the simulator only: "
-                                  f"with real instruments (--total-station {args.total_station}) "
-                                  f"the run goes in real time; leave --speed-factor out")
             opts.source, _, opts.ts_port = args.total_station.partition(":")
-        run: dict = {}
-        for key, value in (("trajectory", args.trajectory), ("alignment", args.alignment), ("laps", args.laps),
-                           ("speed_mps", args.speed), ("seed", args.seed)):
-            if value is not None:
-                run[key] = value
-        overrides: dict = {"run": run} if run else {}
-        ctl: dict = {}
-        if args.no_precontrol:
-            ctl["precontrol"] = False
-        if args.no_feedforward:
-            ctl["feedforward"] = False
-        if args.guided_point:
-            ctl["guided_point"] = args.guided_point
-        if args.controller is not None:
-            ctl["name"] = args.controller
-        if ctl:
-            overrides["controller"] = ctl
-        if args.no_filter:
-            overrides["filter"] = {"enabled": False}
-        cfg = build_config(profile=args.sim_profile, config_file=args.config, overrides=overrides)
-        opts.trajectory, opts.laps = cfg.run.trajectory, cfg.run.laps
-        opts.alignment = cfg.run.alignment
-        opts.speed_mps, opts.seed, opts.sim_profile = cfg.run.speed_mps, cfg.run.seed, cfg.run.sim_profile
-        opts.precontrol, opts.filter = cfg.controller.precontrol, cfg.filter.enabled
-        opts.feedforward, opts.guided_point = cfg.controller.feedforward, cfg.controller.guided_point
-        opts.controller = cfg.controller.name
-        opts.sessions_dir = resolve_sessions_dir(args.sessions_dir)
-        if args.calibration:
-            path = resolve_calibration(args.calibration, opts.sessions_dir)
-            opts.calibration, opts.calibration_ref = load_calibration(path), str(path)
+        opts.calibration, opts.calibration_ref = calibration_of(args.calibration, opts.sessions_dir)
         return opts
 
     def to_config(self) -> Config:
         """The configuration of a session with these options: defaults, profile, config file,
-        then the choices made here; validated (ConfigError)."""
-        overrides = {"run": {"trajectory": self.trajectory, "alignment": self.alignment, "laps": self.laps,
-                             "speed_mps": self.speed_mps, "seed": self.seed},
-                     "controller": {"precontrol": self.precontrol, "feedforward": self.feedforward,
-                                    "guided_point": self.guided_point, "name": self.controller},
-                     "filter": {"enabled": self.filter}}
-        return build_config(profile=self.sim_profile, config_file=self.config_file,
-                            overrides=overrides)
+        then the choices made here; validated (ConfigError). The one resolved by `from_args` (or
+        by the last call) while the choices are still its own, else resolved again and kept."""
+        choices = self._choices()
+        if self.config is None or choices != self.config_choices:
+            self.config = build_config(profile=self.sim_profile, config_file=self.config_file,
+                                       overrides=overrides_at(dict(zip(CHOICE_KEYS.values(),
+                                                                       choices[1:]))))
+            self.config_choices = choices
+        return self.config
+
+    def _choices(self) -> tuple:
+        """The profile and the config choices, in CHOICE_KEYS order."""
+        return (self.sim_profile, *(getattr(self, name) for name in CHOICE_KEYS))
 
     @property
     def simulated(self) -> bool:
@@ -227,7 +266,9 @@ class RunOptions:
 
 @dataclass
 class Setup:
-    """Everything the operator chose for one lap session, resolved: config and trajectory."""
+    """The options of one lap session resolved: the configuration built, the trajectory and the
+    calibration loaded, the instruments named. `assembly.prepare_run` turns it into a session;
+    it applies the guided point and the calibration, once."""
 
     cfg: Config
     trajectory: Trajectory
@@ -238,10 +279,10 @@ class Setup:
     box_port: str | None = None
     baud: int | None = None
     label: str = ""
+    simulated: bool = field(init=False)  # the simulator, not real instruments
 
-    @property
-    def simulated(self) -> bool:
-        return self.total_station == "sim"
+    def __post_init__(self) -> None:
+        self.simulated = self.total_station == "sim"
 
 
 def setup_for(options: RunOptions) -> Setup:

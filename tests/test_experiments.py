@@ -224,7 +224,8 @@ def test_tune_reports_training_and_held_out_and_writes_a_usable_snippet(tmp_path
 
 def test_every_controller_has_tunables_inside_the_config_bounds():
     from core.config import BOUNDS, CONTROLLERS
-    from dozer_tui.experiments.tune import TUNABLES, _value_at
+    from core.config import value_at
+    from dozer_tui.experiments.tune import TUNABLES
 
     assert set(TUNABLES) == set(CONTROLLERS)
     defaults = [build_config(profile) for profile in ("nominal", "stress")]
@@ -234,7 +235,7 @@ def test_every_controller_has_tunables_inside_the_config_bounds():
             assert t.key.startswith(f"controller.{table}."), t.key
             assert 0 < t.low < t.high and BOUNDS[t.key].admits(t.low) and BOUNDS[t.key].admits(t.high)
             for cfg in defaults:  # the search can start from either profile's value
-                assert t.low <= _value_at(cfg, t.key) <= t.high, (t.key, cfg.plant)
+                assert t.low <= value_at(cfg, t.key) <= t.high, (t.key, cfg.plant)
 
 
 class _ScoringPool:
@@ -245,22 +246,23 @@ class _ScoringPool:
         self.keys, self.optimum, self.controllers = keys, optimum, []
 
     def map_completed(self, fn, jobs):
-        from dozer_tui.experiments.tune import _value_at
+        from core.config import value_at
 
         for i, job in enumerate(jobs):
             self.controllers.append(job.cfg.controller.name)
-            bowl = sum(math.log(_value_at(job.cfg, k) / o) ** 2
+            bowl = sum(math.log(value_at(job.cfg, k) / o) ** 2
                        for k, o in zip(self.keys, self.optimum))
             yield i, {"status": "completed", "rms_total_mm": 1.0 + bowl, "clipped_fraction": 0.0}
 
 
 @pytest.mark.parametrize("controller", ["pure-pursuit", "stanley", "lqr", "preview"])
 def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller, tmp_path):
-    from dozer_tui.experiments.tune import TUNABLES, _value_at
+    from core.config import value_at
+    from dozer_tui.experiments.tune import TUNABLES
 
     base = build_config()  # names pid: the tuner must drive `controller` all the same
     keys = [t.key for t in TUNABLES[controller]]
-    pool = _ScoringPool(keys, [2.0 * _value_at(base, k) for k in keys])
+    pool = _ScoringPool(keys, [2.0 * value_at(base, k) for k in keys])
     result = tune_gains(base, controller, [1, 2], [3], pool, budget=40)
     assert set(pool.controllers) == {controller}
     assert result.train_mm < result.start_train_mm - 0.1
@@ -268,7 +270,7 @@ def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller,
     snippet.write_text(tuned_toml(result))
     cfg = build_config(config_file=snippet)
     assert cfg.controller.name == controller
-    assert tuple(_value_at(cfg, k) for k in keys) == result.best
+    assert tuple(value_at(cfg, k) for k in keys) == result.best
 
 
 def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
@@ -350,3 +352,30 @@ def test_sweep_and_tune_run_through_a_calibration_as_batch_does(tmp_path, capsys
     assert main(["tune", "--controller", "stanley", "--calibration", "no-such-cal", "--budget", "2",
                  "--train-seeds", "1", "--test-seeds", "2", "--out", str(tmp_path / "t.toml")]) == 1
     assert "no-such-cal" in capsys.readouterr().err and not (tmp_path / "t.toml").exists()
+
+
+def test_sweep_and_tune_take_the_run_arguments_of_batch(tmp_path, capsys):
+    """One set of run arguments: a sweep given --batch's (a LandXML file's second alignment,
+    no filter, the CG guided, another speed, a calibration by its name in the library of
+    --sessions-dir) drives the run --batch drives with them, to the bit."""
+    from test_trajectory_design import two_alignments
+
+    from core.calibration import load_calibration, save_to_library
+
+    library = tmp_path / "lib"
+    save_to_library(load_calibration(_small_calibration(tmp_path)), library)
+    run_args = ["--trajectory", str(two_alignments(tmp_path)), "--alignment", "B", "--no-filter",
+                "--guided-point", "cg", "--speed", "0.1", "--laps", "2",
+                "--calibration", "steep", "--sessions-dir", str(library)]
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--param", "prism_offset_m=0.07", "--seeds", "3", "--jobs", "1",
+                 "--summary-only", "--no-plots", "--out", str(out), *run_args]) == 0
+    (row,) = read_results(out / "results.csv")
+    manifest = json.loads((Path(row["session"]) / "manifest.json").read_text())
+    assert manifest["trajectory"]["name"] == "B" and manifest["filter"] is False
+    assert manifest["controller"]["guided_point"] == "cg"
+    _assert_row_is_batch(row, _batch_summary(capsys, *run_args, "--seed", "3"))
+    # tune parses the same arguments (here refused on its own rule, after parsing them)
+    assert main(["tune", "--controller", "pid", "--no-precontrol", *run_args,
+                 "--out", str(tmp_path / "t.toml")]) == 2
+    assert "pre-control is off" in capsys.readouterr().err

@@ -14,7 +14,6 @@ import sys
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
-from core.controllers import guided_point_for
 from core.interfaces import ConfigError, PacedClock, RealClock, VirtualClock
 
 from ..assembly import prepare_run
@@ -51,9 +50,9 @@ class SignalStop:
 
 def run_batch(options: RunOptions) -> int:
     """Drive the laps, print the RMS tables and the session path. Exit status 0 if completed."""
-    setup = setup_for(options)
     if options.calibration_ref and options.calibrate:
         raise ConfigError("--calibrate and --calibration exclude each other")
+    setup = setup_for(options)
     if options.calibrate:
         setup = calibrate_for_run(setup, stderr_line)
     if setup.simulated and setup.box_port is None:
@@ -78,8 +77,7 @@ def run_batch(options: RunOptions) -> int:
     print(format_rms_table(summary, title=title))
     if summary.get("true_rms_mm"):
         print()
-        guided = guided_point_for(c, setup.trajectory.guided_point)  # as prepare_run guides it
-        point = "prism" if guided == "prism" else "CG"
+        point = "prism" if runner.traj.guided_point == "prism" else "CG"  # as the run guided it
         print(format_rms_table(summary, title=f"True {point} path (simulation) [mm]",
                                which="true_rms_mm"))
     print()

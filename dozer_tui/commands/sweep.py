@@ -13,14 +13,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from core.config import CONTROLLERS
 from core.interfaces import ConfigError
 
 from ..experiments.aggregate import aggregate, format_aggregate, plot_sweep, write_aggregate
-from ..experiments.plan import (ALIASES, SweepPlan, add_sweep_arguments, base_overrides,
-                                calibration_of, parse_param, parse_profiles, parse_seeds)
-from ..experiments.pool import open_pool
+from ..experiments.plan import ALIASES, SweepPlan, parse_param, parse_profiles, parse_seeds
+from ..experiments.pool import add_pool_arguments, open_pool
 from ..experiments.sweep import run_sweep
+from ..options import add_config_arguments, calibration_of, config_overrides
 
 
 def register(subparsers) -> None:
@@ -29,11 +28,8 @@ def register(subparsers) -> None:
         description="Run simulated lap sessions over the product of the --param values, the seeds "
                     "and the profiles; write DIR/results.csv, DIR/aggregate.csv and plots. The "
                     "same command again resumes: finished runs are skipped.")
-    add_sweep_arguments(parser)
-    parser.add_argument("--controller", choices=CONTROLLERS, metavar="NAME",
-                        help=f"lateral controller of every run: {', '.join(CONTROLLERS)} "
-                             f"(default: the configuration's, pid); its gains from the "
-                             f"[controller.NAME] config table")
+    add_config_arguments(parser.add_argument_group("every run (as with --batch)"))
+    add_pool_arguments(parser)
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUES",
                         help="KEY=V1,V2,... or KEY=START:STOP:STEP (STOP included); KEY a config "
                              "key by its TOML path (vehicle.prism_offset_m), several set together "
@@ -60,9 +56,9 @@ def handler(args) -> int:
     if len(set(names)) != len(names):
         raise ConfigError(f"sweep: a parameter is given twice ({', '.join(names)})")
     plan = SweepPlan(params, tuple(parse_seeds(args.seeds)), tuple(parse_profiles(args.sim_profile)),
-                     args.config, base_overrides(args))
+                     args.config, config_overrides(args))
     plan.configs()  # every key and value checked before the pool starts
-    calibration, calibration_ref = calibration_of(args)
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out)
     pool = open_pool(args.jobs, args.scheduler)
     try:

@@ -13,10 +13,11 @@ from pathlib import Path
 from core.config import build_config
 from core.interfaces import ConfigError
 
-from ..experiments.plan import add_sweep_arguments, base_overrides, calibration_of, parse_seeds
-from ..experiments.pool import open_pool
+from ..experiments.plan import parse_seeds
+from ..experiments.pool import add_pool_arguments, open_pool
 from ..experiments.progress import ProgressBar
 from ..experiments.tune import CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, tune_gains, tuned_toml
+from ..options import add_config_arguments, calibration_of, config_overrides
 
 
 def register(subparsers) -> None:
@@ -38,7 +39,8 @@ def register(subparsers) -> None:
                         help="minimise the measured total RMS (default) or the true one")
     parser.add_argument("--out", metavar="FILE.toml",
                         help="where the snippet goes (default tuned-CONTROLLER-PROFILE.toml)")
-    add_sweep_arguments(parser)
+    add_config_arguments(parser.add_argument_group("every run (as with --batch)"), controller=False)
+    add_pool_arguments(parser)
     parser.set_defaults(func=handler)
 
 
@@ -48,11 +50,11 @@ def handler(args) -> int:
         raise ConfigError(f"--train-seeds and --test-seeds share seeds "
                           f"{sorted(set(train) & set(test))}: the held-out figure needs others")
     base = build_config(profile=args.sim_profile, config_file=args.config,
-                        overrides=base_overrides(args))
+                        overrides=config_overrides(args))
     if not base.controller.precontrol and args.controller == "pid":
         raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
                           "is off in this configuration")
-    calibration, calibration_ref = calibration_of(args)
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
     pool = open_pool(args.jobs, args.scheduler)
     bar = ProgressBar(args.budget + 2, f"tune {args.controller}")
@@ -68,7 +70,7 @@ def handler(args) -> int:
     what = "true" if args.objective == "true" else "measured"
     header = [f"dozer-tui tune --controller {args.controller} --sim-profile {args.sim_profile} "
               f"--train-seeds {args.train_seeds} --test-seeds {args.test_seeds} "
-              f"--objective {args.objective} --trajectory {args.trajectory}"
+              f"--objective {args.objective} --trajectory {base.run.trajectory}"
               + (f" --calibration {calibration_ref}" if calibration_ref else ""),
               f"mean {what} total RMS: training {result.train_mm:.3f} mm "
               f"({result.train_failures} failed), held-out {result.test_mm:.3f} mm "

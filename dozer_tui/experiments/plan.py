@@ -7,18 +7,14 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
-import json
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from core.config import Config, build_config
+from core.config import Config, build_config, overrides_at, value_at
 from core.interfaces import ConfigError
-
-if TYPE_CHECKING:
-    from core.calibration import Calibration
 
 
 # Names that stand for several config keys set to one value. The anticipation distance is the
@@ -43,21 +39,10 @@ class SweepParam:
 
 def _default_at(key: str) -> Any:
     """The default value at TOML path `key` (ConfigError naming it if there is no such key)."""
-    obj: Any = Config()
-    where = []
-    for part in key.split("."):
-        if not dataclasses.is_dataclass(obj):
-            raise ConfigError(f"--param: '{'.'.join(where)}' is a value, not a table, in '{key}'")
-        names = [f.name for f in dataclasses.fields(obj)]
-        if part not in names:
-            table = ".".join(where) or "the top level"
-            raise ConfigError(f"--param: unknown config key '{key}' (no '{part}' in {table}; "
-                              f"known: {', '.join(names)})")
-        obj = getattr(obj, part)
-        where.append(part)
-    if dataclasses.is_dataclass(obj):
-        raise ConfigError(f"--param: '{key}' is a table; give one of its keys")
-    return obj
+    try:
+        return value_at(Config(), key)
+    except ConfigError as exc:
+        raise ConfigError(f"--param: {exc}") from None
 
 
 def _parse_value(text: str, proto: Any, key: str) -> Any:
@@ -144,22 +129,6 @@ def parse_profiles(text: str) -> list[str]:
     return [p.strip() for p in text.split(",") if p.strip()]
 
 
-def _nested(key: str, value: Any) -> dict:
-    out: Any = value
-    for part in reversed(key.split(".")):
-        out = {part: out}
-    return out
-
-
-def _merge(into: dict, more: dict) -> dict:
-    for k, v in more.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        else:
-            into[k] = v
-    return into
-
-
 def cell_text(value: Any) -> str:
     """A parameter value as results.csv holds it (and as runs are keyed on)."""
     if isinstance(value, bool):
@@ -197,11 +166,8 @@ class SweepPlan:
 
     def overrides(self, values: Iterable[tuple[str, Any]]) -> dict:
         by_name = {p.name: p for p in self.params}
-        out = json.loads(json.dumps(self.base))
-        for name, value in values:
-            for key in by_name[name].keys:
-                _merge(out, _nested(key, value))
-        return out
+        return overrides_at({key: value for name, value in values for key in by_name[name].keys},
+                            into=self.base)
 
     def configs(self) -> dict[RunSpec, Config]:
         """The config of every run, each combination built (and validated) once: ConfigError
@@ -230,48 +196,3 @@ class SweepPlan:
         return {"base": self.base, "config_file": self.config_file, "config_sha256": digest,
                 "params": [p.name for p in self.params],
                 "keys": {p.name: list(p.keys) for p in self.params}}
-
-
-# ---- the command line of sweep and tune -------------------------------------------------------
-
-
-def add_sweep_arguments(parser) -> None:
-    """The run settings and the pool options `sweep` and `tune` share (each adds its own
-    `--controller`: optional in sweep, required in tune)."""
-    parser.add_argument("--trajectory", default="oval", metavar="NAME|FILE",
-                        help="oval (default), eight, kidney, or a point file")
-    parser.add_argument("--laps", type=int, help="laps per run (default 4)")
-    parser.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed (default 0.10)")
-    parser.add_argument("--config", metavar="FILE.toml", help="base configuration file")
-    parser.add_argument("--calibration", metavar="NAME|PATH",
-                        help="every run through this saved steering calibration (its map, lag "
-                             "and gauge), as a lab's runs are; default none")
-    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
-    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
-                        help="send the runs to this Dask scheduler instead (needs the cluster "
-                             "extra: pip install 'dozer-tui[cluster]')")
-
-
-def calibration_of(args) -> tuple[Calibration | None, str]:
-    """The calibration `--calibration` names (a file, or a library entry of the sessions
-    folder) and its path; (None, "") without one. CalibrationError names what is wrong."""
-    if not getattr(args, "calibration", None):
-        return None, ""
-    from core.calibration import load_calibration, resolve_calibration
-    from core.session import resolve_sessions_dir
-
-    given = Path(args.calibration)  # a file needs no sessions folder (which resolving creates)
-    path = given if given.is_file() else resolve_calibration(given, resolve_sessions_dir())
-    return load_calibration(path), str(path)
-
-
-def base_overrides(args) -> dict:
-    run: dict = {"trajectory": args.trajectory}
-    if args.laps is not None:
-        run["laps"] = args.laps
-    if args.speed is not None:
-        run["speed_mps"] = args.speed
-    out: dict = {"run": run}
-    if getattr(args, "controller", None):
-        out["controller"] = {"name": args.controller}
-    return out

@@ -130,3 +130,11 @@ def open_pool(jobs: int | None = None, scheduler: str | None = None):
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {jobs}")
     return DaskPool(scheduler) if scheduler else LocalPool(jobs)
+
+
+def add_pool_arguments(parser) -> None:
+    """Where the runs of `sweep` and `tune` go: local workers or a Dask scheduler."""
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                        help="send the runs to this Dask scheduler instead (needs the cluster "
+                             "extra: pip install 'dozer-tui[cluster]')")

@@ -9,12 +9,11 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from core.config import Config
+from core.config import Config, apply_overrides, overrides_at, validate, value_at
 from core.interfaces import ConfigError
 
-from .plan import _merge, _nested
 from .run import RunJob, run_job
 
 if TYPE_CHECKING:
@@ -98,14 +97,10 @@ class GainsObjective:
         self.cache: dict[tuple[float, ...], tuple[float, int]] = {}
 
     def config(self, values: Sequence[float], seed: int | None = None) -> Config:
-        from core.config import apply_overrides, validate
-
-        data: dict = {}
-        for key, value in zip(self.keys, values):
-            _merge(data, _nested(key, float(value)))
+        keys = {key: float(value) for key, value in zip(self.keys, values)}
         if seed is not None:
-            data["run"] = {"seed": int(seed)}
-        cfg = apply_overrides(self.base, data, "tune")
+            keys["run.seed"] = int(seed)
+        cfg = apply_overrides(self.base, overrides_at(keys), "tune")
         validate(cfg)
         return cfg
 
@@ -152,7 +147,7 @@ def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
                                                                     name=controller))
     tunables = TUNABLES[controller]
     keys = tuple(t.key for t in tunables)
-    start = tuple(float(_value_at(base, k)) for k in keys)
+    start = tuple(float(value_at(base, k)) for k in keys)
     low = np.log([t.low for t in tunables])
     high = np.log([t.high for t in tunables])
     x0 = np.clip(np.log(np.maximum(start, 1e-9)), low, high)
@@ -176,13 +171,6 @@ def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
     test_mm, test_failed = fn.evaluate(best, test_seeds)
     return TuneResult(controller, keys, start, best, train_mm, test_mm, train_failed,
                       test_failed, len(fn.cache), start_train)
-
-
-def _value_at(cfg: Config, key: str) -> Any:
-    obj: Any = cfg
-    for part in key.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 def tuned_toml(result: TuneResult, header: Sequence[str] = ()) -> str:
