@@ -279,3 +279,22 @@ def test_bad_instrument_arguments_are_one_line(tmp_path, args, words):
     assert "Traceback" not in out.stderr
     for w in words:
         assert w in out.stderr
+
+
+@pytest.mark.parametrize("args", [["--sim-profile", "stress"], ["--no-precontrol", "--seed", "2"]])
+def test_the_engine_tests_helper_drives_what_batch_drives(tmp_path, args, capsys):
+    """tests/simrun.py builds a run from core and drivers alone, for the engine's tests: its
+    samples.csv and measurements.csv are the --batch session's, byte for byte."""
+    from simrun import run_to_end
+
+    from dozer_tui.cli import main
+
+    assert main(["--batch", "--laps", "1", *args, "--sessions-dir", str(tmp_path / "b")]) == 0
+    batch = Path(capsys.readouterr().out.strip().splitlines()[-1].removeprefix("session: "))
+    profile = "stress" if "stress" in args else "nominal"
+    cfg = build_config(profile, overrides={"run": {"laps": 1, "seed": 2 if "--seed" in args else 1},
+                                           "controller": {"precontrol": "--no-precontrol" not in args}})
+    result, _, engine = run_to_end(cfg, tmp_path / "e")
+    assert result.status == "completed", result.reason
+    for name in ("samples.csv", "measurements.csv"):
+        assert (engine / name).read_bytes() == (batch / name).read_bytes(), name

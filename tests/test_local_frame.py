@@ -17,8 +17,7 @@ from core.session import load_session
 from core.session.reader import recompute_summary
 from core.trajectory import load_trajectory
 from core.trajectory.frame import LocalFrame
-from dozer_tui import assembly, instruments
-from dozer_tui.assembly import run_simulated
+from tests.simrun import run_to_end
 
 ORIGIN = (500000.0, 5000000.0)
 
@@ -31,11 +30,11 @@ def _oval(tmp_path, origin):
     return path
 
 
-def _run(tmp_path, trajectory, name, **filter_settings):
+def _run(tmp_path, trajectory, name, wrap_source=None, **filter_settings):
     cfg = build_config(overrides={"run": {"trajectory": str(trajectory), "laps": 1,
                                           "excluded_laps": [], "seed": 3},
                                   "filter": filter_settings})
-    result, summary, path = run_simulated(cfg, tmp_path / name)
+    result, summary, path = run_to_end(cfg, tmp_path / name, wrap_source=wrap_source)
     assert result.status == "completed", result.reason
     return summary, load_session(path)
 
@@ -100,7 +99,7 @@ class _FileFrameSource:
         return getattr(self.inner, name)
 
 
-def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path, monkeypatch):
+def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path):
     """A source reporting in the file's frame runs as the simulator in the local frame, and
     measurements.csv holds its numbers bit for bit. (The relabelled simulator's station stands at
     the configured position plus the origin, which its configuration cannot say, so both runs
@@ -112,17 +111,14 @@ def test_instruments_in_the_files_frame_go_in_and_out_exactly(tmp_path, monkeypa
     trajectory = _oval(tmp_path, ORIGIN)
     local, s_local = _run(tmp_path, trajectory, "local", sigma_cross_m=0.0)
     sent: list[float] = []
-    opened = assembly.open_instruments
 
-    def file_frame_instruments(setup, clock, session_path=None):
-        inst = opened(setup, clock, session_path)
-        source = _FileFrameSource(inst.source, ORIGIN)
+    def file_frame_source(simulated):
+        source = _FileFrameSource(simulated, ORIGIN)
         poll = source.poll
         source.poll = lambda now_s: [sent.append(m.e_m) or m for m in poll(now_s)]
-        return instruments.Instruments(source, inst.sink, raw_logs=inst.raw_logs, closers=inst.closers)
+        return source
 
-    monkeypatch.setattr(assembly, "open_instruments", file_frame_instruments)
-    summary, s_file = _run(tmp_path, trajectory, "file", sigma_cross_m=0.0)
+    summary, s_file = _run(tmp_path, trajectory, "file", file_frame_source, sigma_cross_m=0.0)
     assert summary["rms_mm"]["all"]["total"] == pytest.approx(local["rms_mm"]["all"]["total"], rel=1e-6)
     written = s_file.measurements["e_m"]
     assert len(written) == len(sent) and all(a == b for a, b in zip(written, sent))

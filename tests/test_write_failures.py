@@ -18,10 +18,8 @@ from core.config import build_config
 from core.session import recover_session
 from core.session.reader import recompute_summary, read_events
 from core.session.writer import SPACE_RESERVE, SessionWriter
-from core.trajectory import load_trajectory
-from dozer_tui.assembly import prepare_run
-from dozer_tui.options import Setup
 from tests.faults import CallbackClock, FullDisk, RefusingDisk
+from tests.simrun import simulated_run
 
 AT_CYCLE = 150  # the disk fails about 15 s into the first of two laps (55 s each)
 
@@ -31,15 +29,10 @@ def run_with(tmp_path, disk, at_fault):
     the error at its next write (a new file: the next manifest update, at the lap's end), and
     the loop stops at its next cycle after that."""
     cfg = build_config("nominal", overrides={"run": {"laps": 2, "excluded_laps": []}})
-    setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp_path)
     writer_class = functools.partial(SessionWriter, disk=disk) if disk else SessionWriter
-    runner, writer, inst = prepare_run(setup, CallbackClock(AT_CYCLE, at_fault),
-                                       writer_class=writer_class)
-    try:
-        result = runner.run()
-    finally:
-        inst.close()
-    return result, writer, inst.sink
+    runner, writer, sink = simulated_run(cfg, tmp_path, clock=CallbackClock(AT_CYCLE, at_fault),
+                                         writer_class=writer_class)
+    return runner.run(), writer, sink
 
 
 def assert_stopped_in_time(result, writer, sink):
