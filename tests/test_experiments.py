@@ -16,9 +16,12 @@ from scipy import stats
 from core.config import build_config
 from core.interfaces import ConfigError
 from dozer_tui.cli import main
-from dozer_tui.experiments import (FAILURE_PENALTY_MM, LocalPool, SweepPlan, aggregate,
-                                   parse_param, parse_seeds, read_results, run_sweep, score_row,
-                                   tune_gains, tuned_toml)
+from dozer_tui.experiments.aggregate import aggregate
+from dozer_tui.experiments.plan import SweepPlan, parse_param, parse_seeds
+from dozer_tui.experiments.pool import LocalPool
+from dozer_tui.experiments.results import read_results
+from dozer_tui.experiments.sweep import run_sweep
+from dozer_tui.experiments.tune import FAILURE_PENALTY_MM, score_row, tune_gains, tuned_toml
 
 FIGURES = ("rms_straight_mm", "rms_clothoid_mm", "rms_circle_mm", "rms_total_mm",
            "true_rms_total_mm")
@@ -179,7 +182,7 @@ def test_aggregate_mean_sd_and_t_interval():
 
 def test_dask_cluster_gives_the_local_results(tmp_path, pool):
     distributed = pytest.importorskip("distributed")
-    from dozer_tui.experiments import DaskPool
+    from dozer_tui.experiments.pool import DaskPool
 
     local = run_sweep(plan(), tmp_path / "local", pool, summary_only=True)
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
@@ -221,7 +224,8 @@ def test_tune_reports_training_and_held_out_and_writes_a_usable_snippet(tmp_path
 
 def test_every_controller_has_tunables_inside_the_config_bounds():
     from core.config import BOUNDS, CONTROLLERS
-    from dozer_tui.experiments import TUNABLES, _value_at
+    from core.config import value_at
+    from dozer_tui.experiments.tune import TUNABLES
 
     assert set(TUNABLES) == set(CONTROLLERS)
     defaults = [build_config(profile) for profile in ("nominal", "stress")]
@@ -231,7 +235,7 @@ def test_every_controller_has_tunables_inside_the_config_bounds():
             assert t.key.startswith(f"controller.{table}."), t.key
             assert 0 < t.low < t.high and BOUNDS[t.key].admits(t.low) and BOUNDS[t.key].admits(t.high)
             for cfg in defaults:  # the search can start from either profile's value
-                assert t.low <= _value_at(cfg, t.key) <= t.high, (t.key, cfg.plant)
+                assert t.low <= value_at(cfg, t.key) <= t.high, (t.key, cfg.plant)
 
 
 class _ScoringPool:
@@ -242,22 +246,23 @@ class _ScoringPool:
         self.keys, self.optimum, self.controllers = keys, optimum, []
 
     def map_completed(self, fn, jobs):
-        from dozer_tui.experiments import _value_at
+        from core.config import value_at
 
         for i, job in enumerate(jobs):
             self.controllers.append(job.cfg.controller.name)
-            bowl = sum(math.log(_value_at(job.cfg, k) / o) ** 2
+            bowl = sum(math.log(value_at(job.cfg, k) / o) ** 2
                        for k, o in zip(self.keys, self.optimum))
             yield i, {"status": "completed", "rms_total_mm": 1.0 + bowl, "clipped_fraction": 0.0}
 
 
 @pytest.mark.parametrize("controller", ["pure-pursuit", "stanley", "lqr", "preview"])
 def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller, tmp_path):
-    from dozer_tui.experiments import TUNABLES, _value_at
+    from core.config import value_at
+    from dozer_tui.experiments.tune import TUNABLES
 
     base = build_config()  # names pid: the tuner must drive `controller` all the same
     keys = [t.key for t in TUNABLES[controller]]
-    pool = _ScoringPool(keys, [2.0 * _value_at(base, k) for k in keys])
+    pool = _ScoringPool(keys, [2.0 * value_at(base, k) for k in keys])
     result = tune_gains(base, controller, [1, 2], [3], pool, budget=40)
     assert set(pool.controllers) == {controller}
     assert result.train_mm < result.start_train_mm - 0.1
@@ -265,7 +270,7 @@ def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller,
     snippet.write_text(tuned_toml(result))
     cfg = build_config(config_file=snippet)
     assert cfg.controller.name == controller
-    assert tuple(_value_at(cfg, k) for k in keys) == result.best
+    assert tuple(value_at(cfg, k) for k in keys) == result.best
 
 
 def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
@@ -281,7 +286,8 @@ def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
 
 
 def test_the_engine_and_its_commands_import_no_textual():
-    code = ("import sys, dozer_tui.experiments, dozer_tui.commands.sweep, "
+    code = ("import sys, dozer_tui.experiments.sweep, dozer_tui.experiments.tune, "
+            "dozer_tui.experiments.aggregate, dozer_tui.commands.sweep, "
             "dozer_tui.commands.tune; print('textual' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -346,3 +352,30 @@ def test_sweep_and_tune_run_through_a_calibration_as_batch_does(tmp_path, capsys
     assert main(["tune", "--controller", "stanley", "--calibration", "no-such-cal", "--budget", "2",
                  "--train-seeds", "1", "--test-seeds", "2", "--out", str(tmp_path / "t.toml")]) == 1
     assert "no-such-cal" in capsys.readouterr().err and not (tmp_path / "t.toml").exists()
+
+
+def test_sweep_and_tune_take_the_run_arguments_of_batch(tmp_path, capsys):
+    """One set of run arguments: a sweep given --batch's (a LandXML file's second alignment,
+    no filter, the CG guided, another speed, a calibration by its name in the library of
+    --sessions-dir) drives the run --batch drives with them, to the bit."""
+    from test_trajectory_design import two_alignments
+
+    from core.calibration import load_calibration, save_to_library
+
+    library = tmp_path / "lib"
+    save_to_library(load_calibration(_small_calibration(tmp_path)), library)
+    run_args = ["--trajectory", str(two_alignments(tmp_path)), "--alignment", "B", "--no-filter",
+                "--guided-point", "cg", "--speed", "0.1", "--laps", "2",
+                "--calibration", "steep", "--sessions-dir", str(library)]
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--param", "prism_offset_m=0.07", "--seeds", "3", "--jobs", "1",
+                 "--summary-only", "--no-plots", "--out", str(out), *run_args]) == 0
+    (row,) = read_results(out / "results.csv")
+    manifest = json.loads((Path(row["session"]) / "manifest.json").read_text())
+    assert manifest["trajectory"]["name"] == "B" and manifest["filter"] is False
+    assert manifest["controller"]["guided_point"] == "cg"
+    _assert_row_is_batch(row, _batch_summary(capsys, *run_args, "--seed", "3"))
+    # tune parses the same arguments (here refused on its own rule, after parsing them)
+    assert main(["tune", "--controller", "pid", "--no-precontrol", *run_args,
+                 "--out", str(tmp_path / "t.toml")]) == 2
+    assert "pre-control is off" in capsys.readouterr().err
