@@ -9,6 +9,7 @@ the file and the key. Precedence: CLI > config file > simulator profile > defaul
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -125,12 +126,33 @@ class LqrWeights:
     horizon_s: float = 2.0
 
 
-CONTROLLERS = ("pid", "pure-pursuit", "stanley", "lqr", "preview")
+class LawParams(tuple):
+    """`[controller.params]`: the gains of a law that has no table of its own here (a plug-in),
+    as sorted (key, value) pairs, so the frozen Config stays hashable. Which keys and types are
+    right is the law's to say (its `params` defaults, core.controllers.registry)."""
+
+    @classmethod
+    def of(cls, data: Any, where: str) -> LawParams:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{where}: expected a table, got {data!r}")
+        pairs = []
+        for key, value in data.items():
+            items = value if isinstance(value, list) else [value]
+            if not all(isinstance(v, (bool, int, float, str)) for v in items):
+                raise ConfigError(f"{where}.{key}: expected a number, true or false, text or a "
+                                  f"list of them, got {value!r}")
+            pairs.append((key, tuple(value) if isinstance(value, list) else value))
+        return cls(sorted(pairs))
+
+    def as_dict(self) -> dict:
+        return {key: list(value) if isinstance(value, tuple) else value for key, value in self}
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    name: str = "pid"  # one of CONTROLLERS; `--controller NAME`
+    # a built-in law (core.controllers.CONTROLLERS) or a plug-in `package.module:Class` or
+    # `path/to/file.py:Class`; `--controller NAME`
+    name: str = "pid"
     precontrol: bool = True  # False: no feed-forward and the CG guided (`--no-precontrol`)
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
@@ -152,6 +174,7 @@ class ControllerConfig:
     stanley: StanleyGains = StanleyGains()
     lqr: LqrWeights = LqrWeights()
     preview: LqrWeights = LqrWeights()
+    params: LawParams = LawParams()  # [controller.params]: a plug-in law's gains
 
 
 @dataclass(frozen=True)
@@ -295,8 +318,9 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 @dataclass(frozen=True)
 class Bound:
     """The practical range of one config value: numbers within [lo, hi] (an end excluded when
-    its `*_open` is set), or one of `choices` for a string; `choices` None on a string: free
-    text. A list value has each item checked and at most `max_items` items."""
+    its `*_open` is set), or one of `choices` for a string, or a string matching `pattern`
+    (described by `what`); neither: free text. A list value has each item checked and at most
+    `max_items` items."""
 
     lo: float | None = None
     hi: float | None = None
@@ -304,10 +328,14 @@ class Bound:
     hi_open: bool = False
     choices: tuple[str, ...] | None = None
     max_items: int = 1000
+    pattern: str | None = None
+    what: str = ""
 
     def describe(self) -> str:
         if self.choices is not None:
             return "one of " + ", ".join(self.choices)
+        if self.pattern is not None:
+            return self.what
         def num(x: float) -> str:
             return str(x) if isinstance(x, int) else f"{x:g}"
 
@@ -316,6 +344,8 @@ class Bound:
 
     def admits(self, value: Any) -> bool:
         if isinstance(value, str):
+            if self.pattern is not None:
+                return re.fullmatch(self.pattern, value) is not None
             return self.choices is None or value in self.choices
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return True  # the type check is _coerce's
@@ -383,7 +413,11 @@ BOUNDS: dict[str, Bound] = {
     "sps930.lost_after_s": _above(0.0, 60.0),
     "sps930.baud": _in(300, 921600),
     "controller.precontrol": FLAG,
-    "controller.name": Bound(choices=CONTROLLERS),
+    # the name's shape only: core.controllers.registry knows the built-in laws and loads plug-ins
+    "controller.name": Bound(pattern=r"[a-z][a-z0-9-]*|.+:[A-Za-z_][A-Za-z0-9_]*",
+                             what="a built-in law's name (pid, lqr, ...) or a plug-in "
+                                  "package.module:Class or path/to/file.py:Class"),
+    "controller.params": Bound(),  # checked against the law's own defaults when it is built
     "controller.feedforward": FLAG,
     "controller.guided_point": Bound(choices=("", "cg", "prism")),
     "controller.pure_pursuit.lookahead_m": _above(0.0, 2.0),
@@ -483,7 +517,7 @@ def check_bounds(cfg: Config, where: str) -> None:
                 continue
             shown = f"{key} = {item!r}" if not isinstance(value, tuple) else \
                 f"{key} item {item!r}"
-            if bound.choices is not None:
+            if bound.choices is not None or bound.pattern is not None:
                 raise ConfigError(f"{where}: {shown} must be {bound.describe()}")
             raise ConfigError(f"{where}: {shown} is out of range: it must be in "
                               f"{bound.describe()}")
@@ -493,12 +527,16 @@ def to_dict(obj) -> Any:
     """A config (or part) as plain JSON/TOML-able data."""
     if dataclasses.is_dataclass(obj):
         return {f.name: to_dict(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, LawParams):
+        return obj.as_dict()
     if isinstance(obj, tuple):
         return [to_dict(v) for v in obj]
     return obj
 
 
 def _coerce(value: Any, current: Any, where: str) -> Any:
+    if isinstance(current, LawParams):
+        return LawParams.of(value, where)
     if isinstance(current, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true or false, got {value!r}")

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .analysis import summary_from_columns
-from .controllers import ControlInput, build_controller, control_period_s
+from .controllers import ControlInput, ControlLawError, build_controller, control_period_s
 from .numeric import wrap_pi
 from .interfaces import InstrumentError, LockState
 from .kalman import DozerFilter
@@ -397,6 +397,8 @@ class Runner:
                     wake = max(now, min(hint, now + limit - age + 1e-6))
                 wake = min(wake, max(now, keepalive_at))
                 self.clock.sleep_until(wake)
+        except ControlLawError as exc:  # a plug-in law's own failure: a stop, as a guard's is
+            return stop("aborted", f"{exc}; tracks stopped", self.clock.now())
         except Exception as exc:
             now = self.clock.now()
             if isinstance(exc, InstrumentError):  # a port gone, an instrument silent: its words

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
-from core.config import CONTROLLERS, Bound, Config, build_config
+from core.config import Bound, Config, build_config
+from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 
@@ -74,9 +75,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--no-feedforward", action="store_true", help="no curvature feed-forward")
     g.add_argument("--guided-point", choices=("cg", "prism"),
                    help="the point whose deviation is regulated (default: the trajectory's)")
-    g.add_argument("--controller", metavar="NAME",
-                   help=f"lateral controller: {', '.join(CONTROLLERS)} (default pid); its gains "
-                        "from the [controller.NAME] config table")
+    g.add_argument("--controller", metavar="NAME|MODULE:CLASS|FILE.py:CLASS",
+                   help=f"lateral control law: {', '.join(CONTROLLERS)} (default pid; its gains "
+                        "from its [controller.TABLE] config table), or a plug-in law of your own "
+                        "as package.module:Class or path/to/file.py:Class (gains from "
+                        "[controller.params]; see docs/controllers.md)")
     g.add_argument("--no-filter", action="store_true", help="use the raw positions, no Kalman filter")
     g.add_argument("--seed", type=int, help="simulator seed (default 1)")
     g.add_argument("--sim-profile", choices=("nominal", "stress"), help="simulator profile (default nominal)")

@@ -22,7 +22,7 @@ from core.calibration import (Calibration, apply_calibration, default_calibratio
 from core.calibration.drives import (PlannedDrive, plan_calibration, run_calibration,
                                   trajectory_kappa_range)
 from core.config import Config, to_dict
-from core.controllers import build_controller, guided_point_for, term_columns
+from core.controllers import build_controller, guided_point_for, law_record, term_columns
 from core.interfaces import (Clock, ConfigError, DozerError, PacedClock, PositionSource, RealClock,
                              TrackCommandSink, VirtualClock)
 from core.plant import Plant
@@ -262,14 +262,16 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
 
 
 def controller_record(setup: Setup) -> dict:
-    """The controller of a session and its gains as used (the LQR forms: in curvature units,
+    """The controller of a session: its name, origin (built-in, or a plug-in's module or file
+    with its sha256), params as configured and gains as used (the LQR forms: in curvature units,
     computed for this run's speed and period; they do not depend on the steering map)."""
     c = setup.cfg.controller
     ideal = ideal_p_of_kappa(c.effective_gauge_m), ideal_kappa_of_p(c.effective_gauge_m)
     offset = setup.cfg.vehicle.prism_offset_m if setup.trajectory.guided_point == "prism" else 0.0
     ctl = build_controller(setup.cfg, *ideal, offset)
     return {"name": c.name, "feedforward": c.precontrol and c.feedforward,
-            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains()}
+            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains(),
+            **law_record(setup.cfg)}
 
 
 def session_label(setup: Setup) -> str:

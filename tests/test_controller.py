@@ -4,14 +4,18 @@ import dataclasses
 
 import pytest
 
-from core.config import ControllerConfig, PidGains
-from core.controllers import LateralController
-from core.vehicle import ideal_p_of_kappa, p_from_curvature
+from core.config import Config, ControllerConfig, PidGains
+from core.controllers import LawSetup
+from core.controllers.pid import LateralController
+from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa, p_from_curvature
 
 
 def _ctl(precontrol=True, gains=PidGains(6400.0, 0.0, 200.0), **kw):  # gains fixed here, not the defaults
-    cfg = dataclasses.replace(ControllerConfig(), precontrol=precontrol, **kw)
-    return LateralController(cfg, gains, ideal_p_of_kappa(0.184), 0.25)
+    ctl = dataclasses.replace(ControllerConfig(), precontrol=precontrol, gains_precontrol=gains,
+                              gains_feedback_only=gains, **kw)
+    cfg = dataclasses.replace(Config(), controller=ctl)
+    return LateralController(LawSetup(cfg, None, 0.1, 0.1, 0.2, 0.07, ideal_p_of_kappa(0.184),
+                                      ideal_kappa_of_p(0.184)))
 
 
 def test_left_deviation_steers_right():

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from core.config import CONTROLLERS, LqrWeights, build_config
-from core.controllers import build_controller, guided_point_for
-from core.controllers.laws import lqr_gains, path_model
+from core.config import LqrWeights, build_config
+from core.controllers import CONTROLLERS, build_controller, guided_point_for
+from core.controllers.lqr import lqr_gains, path_model
 from core.session import load_session
 from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
 from dozer_tui.cli import main

@@ -1,33 +1,34 @@
-"""Lateral controllers behind one interface (`base.Controller`): `pid` (the paper's, the default),
-`pure-pursuit`, `stanley`, `lqr` and `preview` (`laws.py`). `build_controller` makes the one a
-config names. This module stays light (no scipy): the CLI checks names through it."""
+"""Lateral control laws behind one interface (`base.Controller`), one file each: `pid` (the
+paper's, the default), `pure-pursuit`, `stanley`, `lqr` and `preview`, and plug-ins from outside
+the project (`package.module:Class`, `path/to/file.py:Class`), all found through `registry`.
+`build_controller` makes the one a config names. This module stays light (no scipy): the CLI
+checks names through it."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ..config import CONTROLLERS
-from .base import ControlInput, ControlOutput, Controller
-from .pid import LateralController
+from .base import ControlInput, ControlLawError, ControlOutput, Controller, LawSetup, output_for_kappa
+from .registry import BUILT_IN, CONTROLLERS, Law, resolve_law
 
 if TYPE_CHECKING:
     from ..config import Config
     from ..vehicle import KappaOfP, POfKappa
 
-__all__ = ["CONTROLLERS", "ControlInput", "ControlOutput", "Controller", "LateralController",
-           "build_controller", "control_period_s", "guided_point_for",
-           "term_columns"]
-
-# each controller's own terms in samples.csv, beyond p_ff and p_fb (the classes' term_columns)
-TERM_COLUMNS = {"pid": (), "pure-pursuit": ("pp_alpha_rad",), "stanley": ("stanley_steer_rad",),
-                "lqr": ("lqr_integral_m_s", "lqr_kappa_act_1pm"),
-                "preview": ("lqr_integral_m_s", "lqr_kappa_act_1pm")}
+__all__ = ["BUILT_IN", "CONTROLLERS", "ControlInput", "ControlLawError", "ControlOutput",
+           "Controller", "Law", "LawSetup", "build_controller", "control_period_s",
+           "guided_point_for", "law_record", "output_for_kappa", "resolve_law", "term_columns"]
 
 
 def term_columns(cfg: Config) -> tuple[str, ...]:
-    """The samples.csv columns of the configured controller's own terms (beyond p_ff, p_fb).
-    cfg comes from core.config.build_config, whose bounds admit only known names."""
-    return TERM_COLUMNS[cfg.controller.name]
+    """The samples.csv columns of the configured law's own terms (beyond p_ff, p_fb).
+    ConfigError if the law cannot be found or loaded."""
+    return resolve_law(cfg.controller.name).term_columns
+
+
+def law_record(cfg: Config) -> dict:
+    """Where the configured law came from and its params as configured, for the manifest."""
+    return resolve_law(cfg.controller.name).record(cfg)
 
 
 def guided_point_for(cfg: Config, declared: str) -> str:
@@ -46,18 +47,11 @@ def control_period_s(cfg: Config) -> float:
 
 def build_controller(cfg: Config, p_of_kappa: POfKappa, kappa_of_p: KappaOfP,
                      guided_offset_m: float) -> Controller:
-    """The controller cfg.controller.name names, with its gains for the run's speed, the control
-    period, the filter's model lag and the guided point's offset ahead of the CG [m]."""
-    c = cfg.controller
-    v, vmax = cfg.run.speed_mps, cfg.vehicle.max_track_speed_mps
-    if c.name == "pid":
-        return LateralController(c, cfg.gains(), p_of_kappa, vmax)
-    from .laws import Lqr, PreviewLqr, PurePursuit, Stanley  # scipy: only when one is used
-
-    if c.name == "pure-pursuit":
-        return PurePursuit(c, v, p_of_kappa, kappa_of_p, vmax)
-    if c.name == "stanley":
-        return Stanley(c, v, p_of_kappa, kappa_of_p, vmax)
-    kind = Lqr if c.name == "lqr" else PreviewLqr
-    return kind(c, v, p_of_kappa, kappa_of_p, vmax, period_s=control_period_s(cfg),
-                lag_s=cfg.filter.model_lag_s, offset_m=guided_offset_m)
+    """The law cfg.controller.name names, built with its gains for the run's speed, the control
+    period, the filter's model lag and the guided point's offset ahead of the CG [m].
+    ConfigError if it cannot be loaded or built."""
+    law = resolve_law(cfg.controller.name)
+    return law.build(LawSetup(cfg, law.params(cfg), speed_mps=cfg.run.speed_mps,
+                              period_s=control_period_s(cfg), lag_s=cfg.filter.model_lag_s,
+                              guided_offset_m=guided_offset_m, p_of_kappa=p_of_kappa,
+                              kappa_of_p=kappa_of_p))

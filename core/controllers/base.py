@@ -1,6 +1,7 @@
-"""What a lateral controller is given each cycle and what it gives back.
+"""What a lateral control law is built with, what it is given each cycle and what it gives back.
 
-The runner builds one `ControlInput` per control cycle (the filtered pose predicted to the command
+A law is a class (`Controller` says what it has) built once per run with a `LawSetup`. The
+runner builds one `ControlInput` per control cycle (the filtered pose predicted to the command
 time, its projection on the path, the speed, the steering map, the period) and asks the
 controller for a `ControlOutput`: the steering parameter p, split into its feed-forward and
 feedback parts, the track speeds, and the controller's own terms for samples.csv.
@@ -14,10 +15,47 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
-from ..interfaces import with_fast_of
+from ..interfaces import DozerError, with_fast_of
 from ..vehicle import KappaOfP, POfKappa, track_speeds_from_p
+
+if TYPE_CHECKING:
+    from ..config import Config, ControllerConfig
+
+
+class ControlLawError(DozerError):
+    """A plug-in law raised, or gave something other than a ControlOutput, during the run: the
+    runner ends the run in its safe stop with this as the reason."""
+
+
+@dataclass(frozen=True)
+class LawSetup:
+    """What a law is built with, once per run. cfg: the run's whole configuration (the
+    [controller] table is `controller`: p_min, p_max, the feed-forward switches, the integral
+    limit). params: the law's gains: a built-in law's [controller.TABLE] dataclass when it
+    declares a `table`, else a dict of its `params` defaults with [controller.params] applied.
+    speed_mps: the run's speed; period_s: the control period (one station measurement); lag_s:
+    the tracks' first-order lag as modelled (a calibration's identified lag, else the
+    [filter] model_lag_s default); guided_offset_m: the guided point's distance ahead of the CG;
+    p_of_kappa / kappa_of_p: the steering map (the calibration's, else the ideal eq. (9))."""
+
+    cfg: Config
+    params: Any
+    speed_mps: float
+    period_s: float
+    lag_s: float
+    guided_offset_m: float
+    p_of_kappa: POfKappa
+    kappa_of_p: KappaOfP
+
+    @property
+    def controller(self) -> ControllerConfig:
+        return self.cfg.controller
+
+    @property
+    def max_track_speed_mps(self) -> float:
+        return self.cfg.vehicle.max_track_speed_mps
 
 
 @with_fast_of  # the runner builds one per cycle: ControlInput.of(**fields)
@@ -66,9 +104,20 @@ class ControlOutput:
 
 
 class Controller(Protocol):
-    """A lateral control law. Built once per run (gains computed then); `step` runs per cycle."""
+    """A lateral control law (docs/controllers.md). The class is called with one `LawSetup` once
+    per run (gains computed then; it may be built more than once, so no side effects), then
+    `straight_ahead` gives the command before the first measurement and `step` one per cycle.
 
-    name: str
+    Class attributes, all optional: `name` (for the session's folder name), `term_columns`
+    (its own samples.csv columns: `step`'s `terms` keys), `params` (its gains' defaults, name ->
+    number, bool, text or list: [controller.params] overrides them) or, built-in laws only,
+    `table` (the [controller.TABLE] dataclass in core.config holding its gains). `gains`, if
+    there, gives the gains as used for the manifest (else the params are recorded)."""
+
+    name: ClassVar[str]
+    term_columns: ClassVar[tuple[str, ...]]
+
+    def __init__(self, setup: LawSetup) -> None: ...
 
     def step(self, x: ControlInput) -> ControlOutput: ...
 
@@ -79,7 +128,6 @@ class Controller(Protocol):
     def gains(self) -> dict:
         """The gains as used (for the manifest), plain JSON-able values."""
         ...
-
 
 
 def output_for_kappa(kappa_cmd_1pm: float, kappa_ff_1pm: float, x_speed_mps: float,

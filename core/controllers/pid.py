@@ -10,21 +10,22 @@ saturates. The derivative is taken on the deviation through a first-order filter
 
 from __future__ import annotations
 
-from ..config import ControllerConfig, PidGains
-from ..vehicle import POfKappa, track_speeds_from_p
-from .base import ControlInput, ControlOutput
+from ..vehicle import track_speeds_from_p
+from .base import ControlInput, ControlOutput, LawSetup
 
 
 class LateralController:
+    """Its gains are [controller] gains_precontrol, or gains_feedback_only without pre-control;
+    derivative_filter_s and integral_limit_m_s are [controller] keys too."""
+
     name = "pid"
     term_columns: tuple[str, ...] = ()  # p_ff and p_fb are its terms, as the paper records them
 
-    def __init__(self, cfg: ControllerConfig, gains: PidGains, p_of_kappa: POfKappa,
-                 max_track_speed_mps: float) -> None:
-        self.cfg = cfg
-        self.gains_ = gains
-        self.p_of_kappa = p_of_kappa
-        self.vmax = max_track_speed_mps
+    def __init__(self, setup: LawSetup) -> None:
+        self.cfg = setup.controller
+        self.gains_ = setup.cfg.gains()
+        self.p_of_kappa = setup.p_of_kappa
+        self.vmax = setup.max_track_speed_mps
         self.reset()
 
     def reset(self) -> None:

@@ -494,7 +494,8 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
     know none of the plant's hidden values). Measured and true RMS
     per segment, the mean over the seeds, each seed's true total, per-cycle compute p99; a
     table on stderr. `goal`: the default controller's true total against the best baseline."""
-    from core.config import CONTROLLERS, ControllerConfig
+    from core.config import ControllerConfig
+    from core.controllers import CONTROLLERS
 
     variants = [(name, {"name": name}) for name in CONTROLLERS]
     variants += [("pid-no-precontrol", {"name": "pid", "precontrol": False}),  # the paper's Table 2

@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from core.config import CONTROLLERS
+from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 
 from ..experiments import (ALIASES, SweepPlan, add_sweep_arguments, aggregate, base_overrides,
