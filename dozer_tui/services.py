@@ -22,7 +22,8 @@ from core.calibration import (Calibration, apply_calibration, default_calibratio
 from core.calibration.drives import (PlannedDrive, plan_calibration, run_calibration,
                                   trajectory_kappa_range)
 from core.config import Config, to_dict
-from core.controllers import build_controller, guided_point_for, law_record, term_columns
+from core.controllers import (build_controller, guided_point_for, law_record, resolve_law,
+                              term_columns)
 from core.interfaces import (Clock, ConfigError, DozerError, PacedClock, PositionSource, RealClock,
                              TrackCommandSink, VirtualClock)
 from core.plant import Plant
@@ -270,15 +271,14 @@ def controller_record(setup: Setup) -> dict:
     offset = setup.cfg.vehicle.prism_offset_m if setup.trajectory.guided_point == "prism" else 0.0
     ctl = build_controller(setup.cfg, *ideal, offset)
     return {"name": c.name, "feedforward": c.precontrol and c.feedforward,
-            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains(),
-            **law_record(setup.cfg)}
+            "guided_point": setup.trajectory.guided_point, **law_record(setup.cfg, ctl)}
 
 
 def session_label(setup: Setup) -> str:
     c = setup.cfg
     parts = [setup.trajectory.name,
              "sim-" + c.run.sim_profile if setup.simulated else "hw",
-             *([c.controller.name] if c.controller.name != "pid" else []),
+             *([resolve_law(c.controller.name).name] if c.controller.name != "pid" else []),
              "ff" if c.controller.precontrol else "noff",
              "kf" if c.filter.enabled else "nokf",
              f"s{c.run.seed}"]

@@ -26,9 +26,10 @@ def term_columns(cfg: Config) -> tuple[str, ...]:
     return resolve_law(cfg.controller.name).term_columns
 
 
-def law_record(cfg: Config) -> dict:
-    """Where the configured law came from and its params as configured, for the manifest."""
-    return resolve_law(cfg.controller.name).record(cfg)
+def law_record(cfg: Config, law: Controller) -> dict:
+    """For the manifest: where the configured law came from (`origin`), its params as
+    configured and the gains as `law`, built from cfg, uses them."""
+    return resolve_law(cfg.controller.name).record(cfg, law)
 
 
 def guided_point_for(cfg: Config, declared: str) -> str:

@@ -56,6 +56,11 @@ class Law:
         return self.origin["spec"]
 
     @property
+    def name(self) -> str:
+        """The law's short name (a plug-in's `name`, else its class's), for folder names."""
+        return getattr(self.cls, "name", "") or self.cls.__name__
+
+    @property
     def term_columns(self) -> tuple[str, ...]:
         return tuple(getattr(self.cls, "term_columns", ()))
 
@@ -79,10 +84,14 @@ class Law:
         return {key: _param(given[key], default, f"controller.params.{key}")
                 if key in given else default for key, default in defaults.items()}
 
-    def record(self, cfg: Config) -> dict:
-        """The origin and the params as configured, for the manifest."""
+    def record(self, cfg: Config, law: Controller) -> dict:
+        """For the manifest: the origin, the params as configured and the gains as `law` (built
+        from cfg) uses them (its params if it has no `gains`)."""
         params = self.params(cfg)
-        return {"origin": self.origin, "params": to_dict(params) if is_dataclass(params) else params}
+        params = to_dict(params) if is_dataclass(params) else params
+        gains = law.gains() if callable(getattr(law, "gains", None)) else None
+        return {"origin": self.origin, "params": params,
+                "gains": params if gains is None else gains}
 
     def build(self, setup: LawSetup) -> Controller:
         if not self.plugin:
@@ -123,10 +132,10 @@ class PluginLaw:
                                   f"{_what(exc, self._origin)}") from exc
         return self._checked(out, "straight_ahead")
 
-    def gains(self) -> dict:
+    def gains(self) -> dict | None:
         gains = getattr(self.law, "gains", None)
         if gains is None:
-            return {}
+            return None
         try:
             return gains()
         except Exception as exc:
@@ -169,8 +178,7 @@ def resolve_law(spec: str) -> Law:
         module_name, cls_name = BUILT_IN[spec].split(":")
         cls = getattr(importlib.import_module(module_name), cls_name)
         _check_interface(cls, spec)
-        return Law(cls, {"kind": "built-in", "spec": spec, "name": spec,
-                         "class": BUILT_IN[spec]}, plugin=False)
+        return Law(cls, {"kind": "built-in", "spec": spec, "class": BUILT_IN[spec]}, plugin=False)
     where, sep, cls_name = spec.rpartition(":")
     if not sep or not where or not cls_name:
         raise ConfigError(f"controller.name = {spec!r} is neither a built-in law "
@@ -215,8 +223,10 @@ def _load_file(where: str, spec: str):
         raise ConfigError(f"the control law {spec}: no file {path}")
     digest = _sha256(path)
     origin = {"kind": "file", "file": str(path), "sha256": digest}
-    # one module per file content: a run builds the law more than once, an edit loads afresh
-    name = f"dozer_law_{path.stem}_{digest[:12]}"
+    # one module per file and content: a run builds the law more than once, an edit (or the
+    # same text in another file) loads afresh
+    key = hashlib.sha256(f"{path}\n{digest}".encode()).hexdigest()[:12]
+    name = f"dozer_law_{path.stem}_{key}"
     if name in sys.modules:
         return sys.modules[name], origin
     loader_spec = importlib.util.spec_from_file_location(name, path)
