@@ -794,7 +794,7 @@ def _lqr_weights(table: str) -> tuple[Tunable, ...]:
             Tunable(f"controller.{table}.q_heading", 1.0, 1.0e6))
 
 
-# Per controller name (core.config.CONTROLLERS), the keys `tune` searches: those of its
+# Per controller name (core.controllers.CONTROLLERS), the keys `tune` searches: those of its
 # `[controller.NAME]` table (pid: [controller.gains_precontrol]), within bounds that hold both
 # profiles' defaults and stay inside core.config.BOUNDS. Another controller plugs in with its row.
 TUNABLES: dict[str, tuple[Tunable, ...]] = {
