@@ -243,11 +243,20 @@ def test_an_exception_inside_step_ends_in_the_safe_stop(tmp_path):
     assert [e["type"] for e in session.events].count("run_end") == 1
 
 
-def test_a_wrong_output_or_an_undeclared_term_ends_in_the_safe_stop(tmp_path):
+def test_a_wrong_output_a_bad_speed_an_exit_or_an_undeclared_term_end_in_the_safe_stop(tmp_path):
     wrong = GOOD.replace("return 1.0 / 0.0", "return (100.0, 0.1, 0.1)")
     result, session, sink = _run_plugin(tmp_path / "a", wrong, {"fail_at_s": 5.0})
     assert result.status == "aborted" and sink.stopped
     assert "step gave tuple, not a ControlOutput" in session.manifest["exit_reason"]
+    runaway = GOOD.replace("return 1.0 / 0.0", "return ControlOutput(500.0, 100.0, 400.0, "
+                           "float('nan'), 0.3, False)")
+    result, session, sink = _run_plugin(tmp_path / "c", runaway, {"fail_at_s": 5.0})
+    assert result.status == "aborted" and sink.stopped
+    assert "commanded the track speeds (nan, 0.3)" in session.manifest["exit_reason"]
+    exits = GOOD.replace("return 1.0 / 0.0", "raise SystemExit(3)")
+    result, session, sink = _run_plugin(tmp_path / "d", exits, {"fail_at_s": 5.0})
+    assert result.status == "aborted" and sink.stopped
+    assert "raised in step: SystemExit: 3" in session.manifest["exit_reason"]
     undeclared = GOOD.replace('{"t_fb_1pm": fb}', '{"t_fb_1pm": fb, "other": 1.0}')
     result, session, _ = _run_plugin(tmp_path / "b", undeclared, {})
     assert result.status == "aborted"

@@ -40,6 +40,8 @@ BUILT_IN: dict[str, str] = {
 CONTROLLERS = tuple(BUILT_IN)
 
 REQUIRED_METHODS = ("step", "straight_ahead")
+# what a plug-in may raise and be reported for (a stray exit() too, which would skip the stop)
+PLUGIN_ERRORS = (Exception, SystemExit)
 _TABLES = {f.name for f in fields(ControllerConfig) if is_dataclass(f.default)}
 
 
@@ -98,18 +100,21 @@ class Law:
             return self.cls(setup)
         try:
             law = self.cls(setup)
-        except Exception as exc:
+        except PLUGIN_ERRORS as exc:
             raise ConfigError(f"the control law {self.spec} could not be built: "
                               f"{_what(exc, self.origin)}") from None
-        return PluginLaw(law, self.spec, self.origin)
+        return PluginLaw(law, self.spec, self.origin, setup.max_track_speed_mps)
 
 
 class PluginLaw:
     """A plug-in law as the runner sees it: an exception inside it, or an output that is not a
-    ControlOutput with its declared terms, becomes a ControlLawError naming the law."""
+    ControlOutput with its declared terms and finite track speeds within the maximum, becomes a
+    ControlLawError naming the law."""
 
-    def __init__(self, law: Any, spec: str, origin: dict) -> None:
+    def __init__(self, law: Any, spec: str, origin: dict, max_track_speed_mps: float) -> None:
         self.law = law
+        self.max_track_speed_mps = max_track_speed_mps
+        self._vmax = max_track_speed_mps * (1.0 + 1e-9)  # the map's own scaling may round up
         self.spec = spec
         self._origin = origin
         self.name = getattr(law, "name", spec)
@@ -119,7 +124,7 @@ class PluginLaw:
     def step(self, x: ControlInput) -> ControlOutput:
         try:
             out = self.law.step(x)
-        except Exception as exc:
+        except PLUGIN_ERRORS as exc:
             raise ControlLawError(f"the control law {self.spec} raised in step: "
                                   f"{_what(exc, self._origin)}") from exc
         return self._checked(out, "step")
@@ -127,7 +132,7 @@ class PluginLaw:
     def straight_ahead(self, speed_mps: float, kappa: float = 0.0) -> ControlOutput:
         try:
             out = self.law.straight_ahead(speed_mps, kappa)
-        except Exception as exc:
+        except PLUGIN_ERRORS as exc:
             raise ControlLawError(f"the control law {self.spec} raised in straight_ahead: "
                                   f"{_what(exc, self._origin)}") from exc
         return self._checked(out, "straight_ahead")
@@ -138,7 +143,7 @@ class PluginLaw:
             return None
         try:
             return gains()
-        except Exception as exc:
+        except PLUGIN_ERRORS as exc:
             raise ConfigError(f"the control law {self.spec} raised in gains: "
                               f"{_what(exc, self._origin)}") from None
 
@@ -146,6 +151,15 @@ class PluginLaw:
         if not isinstance(out, ControlOutput):
             raise ControlLawError(f"the control law {self.spec}: {method} gave "
                                   f"{type(out).__name__}, not a ControlOutput")
+        speeds = (out.v_left_mps, out.v_right_mps)
+        try:
+            within = all(abs(v) <= self._vmax for v in speeds)  # NaN is not
+        except TypeError:
+            within = False
+        if not within:
+            raise ControlLawError(f"the control law {self.spec}: {method} commanded the track "
+                                  f"speeds {speeds!r} m/s, not numbers within the maximum "
+                                  f"{self.max_track_speed_mps:g} m/s")
         extra = out.terms.keys() - self._columns if out.terms else ()
         if extra:
             raise ControlLawError(f"the control law {self.spec}: {method} gave the term "
@@ -206,7 +220,7 @@ def _load_module(name: str, spec: str):
         module = importlib.import_module(name)
     except ModuleNotFoundError as exc:
         raise ConfigError(f"the control law {spec}: no module named '{exc.name}'") from None
-    except Exception as exc:
+    except PLUGIN_ERRORS as exc:
         raise ConfigError(f"the control law {spec}: its module could not be imported: "
                           f"{type(exc).__name__}: {exc}") from None
     origin: dict = {"kind": "module", "module": name}
@@ -234,7 +248,7 @@ def _load_file(where: str, spec: str):
     sys.modules[name] = module  # a dataclass in the file looks its module up while it is made
     try:
         loader_spec.loader.exec_module(module)
-    except Exception as exc:
+    except PLUGIN_ERRORS as exc:
         del sys.modules[name]
         if isinstance(exc, SyntaxError):
             raise ConfigError(f"the control law {spec}: {path.name}, line {exc.lineno}: "
