@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING
 
 from core.calibration import Calibration, apply_calibration, save_calibration
 from core.config import Config, to_dict
-from core.controllers import build_controller, guided_point_for, term_columns
+from core.controllers import (build_controller, guided_point_for, law_record, resolve_law,
+                              term_columns)
 from core.interfaces import Clock, VirtualClock
 from core.session import SAMPLE_COLUMNS, SessionWriter, recover_crashed, software_version
 from core.trajectory import export_csv, load_for_run
@@ -67,21 +68,22 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
 
 
 def controller_record(setup: Setup) -> dict:
-    """The controller of a session and its gains as used (the LQR forms: in curvature units,
+    """The controller of a session: its name, origin (built-in, or a plug-in's module or file
+    with its sha256), params as configured and gains as used (the LQR forms: in curvature units,
     computed for this run's speed and period; they do not depend on the steering map)."""
     c = setup.cfg.controller
     ideal = ideal_p_of_kappa(c.effective_gauge_m), ideal_kappa_of_p(c.effective_gauge_m)
     offset = setup.cfg.vehicle.prism_offset_m if setup.trajectory.guided_point == "prism" else 0.0
     ctl = build_controller(setup.cfg, *ideal, offset)
     return {"name": c.name, "feedforward": c.precontrol and c.feedforward,
-            "guided_point": setup.trajectory.guided_point, "gains": ctl.gains()}
+            "guided_point": setup.trajectory.guided_point, **law_record(setup.cfg, ctl)}
 
 
 def session_label(setup: Setup) -> str:
     c = setup.cfg
     parts = [setup.trajectory.name,
              "sim-" + c.run.sim_profile if setup.simulated else "hw",
-             *([c.controller.name] if c.controller.name != "pid" else []),
+             *([resolve_law(c.controller.name).name] if c.controller.name != "pid" else []),
              "ff" if c.controller.precontrol else "noff",
              "kf" if c.filter.enabled else "nokf",
              f"s{c.run.seed}"]

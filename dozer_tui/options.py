@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import load_calibration, resolve_calibration
-from core.config import CONTROLLERS, Bound, Config, build_config, overrides_at, value_at
+from core.config import Bound, Config, build_config, overrides_at, value_at
+from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 from core.trajectory import check_drivable, load_for_run
@@ -98,9 +99,11 @@ def add_config_arguments(g, *, controller: bool = True) -> None:
     g.add_argument("--guided-point", choices=("cg", "prism"),
                    help="the point whose deviation is regulated (default: the trajectory's)")
     if controller:
-        g.add_argument("--controller", metavar="NAME",
-                       help=f"lateral controller: {', '.join(CONTROLLERS)} (default pid); its gains "
-                            "from the [controller.NAME] config table")
+        g.add_argument("--controller", metavar="NAME|MODULE:CLASS|FILE.py:CLASS",
+                       help=f"lateral control law: {', '.join(CONTROLLERS)} (default pid; its gains "
+                            "from its [controller.TABLE] config table), or a plug-in law of your own "
+                            "as package.module:Class or path/to/file.py:Class (gains from "
+                            "[controller.params]; see docs/controllers.md)")
     g.add_argument("--no-filter", action="store_true", help="use the raw positions, no Kalman filter")
     g.add_argument("--config", metavar="FILE.toml", help="configuration file")
     g.add_argument("--calibration", metavar="NAME|PATH",
