@@ -1,32 +1,31 @@
-"""Automated steering calibration: the plan of constant-p drives and driving it (paper, section 4).
+"""Automated steering calibration: the plan of constant-p drives (paper, section 4).
 
-A procedure, not a driver: it sees positions and sends track speeds through the same interfaces
-as the lap runner. Each planned drive starts from a pose chosen so that its expected circle stays
-on the lab floor; a drive whose circle does not fit drives an arc along the floor and stops before
-the floor edge. Before each drive the dozer is put at its start pose by `reposition(pose)`: the
-simulator moves the plant, on hardware the operator is asked to carry the dozer there.
+Each planned drive starts from a pose chosen so that its expected circle stays on the lab floor;
+a drive whose circle does not fit drives an arc along the floor and stops before the floor edge.
+The plan is driven by the one control loop: `core.calibration.procedure.CalibrationRun` puts the
+dozer at each start pose (`reposition(pose)`: the simulator moves the plant, on hardware the
+operator is asked to carry the dozer there), settles, holds p until a stop condition of the
+drive (`TargetCheck` among them), and fits it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import numpy as np
 
 from ..interfaces import DozerError
 from ..plant import steady_state_curvature
 from ..vehicle import curvature_from_p, p_from_curvature, track_speeds_from_p
-from .fitting import build_calibration, combine_repeats, process_drive
+from .fitting import combine_repeats, process_drive
 from .model import CalibrationError
 
 if TYPE_CHECKING:
     from ..config import CalibrationConfig, Config, PlantConfig, VoltageConfig
-    from ..interfaces import Clock, PositionSource, TrackCommandSink
     from ..trajectory import Trajectory
-    from .model import Calibration, DriveResult
+    from .model import DriveResult
 
 # The map used only to plan drive lengths and start poses: the ideal eq. (9) with a generously
 # expanded gauge, so the real dozer (which turns less than ideal) still completes its circle.
@@ -133,119 +132,7 @@ def inside_floor(cal_cfg: CalibrationConfig, e: float, n: float, margin: float =
             and cal_cfg.floor_min_n_m + margin <= n <= cal_cfg.floor_max_n_m - margin)
 
 
-Progress = Callable[[dict], None]
-
-
-def run_calibration(cfg: Config, source: PositionSource, sink: TrackCommandSink, clock: Clock,
-                    reposition: Callable[[tuple[float, float, float]], None], name: str,
-                    kappa_range: tuple[float, float] | None = None,
-                    progress: Progress | None = None,
-                    should_stop: Callable[[], bool] | None = None, seed: int = 0) -> Calibration:
-    """Drive the plan and fit it. `progress` gets a dict per update (drive, fractions, message);
-    `should_stop` is polled and ends the run with the tracks stopped (DozerError)."""
-    plan = plan_calibration(cfg, kappa_range)
-    progress = progress or (lambda info: None)
-    should_stop = should_stop or (lambda: False)
-    rng = np.random.default_rng(seed)
-    cal_cfg = cfg.calibration
-    d = cfg.vehicle.prism_offset_m
-    results: list[DriveResult] = []
-    source.start(clock.now())
-    total_s = sum(drive.duration_s for drive in plan)
-    done_s = 0.0
-    try:
-        for drive in plan:
-            earlier = [r for r in results if r.p == drive.p and r.speed_mps == drive.speed_mps]
-            t, xy, t_command = _drive(cfg, drive, source, sink, clock, reposition, should_stop,
-                           lambda frac, pts: progress({  # pts: the drive's last 600 positions
-                               "drive": drive.index + 1, "drives": len(plan), "p": drive.p,
-                               "speed_mps": drive.speed_mps, "repeat": drive.repeat,
-                               "drive_fraction": frac,
-                               "total_fraction": (done_s + frac * drive.duration_s) / total_s,
-                               "points": len(pts),
-                               "xy": pts,
-                               "message": f"drive {drive.index + 1}/{len(plan)}: p = {drive.p:g} "
-                                          f"at {drive.speed_mps:.2f} m/s, repeat {drive.repeat}"}),
-                                      earlier)
-            done_s += drive.duration_s
-            result = process_drive(t, xy, drive.speed_mps, drive.p, d, cal_cfg.transient_length_m,
-                                   rng=rng, repeat=drive.repeat, n_windows=cal_cfg.windows,
-                                   t_command_s=t_command)
-            results.append(result)
-            progress({"drive": drive.index + 1, "drives": len(plan), "p": drive.p,
-                      "speed_mps": drive.speed_mps, "repeat": drive.repeat, "drive_fraction": 1.0,
-                      "total_fraction": done_s / total_s, "result": result,
-                      "message": f"drive {drive.index + 1}/{len(plan)} fitted: {result.kind}, "
-                                 f"kappa = {result.kappa_1pm:+.4f} 1/m"})
-    finally:
-        sink.stop_tracks(clock.now())
-        source.stop()
-    return build_calibration(name, results, instrument=source.identity(),
-                             vehicle={"track_gauge_m": cfg.vehicle.track_gauge_m,
-                                      "prism_offset_m": d},
-                             meta={"plan": [drive.__dict__ for drive in plan]})
-
-
-def _drive(cfg: Config, drive: PlannedDrive, source: PositionSource, sink: TrackCommandSink,
-           clock: Clock, reposition: Callable[[tuple[float, float, float]], None],
-           should_stop: Callable[[], bool],
-           report: Callable[[float, list[tuple[float, float]]], None],
-           earlier: list[DriveResult] | None = None) -> tuple[np.ndarray, np.ndarray, float]:
-    """One planned drive: stop, reposition, settle, then hold p until its time is up, the
-    prism nears the floor edge, or (`stop_at_target`) its curvature's standard error is reached.
-    Returns the measurement epochs [s] and positions (n, 2) [m], those of the dozer at rest in
-    the last REST_S before the command included, and the time of the command [s]. `earlier`:
-    the drives of this p and speed already done (the target check combines them)."""
-    cal_cfg = cfg.calibration
-    sink.stop_tracks(clock.now())
-    reposition(drive.start_pose)
-    t_moved = clock.now()
-    t_settle = t_moved + SETTLE_S
-    times: list[float] = []
-    pts: list[tuple[float, float]] = []
-    while True:  # let stale positions from before the move pass; keep the last ones at rest
-        for m in source.poll(clock.now()):
-            if m.t_meas_s > max(t_moved, t_settle - REST_S):
-                times.append(m.t_meas_s)
-                pts.append((m.e_m, m.n_m))
-        if clock.now() >= t_settle:
-            break
-        clock.sleep_until(min(t_settle, clock.now() + 0.05))
-    v_l, v_r, _ = track_speeds_from_p(drive.speed_mps, drive.p, cfg.vehicle.max_track_speed_mps)
-    t_start = clock.now()
-    t_end = t_start + drive.duration_s
-    stop_check = _TargetCheck(cfg, drive, t_start, earlier or []) if cal_cfg.stop_at_target \
-        else None
-    last_arrival = t_start
-    sink.send(t_start, v_l, v_r)
-    next_report = t_start
-    while True:
-        now = clock.now()
-        if should_stop():
-            raise DozerError("calibration stopped by the operator; tracks stopped")
-        for m in source.poll(now):
-            last_arrival = now
-            times.append(m.t_meas_s)
-            pts.append((m.e_m, m.n_m))
-        if now - last_arrival > cfg.run.max_measurement_age_s + 2.0:
-            raise DozerError(f"calibration drive {drive.index + 1}: no position for "
-                             f"{now - last_arrival:.1f} s; tracks stopped. Check the prism lock")
-        off_floor = pts and not inside_floor(cal_cfg, pts[-1][0], pts[-1][1], FLOOR_MARGIN_M / 2)
-        if now >= t_end or off_floor or (stop_check is not None
-                                         and stop_check.reached(now, times, pts)):
-            break
-        sink.send(now, v_l, v_r)  # keeps the interface box's watchdog fed
-        if now >= next_report:
-            report(min(1.0, (now - t_start) / drive.duration_s), list(pts[-600:]))
-            next_report = now + 1.0
-        hint = source.next_arrival_hint(now)
-        wake = now + cfg.run.poll_period_s if hint is None else max(now, min(hint, now + 0.1))
-        clock.sleep_until(wake)
-    sink.stop_tracks(clock.now())
-    return np.asarray(times), np.asarray(pts).reshape(-1, 2), t_start
-
-
-class _TargetCheck:
+class TargetCheck:
     """`stop_at_target`: whether a drive's curvature has reached its standard-error target,
     checked once the heading change the plan asks for is driven (`check_after_s`), then every
     CHECK_FRACTION of the rest of the planned time (each check refits the whole drive). The

@@ -59,3 +59,18 @@ def format_calibration(cal: Calibration) -> str:
                     f"{d.outliers:4d} {math.degrees(d.heading_change_rad):9.1f} "
                     f"{d.path_length_m:7.2f} {_f(d.lag_s, '6.3f'):>6}  {d.notes}")
     return "\n".join(lines)
+
+
+def format_calibration_session(manifest: dict, summary: dict | None) -> str:
+    """The drives of a calibration session, for `sessions show`."""
+    s = summary or {}
+    lines = [f"calibration {manifest.get('calibration', '-')}: "
+             f"{s.get('drives_completed', manifest.get('drives_completed', 0))} of "
+             f"{manifest.get('drives_planned', '-')} drives fitted",
+             f"{'drive':>5} {'speed':>6} {'p':>7} {'rep':>3} {'end':<15} {'kind':<9} "
+             f"{'kappa[1/m]':>10} {'SE[1/m]':>8} {'points':>6}"]
+    for d in s.get("drives", []):
+        lines.append(f"{d['drive']:>5} {d['speed_mps']:>6.3f} {d['p']:>7.2f} {d['repeat']:>3} "
+                     f"{d['end']:<15} {d['kind']:<9} {d['kappa_1pm']:>+10.4f} "
+                     f"{d['sigma_kappa_1pm']:>8.4f} {d['points']:>6}")
+    return "\n".join(lines)

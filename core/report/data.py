@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..session import Session, load_session, recompute_summary
+from ..session import Session, SessionError, load_session, recompute_summary
 from ..trajectory import Trajectory, load_trajectory
 
 # the paper's Figure 8: straight red, circle arc blue, clothoid green
@@ -59,6 +59,9 @@ class ReportSession:
 def read_report_session(path: str | Path) -> ReportSession:
     """Read session folder `path` (SessionError naming it if it is not one)."""
     session = load_session(path)
+    if session.manifest.get("kind") == "calibration":
+        raise SessionError(f"{session.path} is a calibration session: it has drives, not laps, "
+                           f"so no lap report; `dozer-tui sessions show` lists its drives")
     summary = session.summary or recompute_summary(session.path)
     traj = None
     traj_file = session.path / "trajectory.csv"

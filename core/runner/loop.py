@@ -148,9 +148,9 @@ class ControlLoop:
                     break
                 meas = self._read(now)
                 if meas:
+                    self._first = False  # a run kind may say its positions do not count yet
                     stop = self._cycle(now, meas, late_s)
                     self._cycles += 1
-                    self._first = False
                     if stop is not None:
                         break
                 self.age_s = age = now - self._last_arrival

@@ -12,7 +12,8 @@ from typing import Any
 from ..files import atomic_write
 from .liveness import writer_alive
 from .reader import read_json, read_manifest, samples_cut_short, summary_total
-from .schema import EVENTS, FINAL_STATUSES, MANIFEST, SAMPLES, SUMMARY, SessionError
+from .schema import (EVENTS, FINAL_STATUSES, KIND_CALIBRATION, MANIFEST, SAMPLES, SUMMARY,
+                     SessionError, session_kind)
 
 ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"
 
@@ -93,6 +94,9 @@ def session_info(path: str | os.PathLike) -> dict:
     precontrol = m.get("precontrol", _dig(m, "config", "controller", "precontrol"))
     filt = m.get("filter") if isinstance(m.get("filter"), bool) else _dig(m, "config", "filter",
                                                                           "enabled")
+    laps = m.get("laps_completed")
+    if session_kind(m) == KIND_CALIBRATION:  # drives, not laps: no trajectory, no lap controller
+        traj, laps, precontrol, filt = "(calibration)", m.get("drives_completed"), None, None
     return {
         "path": path,
         "name": path.name,
@@ -101,7 +105,7 @@ def session_info(path: str | os.PathLike) -> dict:
         "status": status,
         "exit_reason": m.get("exit_reason"),
         "trajectory": traj,
-        "laps": m.get("laps_completed"),
+        "laps": laps,
         "precontrol": precontrol,
         "filter": filt,
         "sim_profile": m.get("sim_profile", _dig(m, "config", "run", "sim_profile")),

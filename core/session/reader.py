@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from ..analysis import summary_from_columns
-from .schema import (EVENTS, MANIFEST, MEASUREMENTS, RENAMED_COLUMNS, SAMPLES, SCHEMA_VERSION,
-                     SUMMARY, TEXT_COLUMNS, SessionError)
+from .schema import (EVENTS, KIND_CALIBRATION, MANIFEST, MEASUREMENTS, RENAMED_COLUMNS, SAMPLES,
+                     SCHEMA_VERSION, SUMMARY, TEXT_COLUMNS, SessionError, session_kind)
 
 
 def summary_total(summary: dict | None, which: str):
@@ -184,6 +184,8 @@ def read_json(path: Path) -> Any:
 def read_summary(path: Path) -> dict:
     """summary.json of a session; SessionError naming the file if it is not a summary."""
     summary = read_json(path)
+    if isinstance(summary, dict) and summary.get("kind") == KIND_CALIBRATION:
+        return summary  # the drives of a calibration session, not lap tables
     if not isinstance(summary, dict) or not isinstance(summary.get("rms_mm"), dict):
         raise SessionError(f"{path} is not a session summary (no rms_mm table); "
                            f"recompute it from samples.csv (sessions show --recompute)")
@@ -250,6 +252,9 @@ def recompute_summary(path: str | os.PathLike, excluded_laps=None,
     path = Path(path)
     if manifest is None:
         manifest = read_manifest(path)
+    if session_kind(manifest) == KIND_CALIBRATION:
+        raise SessionError(f"{path} is a calibration session: its drives have no lap summary "
+                           f"(`dozer-tui sessions show` lists them)")
     if excluded_laps is None:
         excluded_laps = manifest_excluded_laps(manifest)
     columns, skipped = read_csv_table(path / SAMPLES)

@@ -87,11 +87,43 @@ MEASUREMENT_COLUMN_INFO: list[tuple[str, str, str]] = [
 ]
 MEASUREMENT_COLUMNS = [name for name, _, _ in MEASUREMENT_COLUMN_INFO]
 
-# Columns kept as text when loading; every other column is read as float ("lap" as int).
-TEXT_COLUMNS = frozenset({"segment", "source", "t_utc", "type", "label"})
+# What a session recorded: `manifest["kind"]`; a manifest without one is a lap session.
+KIND_LAPS = "laps"
+KIND_CALIBRATION = "calibration"
+SESSION_KINDS = (KIND_LAPS, KIND_CALIBRATION)
 
-_KNOWN_UNITS = {name: unit for name, unit, _ in SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
-_KNOWN_DESCRIPTIONS = {name: d for name, _, d in SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
+_SAMPLE_INFO = {name: (unit, d) for name, unit, d in SAMPLE_COLUMN_INFO}
+# samples.csv of a calibration session: one row per control cycle of its constant-p drives
+CALIBRATION_SAMPLE_COLUMN_INFO: list[tuple[str, str, str]] = [
+    ("t_s", *_SAMPLE_INFO["t_s"]),
+    ("drive", "1", "calibration drive number, 1 = first of the plan"),
+    ("phase", "-", "settle (stopped at the start pose), drive (constant p) or halt (stopped "
+                   "after the drive)"),
+    ("p", "1", "the drive's constant steering parameter p = 100 v_right / v_left"),
+    ("speed_mps", "m/s", "the drive's planned speed"),
+    ("meas_e_m", *_SAMPLE_INFO["meas_e_m"]),
+    ("meas_n_m", *_SAMPLE_INFO["meas_n_m"]),
+    ("v_left_mps", "m/s", "commanded left track speed (0 while stopped)"),
+    ("v_right_mps", "m/s", "commanded right track speed (0 while stopped)"),
+    ("u_left_v", "V", "left remote-control voltage (empty while stopped)"),
+    ("u_right_v", "V", "right remote-control voltage (empty while stopped)"),
+    ("meas_age_s", *_SAMPLE_INFO["meas_age_s"]),
+    ("late_s", *_SAMPLE_INFO["late_s"]),
+]
+CALIBRATION_SAMPLE_COLUMNS = [name for name, _, _ in CALIBRATION_SAMPLE_COLUMN_INFO]
+
+
+def session_kind(manifest: dict) -> str:
+    """"laps" or "calibration" (a manifest written before kinds existed: laps)."""
+    return manifest.get("kind") or KIND_LAPS
+
+# Columns kept as text when loading; every other column is read as float ("lap" as int).
+TEXT_COLUMNS = frozenset({"segment", "source", "t_utc", "type", "label", "phase"})
+
+_KNOWN_UNITS = {name: unit for name, unit, _ in CALIBRATION_SAMPLE_COLUMN_INFO
+                + SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
+_KNOWN_DESCRIPTIONS = {name: d for name, _, d in CALIBRATION_SAMPLE_COLUMN_INFO
+                       + SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
 _SUFFIX_UNITS = (("_mps", "m/s"), ("_radps", "rad/s"), ("_mm", "mm"), ("_ms", "ms"), ("_m", "m"),
                  ("_s", "s"), ("_rad", "rad"), ("_deg", "deg"), ("_v", "V"), ("_hz", "Hz"))
 
@@ -110,10 +142,13 @@ def column_unit(name: str) -> str:
     return ""
 
 
-def describe_columns(names: list[str]) -> list[dict]:
-    return [{"name": n, "unit": column_unit(n),
+def describe_columns(names: list[str], info: list[tuple[str, str, str]] | None = None) -> list[dict]:
+    """The manifest's column entries; `info` (name, unit, description) first, then the tables."""
+    own = {name: (unit, d) for name, unit, d in info or ()}
+    return [{"name": n, "unit": own[n][0] if n in own else column_unit(n),
              "dtype": "text" if n in TEXT_COLUMNS else ("int" if n == "lap" else "float"),
-             "description": _KNOWN_DESCRIPTIONS.get(n, "")} for n in names]
+             "description": own[n][1] if n in own else _KNOWN_DESCRIPTIONS.get(n, "")}
+            for n in names]
 
 
 def format_value(value: Any) -> str:

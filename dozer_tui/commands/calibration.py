@@ -2,7 +2,8 @@
 
 On the simulator the drives run on a virtual clock against a plant of their own (same profile and
 seed family as the laps), the dozer being repositioned between drives as the operator would; the
-drives themselves are `services.CalibrationJob`'s, as in the TUI and `--batch --calibrate`.
+drives themselves are `services.CalibrationJob`'s, as in the TUI and `--batch --calibrate`, recorded
+as a calibration session in the sessions folder beside the library file.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ from core.config import build_config
 from core.session import resolve_sessions_dir
 from core.trajectory import builtin_names, load_trajectory
 
-from ..services import calibrate_simulated, calibration_progress_lines, save_with_figure, stderr_line
+from ..services import (calibrate_simulated, calibration_progress_lines, calibration_session_path,
+                        save_with_figure, stderr_line)
 
 
 def register(subparsers) -> None:
@@ -46,8 +48,10 @@ def _run(args) -> int:
     sessions_dir = resolve_sessions_dir(args.sessions_dir)
     kr = trajectory_kappa_range([load_trajectory(n) for n in builtin_names()])
     name = args.name or default_calibration_name(f"sim-{cfg.run.sim_profile}")
-    cal = calibrate_simulated(cfg, name, kr, calibration_progress_lines(stderr_line))
+    cal = calibrate_simulated(cfg, name, kr, calibration_progress_lines(stderr_line),
+                              sessions_dir=sessions_dir)
     path = save_with_figure(cal, sessions_dir)
     print(format_calibration(cal))
     print(f"calibration: {path}")
+    print(f"session: {calibration_session_path(cal, sessions_dir)}")
     return 0

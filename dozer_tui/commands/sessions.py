@@ -12,6 +12,7 @@ from core.interfaces import ConfigError
 from core.session import (SessionError, export_session, list_sessions, load_session,
                           read_manifest, recompute_summary, recover_crashed, resolve_sessions_dir)
 from core.session.reader import samples_cut_short
+from core.session.schema import KIND_CALIBRATION, session_kind
 
 
 def register(subparsers) -> None:
@@ -93,6 +94,8 @@ def _show(args) -> int:
     path = _session_path(args)
     session = load_session(path)
     m = session.manifest
+    if session_kind(m) == KIND_CALIBRATION:
+        return _show_calibration(path, session)
     cut_short = samples_cut_short(path, m)
     if args.recompute or session.summary is None or cut_short:
         excluded = None
@@ -123,6 +126,19 @@ def _show(args) -> int:
     print(format_rms_table(summary, "Measured RMS of the lateral deviation", "rms_mm"))
     print()
     print(format_rms_table(summary, "True RMS of the lateral deviation (simulator)", "true_rms_mm"))
+    return 0
+
+
+def _show_calibration(path: Path, session) -> int:
+    from core.calibration.report import format_calibration_session
+
+    m = session.manifest
+    reason = f" ({m['exit_reason']})" if m.get("exit_reason") else ""
+    print(f"session   {path}   (a calibration session: drives, not laps)")
+    print(f"status    {m.get('status')}{reason}")
+    print(f"created   {m.get('created_utc', '-')}   samples {m.get('samples_written', '-')}")
+    print()
+    print(format_calibration_session(m, session.summary))
     return 0
 
 

@@ -292,12 +292,14 @@ class CalibrationScreen(Screen):
         job = CalibrationJob(
             cfg, default_calibration_name(f"sim-{options.sim_profile}" if options.simulated
                                           else options.source),
-            lambda: open_calibration_rig(options, cfg, speed_factor), self._plan_kr,
+            lambda path: open_calibration_rig(options, cfg, speed_factor, path), self._plan_kr,
             ask=self.query_one("#ask", Checkbox).value or not options.simulated,
             progress=ThrottledProgress(lambda info: self.post_message(CalibrationProgress(info))),
             reposition=lambda request: self.post_message(RepositionRequested(request)),
             finished=lambda job: self.post_message(
-                CalibrationFinished(job.result, job.error, job.aborted)))
+                CalibrationFinished(job.result, job.error, job.aborted)),
+            sessions_dir=options.sessions_dir,
+            total_station=options.total_station, box_port=options.box_port or None)
         if not self.app.start_calibration(job):
             return
         self._set_running(True)
