@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.calibration import drives as drives_mod
 from core.calibration.drives import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_floor,
                                      plan_calibration, true_curvature_response)
 from core.calibration.store import load_calibration, save_to_library
 from core.config import build_config
 from core.vehicle import curvature_from_p
 from core.interfaces import VirtualClock
+from core.session import load_session
 from dozer_tui.services import CalibrationJob, calibrate_simulated, simulated_calibration_rig
 
 CLI = [sys.executable, "-m", "dozer_tui"]
@@ -58,23 +58,15 @@ def test_plan_keeps_circles_on_the_floor_and_covers_the_library():
                 assert inside_floor(c, e + r * np.cos(ang), cy + r * np.sin(ang), FLOOR_MARGIN_M / 2)
 
 
-def test_drives_stay_on_the_floor(monkeypatch):
-    # record where the simulated dozer really went during a calibration
+def test_drives_stay_on_the_floor(tmp_path):
+    # where the simulated dozer really went during a calibration: its session's positions
     cfg = build_config("nominal", overrides=QUIET)
-    seen = []
-    real_drive = drives_mod._drive
-
-    def spy(cfg_, drive, source, *args, **kw):
-        t, xy, t_command = real_drive(cfg_, drive, source, *args, **kw)
-        seen.append(xy)
-        return t, xy, t_command
-
-    monkeypatch.setattr(drives_mod, "_drive", spy)
-    calibrate_simulated(cfg, "t", None, progress=lambda info: None)
-    pts = np.concatenate(seen)
+    calibrate_simulated(cfg, "t", None, progress=lambda info: None, sessions_dir=tmp_path)
+    (folder,) = [f for f in tmp_path.iterdir() if f.name != "calibrations"]
+    pts = load_session(folder).measurements
     c = cfg.calibration
-    assert pts[:, 0].min() >= c.floor_min_e_m and pts[:, 0].max() <= c.floor_max_e_m
-    assert pts[:, 1].min() >= c.floor_min_n_m and pts[:, 1].max() <= c.floor_max_n_m
+    assert pts["e_m"].min() >= c.floor_min_e_m and pts["e_m"].max() <= c.floor_max_e_m
+    assert pts["n_m"].min() >= c.floor_min_n_m and pts["n_m"].max() <= c.floor_max_n_m
 
 
 def test_batch_calibrate_then_laps(tmp_path):
@@ -87,6 +79,11 @@ def test_batch_calibrate_then_laps(tmp_path):
     lib = list((tmp_path / "calibrations").glob("*.json"))
     assert len(lib) == 1 and lib[0].with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert manifest["calibration"] == str(lib[0])
+    # the drives were a session of their own, beside the library file, which names it
+    (cal_session,) = [f for f in tmp_path.iterdir() if f.name not in ("calibrations", session.name)]
+    assert json.loads((cal_session / "manifest.json").read_text())["kind"] == "calibration"
+    assert load_calibration(lib[0]).meta["session"]["folder"] == cal_session.name
+    assert (cal_session / "calibration.png").is_file()
     cal = load_calibration(session / "calibration.json")
     assert cal.speeds == (0.06, 0.1) and len(cal.drives) >= 20
     # the saved calibration is used again by name, and `calibration show` prints it
@@ -128,7 +125,7 @@ def test_job_asks_before_each_drive_and_a_refusal_ends_it_with_the_tracks_stoppe
         request.answer(len(asked) == 1)
 
     fits = []
-    job = CalibrationJob(cfg, "asked", lambda: simulated_calibration_rig(cfg, VirtualClock()),
+    job = CalibrationJob(cfg, "asked", lambda path: simulated_calibration_rig(cfg, VirtualClock()),
                          ask=True, reposition=operator, finished=ended.append,
                          progress=lambda info: fits.append(info) if "result" in info else None)
     job.start()

@@ -12,7 +12,8 @@ last `REST_S` of positions at rest start the lag fit), **drive** (constant p unt
 time, the prism near the floor edge, or the standard-error target reached: each a normal end of
 the drive), **halt** (`HALT_S` stopped; after `HALT_GRACE_S` the dozer must stand still), then
 the drive's fit. The guard stage of every cycle: the prism outside the calibration floor rectangle
-(`[calibration] floor_*`), a frozen station, the dozer moving while stopped (`StandingStill`):
+(`[calibration] floor_*`), a frozen station, the dozer faster than its drive allows (`OverSpeed`,
+a runaway track), the dozer moving while stopped (`StandingStill`):
 each ends the calibration in the safety stop, status aborted, and no calibration is built.
 """
 
@@ -28,7 +29,7 @@ import numpy as np
 from ..config import to_dict
 from ..files import dumps_json
 from ..interfaces import DozerError
-from ..runner.guards import FloorRectangle, FrozenStation, StandingStill
+from ..runner.guards import FloorRectangle, FrozenStation, OverSpeed, StandingStill
 from ..runner.loop import ControlLoop
 from ..runner.records import Stop
 from ..session import (MEASUREMENT_COLUMN_INFO, MEASUREMENT_COLUMNS, MEASUREMENTS, SAMPLES,
@@ -53,6 +54,8 @@ if TYPE_CHECKING:
 HALT_S = 1.0  # stopped after each drive before its fit (the dozer coming to rest, watched)
 HALT_GRACE_S = 0.5  # the actuator lag's share of it: from then on the dozer must stand still
 STILL_TOLERANCE_M = 0.03  # how far a stopped dozer may seem to move (noise, the last of the lag)
+SPEED_WINDOW_S = 1.0  # a driving dozer's speed measured over this long
+SPEED_FACTOR, SPEED_MARGIN_MPS = 1.5, 0.02  # the fastest a drive may go: factor x planned + margin
 REPORT_EVERY_S = 1.0  # a progress update with the drive's positions, this often while driving
 POINTS_SHOWN = 600  # the drive's newest positions in each update
 
@@ -85,6 +88,8 @@ class CalibrationRun(ControlLoop):
                                     "[calibration] floor_min_e_m .. floor_max_n_m")
         self.frozen = FrozenStation()
         self.still = StandingStill(STILL_TOLERANCE_M)
+        self.speed = OverSpeed(SPEED_WINDOW_S)
+        self._speed_limit_mps = 0.0
         self._deadline_reason = (f"the calibration drives took longer than "
                                  f"{cfg.run.max_duration_factor:.1f} x their planned time")
         self.results: list[DriveResult] = []
@@ -186,6 +191,8 @@ class CalibrationRun(ControlLoop):
         earlier = [r for r in self.results if r.p == drive.p and r.speed_mps == drive.speed_mps]
         self._check = TargetCheck(self.cfg, drive, now, earlier) if c.stop_at_target else None
         self.still.release()
+        self.speed.reset()
+        self._speed_limit_mps = SPEED_FACTOR * drive.speed_mps + SPEED_MARGIN_MPS
         self._phase_name = "drive"
         self._next_due_s = now + drive.duration_s
         self._send(now, v_l, v_r)
@@ -259,8 +266,8 @@ class CalibrationRun(ControlLoop):
             self._first = True
             return None
         m = fresh[-1]
-        stop = self._guard(m)
         phase = self._phase_name
+        stop = self._guard(m, phase == "drive")
         cmd = None
         if phase == "drive":  # also feeds the interface box's watchdog
             t0 = time.thread_time()
@@ -309,11 +316,14 @@ class CalibrationRun(ControlLoop):
         self._last_xy = (fresh[-1].e_m, fresh[-1].n_m)
         return fresh
 
-    def _guard(self, m: Measurement) -> Stop | None:
-        """Stage guard: each guard with its reason."""
+    def _guard(self, m: Measurement, driving: bool) -> Stop | None:
+        """Stage guard: each guard with its reason (the speed while driving, standing still
+        while stopped)."""
+        speed = (self.speed(m.t_meas_s, m.e_m, m.n_m, self._speed_limit_mps) if driving
+                 else "")
         for guard, reason in ((self.floor, self.floor(m.e_m, m.n_m)),
                               (self.frozen, self.frozen(m.e_m, m.n_m, not self._tracks_stopped)),
-                              (self.still, self.still(m.e_m, m.n_m))):
+                              (self.speed, speed), (self.still, self.still(m.e_m, m.n_m))):
             if reason:
                 return Stop("aborted", reason + "; tracks stopped", guard.name)
         return None

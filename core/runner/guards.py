@@ -5,13 +5,14 @@ every pass of the loop, new position or not: they watch the instruments, the ses
 the clock. Cycle guards run in a control cycle's guard stage on the newest estimate: the lap
 run's envelope (`DeviationLimit`, `HeadingLimit`, `FloorRectangle`, `FrozenStation`, composed in
 `core.runner.envelope.Envelope`) and the calibration drives' (`FloorRectangle` of the
-calibration floor, `FrozenStation`, `StandingStill`). A guard answers None (or "") while all is
+calibration floor, `FrozenStation`, `OverSpeed`, `StandingStill`). A guard answers None (or "") while all is
 well; a loop guard's answer is the `Stop` that `ControlLoop._finish` carries out.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import TYPE_CHECKING
 
 from ..interfaces import LockState
@@ -140,6 +141,34 @@ class FrozenStation:
         if self._repeats >= self.REPEATS - 1:
             return (f"safety stop: the total station repeated one position {self.REPEATS} "
                     f"times while the dozer was commanded to move")
+        return ""
+
+
+class OverSpeed:
+    """The guided point faster than a limit over the last `window_s` (a runaway track): the
+    speed from the chord between the oldest and the newest position of the window."""
+
+    name = "over speed"
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._window: deque = deque()
+
+    def reset(self) -> None:
+        self._window.clear()
+
+    def __call__(self, t_s: float, e_m: float, n_m: float, limit_mps: float) -> str:
+        w = self._window
+        w.append((t_s, e_m, n_m))
+        while t_s - w[0][0] > self.window_s:
+            w.popleft()
+        span_s = t_s - w[0][0]
+        if span_s < 0.8 * self.window_s:
+            return ""
+        speed = math.hypot(e_m - w[0][1], n_m - w[0][2]) / span_s
+        if speed > limit_mps:
+            return (f"safety stop: the dozer drove at {speed:.3f} m/s, beyond the "
+                    f"{limit_mps:.3f} m/s this drive allows: a runaway track?")
         return ""
 
 
