@@ -5,9 +5,11 @@ Rooms: `model` (DriveResult, CurvePoint, SpeedCurve, Calibration and its p <-> k
 `drift` (a drive's drift-tolerant curvature with its standard error, and its start lag),
 `fitting` (a drive's fit, repeats combined into tables), `apply` (what a loaded calibration
 sets in a run's configuration: lag and gauge), `store` (JSON files and the library in
-`<sessions_dir>/calibrations/`), `figure` (the PNG), `report` (the text of `calibration show`),
-and `drives` (the procedure that plans and drives the calibration on the dozer or the simulator;
-import it from there). The names below are re-exported from them.
+`<sessions_dir>/calibrations/`), `figure` (the PNG), `report` (the text of `calibration show`
+and of a calibration session), `drives` (the plan of the drives and their stop conditions),
+`procedure` (`CalibrationRun`: the drives run by the control loop, recorded as a calibration
+session) and `job` (`CalibrationJob`, the headless job the app and the commands drive; import
+these three from there). The names below are re-exported from the others.
 """
 
 from .apply import apply_calibration
