@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from core.calibration import load_calibration
+from core.calibration.drives import plan_calibration
+from core.calibration.procedure import CalibrationRun
 from core.config import build_config
-from core.interfaces import DozerError, VirtualClock
+from core.interfaces import DozerError, Measurement, VirtualClock
 from core.session import list_sessions, load_session
 from dozer_tui.cli import main
 from dozer_tui.services import CalibrationJob, calibrate_simulated, simulated_calibration_rig
@@ -57,8 +59,10 @@ def test_a_simulated_calibration_is_a_session_that_sessions_show_reads(tmp_path,
     assert "calibration session" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("fault_at_s", [5.0, 40.0])
-def test_a_runaway_track_during_a_drive_ends_in_the_safety_stop(tmp_path, fault_at_s):
+@pytest.mark.parametrize("fault_at_s, guard", [(5.0, "over speed"), (40.0, "over speed"),
+                                               (0.5, "standing still")])
+def test_a_runaway_track_during_a_drive_ends_in_the_safety_stop(tmp_path, fault_at_s, guard):
+    # 0.5 s: while the dozer settles at its first start pose, its tracks commanded to stop
     cfg = build_config("nominal", overrides={
         **QUICK, "plant": {"track_fault": "runaway", "track_fault_at_s": fault_at_s}})
     job = job_for(cfg, tmp_path)
@@ -69,7 +73,7 @@ def test_a_runaway_track_during_a_drive_ends_in_the_safety_stop(tmp_path, fault_
     assert m["status"] == "aborted" and m["exit_reason"] == str(err.value)
     assert m["exit_reason"].startswith("safety stop") and m["exit_reason"].endswith("tracks stopped")
     assert job.rig.sink.stopped  # the last thing the tracks were told was the stop
-    assert job.runner.result.guard == "over speed", job.runner.result
+    assert job.runner.result.guard == guard, job.runner.result
     assert not (job.session_path / "calibration.json").exists()
     assert not (tmp_path / "calibrations").exists()  # nothing saved
     # the stop came soon after the fault: the runaway's 0.25 m/s against the drive's 0.1 m/s
@@ -104,3 +108,16 @@ def test_an_operator_stop_mid_drive_is_a_stopped_session(tmp_path):
     m = json.loads((job.session_path / "manifest.json").read_text())
     assert m["status"] == "stopped" and m["drives_completed"] == 0
     assert job.rig.sink.stopped and job.should_stop()
+
+
+def test_the_prism_off_the_calibration_floor_is_a_safety_stop():
+    cfg = build_config("nominal", overrides=QUICK)
+    c = cfg.calibration
+    run = CalibrationRun(cfg, plan_calibration(cfg), None, None, None, None, "t")
+    inside = Measurement(1.0, 1.1, (c.floor_min_e_m + c.floor_max_e_m) / 2, c.floor_max_n_m - 0.01)
+    outside = Measurement(1.1, 1.2, inside.e_m, c.floor_max_n_m + 0.01)
+    assert run._guard(inside, driving=False) is None
+    stop = run._guard(outside, driving=False)
+    assert stop.status == "aborted" and stop.guard == "floor"
+    assert "left the calibration floor rectangle" in stop.reason, stop.reason
+    assert stop.reason.startswith("safety stop") and stop.reason.endswith("tracks stopped")
