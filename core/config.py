@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from .files import read_bounded
 from .interfaces import ConfigError
 
 
@@ -548,17 +549,13 @@ def load_toml(path: str | Path) -> dict:
     is not UTF-8 or is not TOML."""
     file = Path(path)
     try:
-        with file.open("rb") as fh:
-            data = fh.read(MAX_CONFIG_BYTES + 1)
+        data = read_bounded(file, MAX_CONFIG_BYTES, "a config file")
     except FileNotFoundError:
         raise ConfigError(f"config file {file} does not exist") from None
     except IsADirectoryError:
         raise ConfigError(f"config file {file} is a folder") from None
     except OSError as exc:
         raise ConfigError(f"config file {file}: {exc.strerror or exc}") from None
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config file {file} is larger than {MAX_CONFIG_BYTES // 1024} KiB; "
-                          f"is it a config file?")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -569,6 +566,9 @@ def load_toml(path: str | Path) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {file}: not TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays and tables
+        raise ConfigError(f"config file {file}: values nested too deeply; is it a config file?") \
+            from None
 
 
 def build_config(profile: str | None = None, config_file: str | Path | None = None,

@@ -1,11 +1,14 @@
 """What every file this program writes shares: atomic replacement (fsync of the file and its
-folder), plain JSON from numpy values, and the UTC time stamps put in files and file names."""
+folder), plain JSON from numpy values, and the UTC time stamps put in files and file names; and
+what every file it reads shares: a byte limit that holds for devices and pipes too."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
+import stat
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, is_dataclass
@@ -14,6 +17,8 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+
+from .interfaces import ConfigError
 
 
 def _fsync_dir(path: Path) -> None:
@@ -101,3 +106,74 @@ def utc_stamp(when: datetime | None = None) -> str:
     """Compact UTC time for file and folder names, e.g. 20261215T203000Z; now unless `when`."""
     when = datetime.now(timezone.utc) if when is None else when.astimezone(timezone.utc)
     return when.strftime("%Y%m%dT%H%M%SZ")
+
+
+class InputTooLarge(ConfigError):
+    """A file read through `open_bounded` holds more than its reader accepts."""
+
+
+class _Bounded(io.RawIOBase):
+    """A file that yields at most `limit` bytes (and lines of at most `max_line` bytes): asked
+    for more, it reads one byte past the limit and raises InputTooLarge. Its size on disk is
+    never consulted: /dev/zero, a pipe or a link to either reports 0 and never ends."""
+
+    def __init__(self, fh: IO[bytes], path: Path, limit: int, max_line: int | None,
+                 what: str) -> None:
+        self._fh, self._path, self._what = fh, path, what
+        self._limit, self._max_line = limit, max_line
+        self._count = 0
+        self._line = 0  # bytes since the last line end
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        view = memoryview(buffer).cast("B")
+        n = self._fh.readinto(view[:max(1, min(len(view), self._limit + 1 - self._count))])
+        self._count += n
+        if self._count > self._limit:
+            raise InputTooLarge(f"{self._path}: more than {_size_text(self._limit)}, the limit "
+                                f"of {self._what}; is it {self._what}?")
+        if self._max_line is not None and n:
+            chunk = view[:n].tobytes()
+            end = chunk.rfind(b"\n")
+            self._line = self._line + n if end < 0 else n - end - 1
+            if self._line > self._max_line:
+                raise InputTooLarge(f"{self._path}: a line longer than "
+                                    f"{_size_text(self._max_line)}; is it {self._what}?")
+        return n
+
+    def close(self) -> None:
+        self._fh.close()
+        super().close()
+
+
+def _size_text(n: int) -> str:
+    return f"{n / 2**20:g} MiB" if n >= 2**20 else f"{n / 2**10:g} KiB" if n >= 2**10 else f"{n} B"
+
+
+def open_bounded(path: str | os.PathLike, limit_bytes: int, what: str, *, text: bool = False,
+                 max_line_bytes: int | None = None) -> IO:
+    """`path` opened for reading (binary, or UTF-8 text with `text`), reading at most
+    `limit_bytes` + 1 bytes: InputTooLarge (a ConfigError naming the file and `what` it should
+    be, e.g. "a config file") once it holds more, or a line longer than `max_line_bytes`. A pipe
+    with no writer reads as empty instead of blocking. OSError as open() raises it."""
+    path = Path(path)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise IsADirectoryError(21, os.strerror(21), str(path))
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)  # O_NONBLOCK was for the open of a pipe only
+        raw = open(fd, "rb", buffering=0, closefd=True)
+    except BaseException:
+        os.close(fd)
+        raise
+    fh = io.BufferedReader(_Bounded(raw, path, limit_bytes, max_line_bytes, what))
+    return io.TextIOWrapper(fh, encoding="utf-8") if text else fh
+
+
+def read_bounded(path: str | os.PathLike, limit_bytes: int, what: str) -> bytes:
+    """The bytes of `path`, read as `open_bounded` reads them (at most `limit_bytes` + 1)."""
+    with open_bounded(path, limit_bytes, what) as fh:
+        return fh.read()

@@ -30,6 +30,7 @@ from xml.parsers import expat
 import numpy as np
 
 from .alignment import Alignment
+from .files import atomic_write_text, read_bounded
 from .interfaces import ConfigError
 from .numeric import wrap_pi
 
@@ -101,7 +102,7 @@ class _Node:
 
 def _parse(path: Path) -> _Node:
     try:
-        data = path.read_bytes()
+        data = read_bounded(path, 64 * 2**20, "a LandXML file")
     except FileNotFoundError:
         raise LandXMLError(f"LandXML file {path} not found") from None
     except OSError as exc:
@@ -442,7 +443,7 @@ def write_landxml(path, name: str, start, specs, origin=(0.0, 0.0)) -> None:
             raise LandXMLError(f"cannot write element kind {kind!r}")
     lines += ['      </CoordGeom>', '    </Alignment>', '  </Alignments>', '</LandXML>', '']
     try:
-        Path(path).write_text("\n".join(lines), encoding="utf-8")
+        atomic_write_text(path, "\n".join(lines))
     except OSError as exc:
         raise LandXMLError(f"cannot write {path}: {exc.strerror}") from None
 

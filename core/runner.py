@@ -651,7 +651,8 @@ class Runner:
             try:
                 self.writer.update_manifest(laps_completed=laps_done, cycles=cycles,
                                             late_cycles=self._late["cycles"])
-                self.writer.close(status, reason, self._summary())
+                # the close decides: "completed" only if every row reached the disk
+                status, reason = self.writer.close(status, reason, self._summary()) or (status, reason)
             except Exception as exc:  # the tracks are already stopped; say what was lost
                 reason = reason + f"; closing the session failed: {exc}"
         with self._lock:

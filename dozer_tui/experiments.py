@@ -309,10 +309,10 @@ class TallyWriter(SessionWriter):
         self.cycles_clipped += 1 if row.get("clipped") else 0
         super().sample(row)
 
-    def close(self, status: str, reason: str, summary: dict | None = None) -> None:
+    def close(self, status: str, reason: str, summary: dict | None = None):
         if not self.closed:
             self.update_manifest(cycles_seen=self.cycles_seen, cycles_clipped=self.cycles_clipped)
-        super().close(status, reason, summary)
+        return super().close(status, reason, summary)
 
 
 @dataclass(frozen=True)

@@ -321,13 +321,13 @@ def test_point_file_formats(tmp_path, fmt):
     if fmt == "whitespace":
         text = "# a circle\n\n" + "\n".join(f"  {e}   {n}  # point" for e, n in pts) + "\n"
     elif fmt == "comma":
-        text = "\n".join(f"{e},{n}" for e, n in pts)
+        text = "\n".join(f"{e},{n}" for e, n in pts) + "\n"
     elif fmt == "header_en":
-        text = "# lab survey\nE N\n" + "\n".join(f"{e} {n}" for e, n in pts)
+        text = "# lab survey\nE N\n" + "\n".join(f"{e} {n}" for e, n in pts) + "\n"
     elif fmt == "header_swapped":
-        text = "n_m,h_m,e_m\n" + "\n".join(f"{n},0.1,{e}" for e, n in pts)
+        text = "n_m,h_m,e_m\n" + "\n".join(f"{n},0.1,{e}" for e, n in pts) + "\n"
     else:
-        text = "e_m\tn_m\th_m\n" + "\n".join(f"{e}\t{n}\t0.0" for e, n in pts)
+        text = "e_m\tn_m\th_m\n" + "\n".join(f"{e}\t{n}\t0.0" for e, n in pts) + "\n"
     t = load_trajectory(_write(tmp_path, "c.txt", text))
     assert t.closed and t.name == "c"
     assert t.length_m == pytest.approx(2 * math.pi, abs=1e-4)
@@ -344,7 +344,7 @@ def test_point_file_segment_column_and_open_path(tmp_path):
     lines += [f"{0.1 * i:.3f} 0.0 straight" for i in range(11)]
     a = np.arange(1, 16) * (math.pi / 2) / 15
     lines += [f"{1.0 + math.sin(t):.9f} {1 - math.cos(t):.9f} arc" for t in a]
-    t = load_trajectory(_write(tmp_path, "open.txt", "\n".join(lines)))
+    t = load_trajectory(_write(tmp_path, "open.txt", "\n".join(lines) + "\n"))
     assert not t.closed
     assert t.length_m == pytest.approx(1.0 + math.pi / 2, abs=1e-3)
     assert t.segment_at(0.5) == "straight" and t.segment_at(2.0) == "circle"
@@ -357,7 +357,7 @@ def test_point_file_segment_column_and_open_path(tmp_path):
 def test_point_file_derives_labels_of_the_oval(tmp_path):
     oval = load_trajectory("oval")
     pts = oval.points(0.1)
-    text = "\n".join(f"{e:.6f} {n:.6f}" for e, n in zip(pts["e_m"], pts["n_m"]))
+    text = "\n".join(f"{e:.6f} {n:.6f}" for e, n in zip(pts["e_m"], pts["n_m"])) + "\n"
     t = load_trajectory(_write(tmp_path, "oval_en.txt", text))
     assert t.closed
     assert t.length_m == pytest.approx(11.0, abs=1e-4)

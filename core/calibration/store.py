@@ -10,7 +10,7 @@ from dataclasses import MISSING
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text, dumps_json, plain_json, utc_stamp
+from ..files import atomic_write_text, dumps_json, plain_json, read_bounded, utc_stamp
 from .model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
 
 SCHEMA = "dozer-tui/calibration"
@@ -135,7 +135,7 @@ def load_calibration(path: str | Path) -> Calibration:
     """Read a calibration file; any problem is a CalibrationError naming the file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_bounded(path, 16 * 2**20, "a calibration file").decode("utf-8")
     except FileNotFoundError:
         raise CalibrationError(f"calibration file {path} does not exist") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -145,6 +145,8 @@ def load_calibration(path: str | Path) -> Calibration:
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"calibration file {path} is not valid JSON (line {exc.lineno}: "
                                f"{exc.msg}); re-run the calibration or restore the file") from None
+    except RecursionError:
+        raise CalibrationError(f"calibration file {path}: values nested too deeply") from None
     try:
         return calibration_from_dict(data)
     except KeyError as exc:

@@ -13,11 +13,13 @@ Rooms: `data` (a session as the report reads it), `figures`, `markdown`.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 from ..files import atomic_write_text
+from ..interfaces import ConfigError
 from ..session import SessionError
 from .data import ReportSession, read_report_session
 from .figures import figure_8, figure_9, histograms, track_map
@@ -31,6 +33,10 @@ FIGURE_FILES = {"Figure 8: lateral deviation along the track": "figure-8-deviati
                 "Deviation histogram per segment type": "deviation-histogram.png"}
 
 
+class ReportWriteError(SessionError):
+    """The report could not be written (a full or read-only disk): not bad input."""
+
+
 @dataclass(frozen=True)
 class Report:
     out_dir: Path
@@ -41,22 +47,42 @@ class Report:
 def write_report(session: str | Path, compare: Sequence[str | Path] = (),
                  out_dir: str | Path | None = None) -> Report:
     """Write the report of session folder `session` (compared with the `compare` folders) into
-    `out_dir` (default: <session>/report/). SessionError naming a folder that is not a session."""
+    `out_dir` (default: <session>/report/). SessionError naming a folder that is not a session,
+    ConfigError for a report folder that is a symbolic link (its files would land in the link's
+    target), ReportWriteError for a file that cannot be written (a full disk: the files already
+    there are kept whole)."""
     sessions = [read_report_session(p) for p in (session, *compare)]
     out = Path(out_dir) if out_dir is not None else sessions[0].path / REPORT_DIR
+    if out.is_symlink():
+        raise ConfigError(f"report folder {out} is a symbolic link (to {os.readlink(out)}): "
+                           f"refused, its files would be written elsewhere; remove the link or "
+                           f"give --out a real folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
+        _remove_temporaries(out)
+        paths = {title: out / name for title, name in FIGURE_FILES.items()}
+        draw = iter(paths.values())
+        figure_8(sessions, next(draw))
+        figure_9(sessions[0], next(draw))
+        track_map(sessions, next(draw))
+        histograms(sessions, next(draw))
+        md = atomic_write_text(out / REPORT_MD, report_text(sessions, paths, out) + "\n")
     except OSError as exc:
-        raise SessionError(f"cannot create report folder {out}: {exc.strerror or exc}") from None
-    paths = {title: out / name for title, name in FIGURE_FILES.items()}
-    draw = iter(paths.values())
-    figure_8(sessions, next(draw))
-    figure_9(sessions[0], next(draw))
-    track_map(sessions, next(draw))
-    histograms(sessions, next(draw))
-    md = atomic_write_text(out / REPORT_MD, report_text(sessions, paths, out) + "\n")
+        name = Path(exc.filename or "").name
+        if name.startswith("."):  # the temporary copy of an atomic replacement
+            name = name[1:].split(".tmp-")[0]
+        raise ReportWriteError(f"cannot write the report into {out}"
+                               f"{f' ({name})' if name else ''}: {exc.strerror or exc}; "
+                               f"the files already there are kept whole") from None
     return Report(out, md, tuple(paths.values()))
 
 
-__all__ = ["FIGURE_FILES", "REPORT_DIR", "REPORT_MD", "Report", "ReportSession",
+def _remove_temporaries(out: Path) -> None:
+    """The temporary copies (`.NAME.tmp-*`) a killed report left of its own files: only those."""
+    for name in (*FIGURE_FILES.values(), REPORT_MD):
+        for tmp in out.glob(f".{name}.tmp-*"):
+            tmp.unlink(missing_ok=True)
+
+
+__all__ = ["FIGURE_FILES", "REPORT_DIR", "REPORT_MD", "Report", "ReportWriteError", "ReportSession",
            "read_report_session", "report_text", "table_2", "table_3", "write_report"]

@@ -4,6 +4,8 @@ session for listings, and a session exported as a zip."""
 from __future__ import annotations
 
 import os
+import shutil
+import stat
 import uuid
 import zipfile
 from pathlib import Path
@@ -142,9 +144,13 @@ def list_sessions(sessions_dir: str | os.PathLike) -> list[dict]:
     return rows
 
 
-def export_session(path: str | os.PathLike, out_path: str | os.PathLike) -> Path:
-    """A zip of the session folder (entries under the folder's name); returns the zip's path."""
-    path = Path(path)
+def export_session(path: str | os.PathLike, out_path: str | os.PathLike,
+                   skipped: list[str] | None = None) -> Path:
+    """A zip of the session folder (entries under the folder's own name, whatever the current
+    folder); returns the zip's path. Only regular files inside the folder are stored: a symbolic
+    link (to a file or a folder, in or out of the session) is never followed, and its name with
+    its target is appended to `skipped` (a list the caller prints)."""
+    path = Path(os.path.abspath(path))  # "..": the folder's own name, not ".." (links kept)
     read_manifest(path)
     out = Path(out_path)
     if out.is_dir() or str(out_path).endswith(("/", os.sep)):
@@ -155,15 +161,46 @@ def export_session(path: str | os.PathLike, out_path: str | os.PathLike) -> Path
             raise SessionError(f"cannot create {out.parent}: {exc.strerror or exc}") from None
     elif out.suffix.lower() != ".zip":
         out = out.with_name(out.name + ".zip")
+    out_abs = os.path.abspath(out)
+    links: list[str] = []
 
     def write_zip(fh) -> None:
+        links.clear()
         with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            for f in sorted(path.rglob("*")):
-                # dot files are temporaries (the zip's own among them when written in the folder)
-                if f.is_file() and not f.name.startswith(".") and f.resolve() != out.resolve():
-                    zf.write(f, Path(path.name) / f.relative_to(path))
+            for folder, dirs, files in os.walk(path):  # never into a linked folder
+                dirs.sort()
+                here = Path(folder)
+                for name in sorted(dirs + files):
+                    f = here / name
+                    if f.is_symlink():
+                        links.append(f"{f.relative_to(path)} -> {os.readlink(f)}")
+                    elif (name in files and not name.startswith(".")
+                          and os.path.abspath(f) != out_abs):
+                        # dot files are temporaries (the zip's own among them when written in
+                        # the folder); fifos and devices are not session files
+                        _store(zf, f, (Path(path.name) / f.relative_to(path)).as_posix())
 
     try:
-        return atomic_write(out, write_zip)
+        written = atomic_write(out, write_zip)
     except OSError as exc:
         raise SessionError(f"cannot write {out}: {exc.strerror or exc}") from None
+    if skipped is not None:
+        skipped.extend(links)
+    return written
+
+
+def _store(zf: zipfile.ZipFile, f: Path, arcname: str) -> None:
+    """Put regular file `f` into `zf` as `arcname`, opened without following a link (one put in
+    its place after the folder was listed is refused, not read)."""
+    try:
+        fd = os.open(f, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return  # gone or replaced by a link since the listing
+    with os.fdopen(fd, "rb") as src:
+        st = os.fstat(src.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            return
+        info = zipfile.ZipInfo.from_file(f, arcname)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        with zf.open(info, "w") as dst:
+            shutil.copyfileobj(src, dst, 1 << 20)

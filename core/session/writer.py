@@ -42,7 +42,8 @@ FSYNC_PERIOD_S = 1.0
 SPACE_RESERVE = ".space-reserve"
 SPACE_RESERVE_BYTES = 64 * 1024
 _NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
-WRITER_PERIOD_S = 0.05  # the writer thread looks for new rows this often
+WRITER_PERIOD_S = 0.05  # the writer thread looks for new rows this often,
+WAKE_ROWS = 256  # and at once when this many rows wait (a fast run meets a write error early)
 
 
 def _safe_label(label: str) -> str:
@@ -304,6 +305,7 @@ class SessionWriter:
                                f"{exc.strerror or exc}") from None
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._wake = threading.Event()  # set by close() so the writer does not wait out its period
+        self._backlog = 0  # rows enqueued since the writer was last woken for them
         self._close_lock = threading.Lock()
         self._closed = False
         self.summary: dict | None = None  # the final summary, set by close()
@@ -356,6 +358,10 @@ class SessionWriter:
         if not self.per_cycle_files:
             return
         self._queue.put(("sample", dict(row)))
+        self._backlog += 1
+        if self._backlog >= WAKE_ROWS:
+            self._backlog = 0
+            self._wake.set()
 
     def measurement(self, row: dict | Measurement) -> None:
         """Append a row to measurements.csv: a dict, or a Measurement (its fields by column)."""
@@ -388,19 +394,27 @@ class SessionWriter:
         """Merge `fields` into the manifest and replace it atomically."""
         self._queue.put(("manifest", fields))
 
-    def close(self, status: str, reason: str, summary: dict | None = None) -> None:
+    def close(self, status: str, reason: str, summary: dict | None = None) -> tuple[str, str]:
         """Drain the queue, fsync and close the files, write summary.json (recomputed from
-        samples.csv if `summary` is None) and the final manifest. A second call does nothing."""
+        samples.csv if `summary` is None) and the final manifest. Returns the status and reason
+        recorded: "completed" only if every row reached the disk, else "aborted" with the first
+        write error (one first met while draining the queue among them). A second call does
+        nothing and returns what the first recorded."""
         if status not in FINAL_STATUSES:
             raise ValueError(f"session status must be one of {', '.join(FINAL_STATUSES)}, "
                              f"got {status!r}")
         with self._close_lock:
             if self._closed:
-                return
+                return self._manifest.get("status", status), self._manifest.get("exit_reason",
+                                                                               reason)
             self._closed = True
             self._queue.put(("close",))
             self._wake.set()
-            self._thread.join()
+            self._thread.join()  # its outcome (every row written or not) decides the status
+            if status == "completed" and self._error is not None:
+                status = "aborted"
+                reason = (f"{reason}, but the session files could not all be written "
+                          f"({self._error}). {self.error_advice}")
             # the run's summary (from memory) is what a caller prints, even when the disk
             # refused it; after a write error the rows on disk are fewer, and summary.json must
             # be the one of the rows beside it (as a reader recomputes it)
@@ -431,6 +445,7 @@ class SessionWriter:
                 final["run_total_rms_mm"] = summary_total(summary, "rms_mm")
             self._manifest.update(final)
             self._finish_files(on_disk)
+            return status, reason
 
     def _finish_files(self, summary: dict | None) -> None:
         """summary.json and the final manifest; on a full disk the space reserve is given up

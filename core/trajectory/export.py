@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from ..files import atomic_write_text
 from .geometry import TrajectoryError
 
 if TYPE_CHECKING:
@@ -34,7 +35,6 @@ def export_csv(traj: Trajectory, path, spacing_m: float = 0.1) -> None:
     """Write the point list every spacing_m as CSV with the header EXPORT_HEADER."""
     text = csv_text(traj, spacing_m)
     try:
-        with open(path, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
+        atomic_write_text(path, text)  # a full disk keeps the file it would have replaced
     except OSError as exc:
         raise TrajectoryError(f"cannot write {path}: {exc.strerror}") from None

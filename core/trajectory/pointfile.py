@@ -14,6 +14,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from ..alignment import MIN_POINTS, AlignmentError, fit_alignment
+from ..files import open_bounded
 from .design import Design, from_design
 from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError
 from .nodes import NodeGeometry
@@ -53,7 +54,7 @@ def _open_text(path: Path):
     """The file opened for reading text; TrajectoryError naming it if that fails."""
     try:
         size = path.stat().st_size
-        fh = open(path, encoding="utf-8")
+        fh = open_bounded(path, MAX_FILE_BYTES, "a point file", text=True, max_line_bytes=2**16)
     except FileNotFoundError:
         raise TrajectoryError(f"trajectory file {path} not found "
                               f"(built-ins: {', '.join(builtin_names())})") from None
@@ -89,10 +90,13 @@ def _read_point_file(path: Path) -> dict:
     rows: list[list[float]] = []
     labels: list[str] = []
     lines: list[int] = []
+    width = 0  # values a row must have: the header's (else the first row's); fewer is a cut row
+    ended = True  # the last row's line had its line end
     isfinite = math.isfinite
     with _open_text(path) as fh:
         try:
             for lineno, raw in enumerate(fh, start=1):
+                ended = raw.endswith("\n")
                 if "#" in raw:
                     raw = raw.split("#", 1)[0]
                 line = raw.strip()
@@ -102,11 +106,13 @@ def _read_point_file(path: Path) -> dict:
                 if cols is None:
                     if not any(_is_number(t) for t in toks):
                         cols = _header_columns(path, lineno, toks)
+                        width = len(toks)
                         numeric = [(key, c) for key, c in cols.items() if key != "segment"]
                         seg = cols.get("segment")
                         continue
                     cols = {"e": 0, "n": 1}
                     numeric = list(cols.items())
+                    width = len(toks)
                 if len(lines) >= MAX_POINT_LINES:
                     raise TrajectoryError(f"{path}:{lineno}: more than {MAX_POINT_LINES} points "
                                           f"(the limit of a point file)")
@@ -121,15 +127,23 @@ def _read_point_file(path: Path) -> dict:
                     _parse_row(path, lineno, line, toks, cols, values)  # raises naming the value
                     row = [values[key][0] for key, _ in numeric]
                     label = values["segment"][0] if seg is not None else None
+                if len(toks) < width:  # the columns read are there, a later one is not
+                    raise TrajectoryError(f"{path}:{lineno}: {len(toks)} of the {width} values "
+                                          f"of a row: was the file cut mid-record? {line!r}")
                 rows.append(row)
                 if seg is not None:
                     labels.append(label)
                 lines.append(lineno)
+                last_row = (lineno, line)
         except UnicodeDecodeError as exc:
             raise TrajectoryError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from None
         except OSError as exc:
             raise TrajectoryError(f"cannot read trajectory file {path}: {exc.strerror}") from None
 
+    if lines and not ended and last_row[0] == lineno:
+        raise TrajectoryError(f"{path}:{lineno}: the last line has no line end: was the file cut "
+                              f"mid-record? {last_row[1]!r} (end it with a line break if it is "
+                              f"whole)")
     if len(lines) < 3:
         raise TrajectoryError(f"{path}: {len(lines)} point(s); a trajectory needs at least 3")
     table = np.array(rows, dtype=float)

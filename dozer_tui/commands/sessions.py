@@ -127,12 +127,14 @@ def _show(args) -> int:
 
 
 def _report(args) -> int:
-    from core.report import write_report  # matplotlib only for this command
+    from core.report import ReportWriteError, write_report  # matplotlib only for this command
 
     try:
         main = _session_path(args)
         others = [_session_path(args, name) for name in args.compare]
         report = write_report(main, others, args.out)
+    except ReportWriteError:  # a full disk: the run of the command failed (exit 1)
+        raise
     except SessionError as exc:  # a path that is not a session is bad input
         raise ConfigError(str(exc)) from None
     print(f"report: {report.markdown}")
@@ -155,6 +157,9 @@ def _recover(args) -> int:
 
 
 def _export(args) -> int:
-    out = export_session(_session_path(args), args.out)
+    skipped: list[str] = []
+    out = export_session(_session_path(args), args.out, skipped=skipped)
     print(out)
+    for link in skipped:
+        print(f"not exported (a link, never followed): {link}")
     return 0
