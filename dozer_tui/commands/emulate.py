@@ -7,6 +7,9 @@ real driver (or a terminal program) at that path. Runs until SIGINT/SIGTERM or -
 
 from __future__ import annotations
 
+import gc
+import os
+import select
 import signal
 import sys
 import threading
@@ -87,28 +90,56 @@ def register(subparsers) -> None:
 def serve_until_stopped(seconds: float | None, status: Callable[[], None] | None = None,
                         every_s: float = 1.0) -> None:
     """Block until SIGINT/SIGTERM (handlers installed from the main thread only, and restored)
-    or until `seconds` have passed (None: no limit); call `status()` every `every_s` meanwhile."""
-    stop = threading.Event()
+    or until `seconds` have passed (None: no limit); call `status()` every `every_s` meanwhile.
+
+    Idle, it sleeps in select() on a pipe: the signal handler only writes a byte to it. (A
+    handler that set a threading.Event could wait forever for the Event's lock, held by the
+    very wait it interrupted.)"""
+    stopped: list[int] = []
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+
+    def on_signal(signum, frame) -> None:
+        stopped.append(signum)
+        try:
+            os.write(wake_w, b"x")
+        except OSError:
+            pass  # the pipe is full: a byte is already waiting
+
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
+            previous[sig] = signal.signal(sig, on_signal)
     try:
         t0 = time.monotonic()
         deadline = None if seconds is None else t0 + seconds
-        next_status = t0 + every_s
-        while not stop.is_set():
+        next_status = t0 + every_s if status is not None else None
+        while not stopped:
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 break
-            if status is not None and now >= next_status:
+            if next_status is not None and now >= next_status:
                 status()
-                next_status += every_s
-            wake = next_status if deadline is None else min(next_status, deadline)
-            stop.wait(max(0.0, wake - time.monotonic()))
+                next_status = max(next_status + every_s, now)
+            wakes = [t for t in (next_status, deadline) if t is not None]
+            select.select([wake_r], [], [], max(0.0, min(wakes) - now) if wakes else None)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        os.close(wake_r)
+        os.close(wake_w)
+
+
+def serve_then_close(device, seconds: float | None,
+                     status: Callable[[], None] | None = None) -> None:
+    """`serve_until_stopped`, then close `device` (an emulator or the lab)."""
+    try:
+        serve_until_stopped(seconds, status)
+    finally:
+        device.close()
+        # the process ends now: frozen, numpy's, scipy's and matplotlib's objects are not walked
+        # by the collections at exit (0.5 s of the second an emulator has to leave in)
+        gc.freeze()
 
 
 def _box(args) -> int:
@@ -142,10 +173,7 @@ def _box(args) -> int:
               f"watchdog trips {emu.watchdog_trips}  frames {emu.frames_ok} ok/{emu.frames_bad} bad"
               f"  prism E {e:.3f} N {n:.3f} m", flush=True)
 
-    try:
-        serve_until_stopped(args.seconds, status)
-    finally:
-        emu.close()
+    serve_then_close(emu, args.seconds, status)
     return 0
 
 
@@ -170,10 +198,7 @@ def _sps930(args) -> int:
         print(f"t={time.monotonic() - t0:7.1f} s  records {emu.records_sent}  "
               f"prism E {e:.3f} N {n:.3f} H {h:.3f} m", flush=True)
 
-    try:
-        serve_until_stopped(args.seconds, status)
-    finally:
-        emu.close()
+    serve_then_close(emu, args.seconds, status)
     return 0
 
 
@@ -183,10 +208,7 @@ def _geocom(args) -> int:
     print(f"port: {path}", flush=True)
     print(f"GeoCOM emulator {emu.profile.instrument_name} at {args.baud} baud (wire time "
           "simulated); Ctrl-C to stop", file=sys.stderr, flush=True)
-    try:
-        serve_until_stopped(args.seconds)
-    finally:
-        emu.close()
+    serve_then_close(emu, args.seconds)
     return 0
 
 
@@ -202,8 +224,5 @@ def _lab(args) -> int:
     print(f"interface box: {lab.box_port}", flush=True)
     print(f"run: dozer-tui --batch --total-station geocom:{lab.geocom_port} --box {lab.box_port} "
           f"--baud {args.baud} --trajectory {traj.name}", flush=True)
-    try:
-        serve_until_stopped(args.seconds or None)
-    finally:
-        lab.close()
+    serve_then_close(lab, args.seconds or None)
     return 0
