@@ -132,15 +132,15 @@ class _Bounded(io.RawIOBase):
         n = self._fh.readinto(view[:max(1, min(len(view), self._limit + 1 - self._count))])
         self._count += n
         if self._count > self._limit:
-            raise InputTooLarge(f"{self._path}: more than {_size_text(self._limit)}, the limit "
-                                f"of {self._what}; is it {self._what}?")
+            raise InputTooLarge(f"{self._path}: more than {_size_text(self._limit)}, too much "
+                                f"for {self._what}: is it one?")
         if self._max_line is not None and n:
             chunk = view[:n].tobytes()
             end = chunk.rfind(b"\n")
             self._line = self._line + n if end < 0 else n - end - 1
             if self._line > self._max_line:
                 raise InputTooLarge(f"{self._path}: a line longer than "
-                                    f"{_size_text(self._max_line)}; is it {self._what}?")
+                                    f"{_size_text(self._max_line)}: is it {self._what}?")
         return n
 
     def close(self) -> None:

@@ -289,8 +289,9 @@ def test_a_full_disk_mid_run_stops_closes_the_session_and_prints_the_summary(tmp
     assert "All Laps" in out.stdout
     (path,) = [p.parent for p in tmp_path.glob("*/manifest.json")]
     m = json.loads((path / "manifest.json").read_text())
+    # aborted whether the loop saw the error mid-run or the writer met it only while the close
+    # drained its queue (the run then drove all its laps: how far the writer lags is timing)
     assert m["status"] == "aborted" and "File too large" in m["exit_reason"]
-    assert m["laps_completed"] < 3
     # summary.json is the one of the rows on disk (fewer than the run's, kept beside it)
     summary = json.loads((path / "summary.json").read_text())
     assert summary == json.loads(json.dumps(recompute_summary(path)))

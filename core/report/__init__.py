@@ -57,22 +57,19 @@ def write_report(session: str | Path, compare: Sequence[str | Path] = (),
         raise ConfigError(f"report folder {out} is a symbolic link (to {os.readlink(out)}): "
                            f"refused, its files would be written elsewhere; remove the link or "
                            f"give --out a real folder")
+    paths = {title: out / name for title, name in FIGURE_FILES.items()}
+    drawers = (lambda p: figure_8(sessions, p), lambda p: figure_9(sessions[0], p),
+               lambda p: track_map(sessions, p), lambda p: histograms(sessions, p))
+    writing = out
     try:
         out.mkdir(parents=True, exist_ok=True)
         _remove_temporaries(out)
-        paths = {title: out / name for title, name in FIGURE_FILES.items()}
-        draw = iter(paths.values())
-        figure_8(sessions, next(draw))
-        figure_9(sessions[0], next(draw))
-        track_map(sessions, next(draw))
-        histograms(sessions, next(draw))
-        md = atomic_write_text(out / REPORT_MD, report_text(sessions, paths, out) + "\n")
+        for writing, draw in zip(paths.values(), drawers):
+            draw(writing)
+        writing = out / REPORT_MD
+        md = atomic_write_text(writing, report_text(sessions, paths, out) + "\n")
     except OSError as exc:
-        name = Path(exc.filename or "").name
-        if name.startswith("."):  # the temporary copy of an atomic replacement
-            name = name[1:].split(".tmp-")[0]
-        raise ReportWriteError(f"cannot write the report into {out}"
-                               f"{f' ({name})' if name else ''}: {exc.strerror or exc}; "
+        raise ReportWriteError(f"cannot write the report: {writing}: {exc.strerror or exc}; "
                                f"the files already there are kept whole") from None
     return Report(out, md, tuple(paths.values()))
 
