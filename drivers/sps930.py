@@ -31,7 +31,9 @@ from typing import Callable
 
 from core.interfaces import ConfigError, Identity, InstrumentError, LockState, Measurement
 
-from .serial_lines import LineReader, LineSplitter, RawLog, ReaderThread, open_serial
+from .reconnect import Backoff, ReconnectCancelled, retry_with_backoff
+from .serial_lines import (LineReader, LineSplitter, PortLost, RawLog, ReaderThread, open_serial,
+                           port_failure)
 
 log = logging.getLogger(__name__)
 
@@ -292,6 +294,12 @@ class Sps930Stream(LineReader):
     lock timing). raw_log_path: every received line (drivers.serial_lines format). transport: an
     already open pyserial-like object (tests). The port is opened in start(), not in the
     constructor; the port's ReaderThread hands each line to `handle_line`.
+
+    When the port fails (a pulled adapter), `poll` raises PortLost, as the GeoCOM driver does (a
+    run stops on it), and the stream opens the port again by itself with `backoff` (GeoCOM's:
+    8 tries, 0.5 s doubling to 8 s apart) until `stop`: a caller that goes on polling gets
+    records again. `state` says what the reconnection is doing; after the last try PortLost
+    says it gave up.
     """
 
     kind = "sps930"
@@ -299,7 +307,7 @@ class Sps930Stream(LineReader):
     def __init__(self, url: str, settings: Sps930Settings = Sps930Settings(), *,
                  baud: int = DEFAULT_BAUD, clock: Callable[[], float] = time.monotonic,
                  raw_log_path: str | Path | None = None, transport=None,
-                 read_poll_s: float = 0.02) -> None:
+                 read_poll_s: float = 0.02, backoff: Backoff = Backoff()) -> None:
         self.url = url
         self.settings = settings
         self.baud = baud
@@ -318,6 +326,10 @@ class Sps930Stream(LineReader):
         self._t_last: float | None = None
         self._raw: RawLog | None = None
         self.records = 0
+        self.backoff = backoff
+        self.reconnects = 0
+        self.state = ""  # the reconnection's state line ("" while the port works)
+        self._stopped = threading.Event()
 
     def identity(self) -> dict:
         s = self.settings
@@ -331,8 +343,14 @@ class Sps930Stream(LineReader):
         """Open the port and start listening. The stream needs no commands."""
         if self._lines is not None:
             return
+        self._stopped.clear()
         if self._raw_log_path is not None:
             self._raw = RawLog(self._raw_log_path, self._clock)
+        self._t_start = self._clock()
+        self._listen()
+
+    def _listen(self) -> None:
+        """Open the port (InstrumentError naming it if that fails) and start its reader."""
         if self._given_transport is not None:
             self._port = self._given_transport
         else:
@@ -342,7 +360,6 @@ class Sps930Stream(LineReader):
                 self._port.reset_input_buffer()
             except Exception:
                 pass
-        self._t_start = self._clock()
         self._lines = ReaderThread(self._port, self, self._clock, raw_log=self._raw, what="SPS930",
                                    url=self.url, max_line_bytes=MAX_LINE_BYTES,
                                    s_per_byte=10.0 / self.baud,
@@ -356,7 +373,7 @@ class Sps930Stream(LineReader):
             self._queue.clear()
             error = self._error
         if not out and error is not None:
-            raise InstrumentError(error)
+            raise PortLost(error)
         return out
 
     def lock_state(self) -> str:
@@ -375,6 +392,7 @@ class Sps930Stream(LineReader):
         return None
 
     def stop(self) -> None:
+        self._stopped.set()  # ends a reconnection under way
         lines, self._lines, self._port = self._lines, None, None
         if lines is not None:
             lines.close()
@@ -412,9 +430,53 @@ class Sps930Stream(LineReader):
         self._parser.line_dropped()
 
     def connection_lost(self, exc: Exception) -> None:
+        """Reader thread: the port failed. PortLost for `poll` from now on, and the port tried
+        again with the backoff in a thread of its own (a transport given by the caller is not
+        reopened)."""
+        error = port_failure("SPS930", self.url, "read", exc)
         with self._lock:
-            self._error = f"SPS930 port {self.url} failed on read (vanished?): {exc}"
-        log.error("%s", self._error)
+            self._error = error
+        log.error("%s", error)
+        if self._given_transport is None and self.backoff.attempts > 0 \
+                and not self._stopped.is_set():
+            threading.Thread(target=self._reconnect, args=(error,), name="sps930-reconnect",
+                             daemon=True).start()
+
+    def _reconnect(self, problem: str) -> None:
+        lines = self._lines
+        if lines is not None:
+            lines.close()  # the failed port (its reader has returned)
+
+        def report(text: str) -> None:
+            log.warning("%s", text)
+            with self._lock:
+                self.state = self._error = text
+            if self._raw is not None:
+                self._raw.write("EV", text)
+
+        try:
+            retry_with_backoff(self._reopen, ports=[self.url], backoff=self.backoff,
+                               wait=self._stopped.wait, report=report, problem=problem)
+        except ReconnectCancelled:
+            return
+        except InstrumentError as exc:  # gave up: PortLost says so from now on
+            report(str(exc))
+            return
+        log.warning("SPS930: reconnected on %s", self.url)
+        with self._lock:
+            self.state = f"reconnected on {self.url}"
+            self._error = None
+            self.reconnects += 1
+
+    def _reopen(self) -> None:
+        if self._stopped.is_set():
+            raise ReconnectCancelled()
+        self._listen()
+        if self._stopped.is_set():  # stopped while the port was being opened
+            lines, self._lines = self._lines, None
+            if lines is not None:
+                lines.close()
+            raise ReconnectCancelled()
 
     def _measurement(self, rec: Record) -> Measurement | None:
         s = self.settings

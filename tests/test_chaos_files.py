@@ -332,3 +332,52 @@ def test_a_pipe_without_a_writer_is_read_as_empty_not_waited_on(tmp_path):
     os.mkfifo(fifo)
     status, _, err, seconds = _peak_rss_mib(["trajectory", "show", str(fifo)], timeout_s=60.0)
     assert status == 2 and "0 point(s)" in err, err
+
+
+# ------------------------------------------------------------ emulators: idle, and gone on a signal
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process `pid` (/proc/PID/stat, fields 14 and 15)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.parametrize("device, sig, client", [("geocom", signal.SIGTERM, True),
+                                                 ("geocom", signal.SIGINT, False),
+                                                 ("lab", signal.SIGTERM, True),
+                                                 ("lab", signal.SIGINT, False)])
+def test_an_emulator_idles_and_exits_within_a_second_of_a_signal(device, sig, client):
+    import serial
+
+    proc = subprocess.Popen([sys.executable, "-m", "dozer_tui", "emulate", device],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        port = proc.stdout.readline().rsplit(": ", 1)[-1].strip()  # the GeoCOM port comes first
+        assert port.startswith("/dev/"), proc.stderr.read()
+        time.sleep(0.5)  # the emulator settles into its wait
+        cpu0, t0 = _cpu_s(proc.pid), time.monotonic()
+        time.sleep(2.0)
+        idle = (_cpu_s(proc.pid) - cpu0) / (time.monotonic() - t0)
+        assert idle < 0.1, f"{device} idles at {idle:.0%} of a core"
+        if client:
+            with serial.Serial(port, 19200 if device == "geocom" else 115200, timeout=5) as s:
+                s.write(b"\n%R1Q,5003:\r\n")  # the instrument's serial number
+                assert s.readline().startswith(b"%R1P,0,0:0,")
+                s.write(b"\n%R1Q,2008:1,0\r\n")  # a measurement, left unanswered in flight
+                proc.send_signal(sig)  # the port still open
+                t_sig = time.monotonic()
+                proc.wait(timeout=5)
+        else:
+            proc.send_signal(sig)
+            t_sig = time.monotonic()
+            proc.wait(timeout=5)
+        assert time.monotonic() - t_sig < 1.0, f"{device} took {time.monotonic() - t_sig:.2f} s"
+        assert proc.returncode == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()

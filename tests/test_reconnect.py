@@ -287,3 +287,46 @@ async def test_connect_screen_waits_for_a_gone_port_and_shows_it(linked_lab, mon
         await wait_until_ui(pilot, lambda: result().startswith(("OK", "NOT OK")), 20.0)
         assert result().startswith("OK"), result()
         assert waits == [0.5, 1.0]
+
+
+# ---- the SPS930 stream --------------------------------------------------------------------------
+
+
+def test_the_sps930_stream_reconnects_by_itself_with_the_geocom_backoff(tmp_path):
+    """Its port pulled: poll raises PortLost (a run stops on it, as on GeoCOM's), the stream
+    tries the port again with the backoff, and a caller that goes on polling gets records."""
+    from drivers.prism_paths import circle_path
+    from drivers.serial_lines import PortLost
+    from drivers.sps930 import Sps930Settings, Sps930Stream
+    from drivers.sps930_emulator import serve_on_pty as serve_sps930
+
+    assert Sps930Stream("unused").backoff == Backoff()  # GeoCOM's: instrument track's default
+    emu, slave = serve_sps930(circle_path(0.0, 0.0, 1.0, 0.1), Sps930Settings(), rate_hz=20.0)
+    link = tmp_path / "ttyUSB0"
+    plug(link, slave)
+    src = Sps930Stream(str(link), Sps930Settings(), backoff=Backoff(first_s=0.05, max_s=0.2))
+    got: list = []
+
+    def poll() -> bool:
+        try:
+            got.extend(src.poll(0.0))
+        except PortLost as exc:
+            got.append(exc)
+        return False
+
+    try:
+        src.start(0.0)
+        assert wait_until(lambda: poll() or src.records >= 2)
+        unplug(emu, link)
+        assert wait_until(lambda: poll() or "retrying in" in src.state, timeout_s=5.0)
+        assert wait_until(lambda: poll() or any(isinstance(x, PortLost) for x in got))
+        lost = next(x for x in got if isinstance(x, PortLost))
+        assert str(link) in str(lost)
+        before = src.records
+        plug(link, emu.replug())
+        assert wait_until(lambda: poll() or src.records > before + 2, timeout_s=10.0)
+        assert src.reconnects == 1 and src.state == f"reconnected on {link}"
+        assert src.poll(0.0) is not None  # no error once reconnected
+    finally:
+        src.stop()
+        emu.close()

@@ -306,7 +306,7 @@ def test_pty_port_vanishing_raises_naming_the_port():
             try:
                 src.poll(time.monotonic())
             except InstrumentError as exc:
-                assert path in str(exc) and "vanished" in str(exc)
+                assert path in str(exc) and ("gone" in str(exc) or "failed on read" in str(exc))
                 return True
             return False
 
