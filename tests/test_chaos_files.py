@@ -381,3 +381,44 @@ def test_an_emulator_idles_and_exits_within_a_second_of_a_signal(device, sig, cl
             proc.wait()
         proc.stdout.close()
         proc.stderr.close()
+
+
+# ------------------------------------------- a disk remounted read-only: the reason is not lost
+
+def test_a_disk_remounted_read_only_keeps_the_reason_for_the_screen_and_the_recovery(tmp_path):
+    """Nothing of the end reaches the folder (EROFS on every write): the stop record is kept in
+    the state folder, so the listing and a reader (the Summary screen's) say how the run ended,
+    and the recovery, once the disk is writable again, closes it so, never as crashed."""
+    import functools
+
+    from core.session import list_sessions, load_session, read_events, recover_session
+    from core.session.unclosed import stop_record
+    from tests.faults import CallbackClock, RefusingDisk
+
+    disk = RefusingDisk(errno.EROFS)
+    cfg = build_config("nominal", overrides={"run": {"laps": 1, "excluded_laps": []}})
+    setup = Setup(cfg=cfg, trajectory=load_trajectory("oval"), sessions_dir=tmp_path)
+    runner, writer, inst = prepare_run(setup, CallbackClock(50, lambda: setattr(disk, "refusing",
+                                                                                True)),
+                                       writer_class=functools.partial(SessionWriter, disk=disk))
+    try:
+        result = runner.run()
+    finally:
+        inst.close()
+    assert result.status == "aborted" and "Read-only file system" in result.reason
+    assert "how the run ended is kept in" in result.reason  # the screen's words say where
+    raw = json.loads((writer.path / "manifest.json").read_text())
+    assert raw["status"] == "running"  # the folder took nothing of the end
+    shown = load_session(writer.path).manifest
+    assert shown["status"] == "aborted" and shown["exit_reason"].startswith(
+        "the session files cannot be written")
+    (row,) = list_sessions(tmp_path)
+    assert row["status"] == "aborted" and row["exit_reason"] == shown["exit_reason"]
+    disk.refusing = False  # remounted read-write by the operator
+    m = recover_session(writer.path)
+    assert m["status"] == "aborted" and m["exit_reason"].startswith(shown["exit_reason"])
+    assert "Read-only file system" in m["exit_reason"]
+    (recovered,) = [e for e in read_events(writer.path / "events.jsonl")
+                    if e["type"] == "recovered"]
+    assert recovered["reason"] == m["exit_reason"]
+    assert stop_record(raw) is None  # taken by the folder, forgotten

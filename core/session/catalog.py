@@ -15,6 +15,7 @@ from ..files import atomic_write
 from .liveness import writer_alive
 from .reader import read_json, read_manifest, samples_cut_short, summary_total
 from .schema import EVENTS, FINAL_STATUSES, MANIFEST, SAMPLES, SUMMARY, SessionError
+from .unclosed import with_stop_record
 
 ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"
 
@@ -72,7 +73,7 @@ def _dig(d: Any, *keys, default=None):
 def session_info(path: str | os.PathLike) -> dict:
     """One row of the sessions list, from the manifest (and summary.json for the RMS)."""
     path = Path(path)
-    m = read_manifest(path)
+    m = with_stop_record(read_manifest(path))  # a close the folder refused: its words
     traj = m.get("trajectory")
     if isinstance(traj, dict):
         traj = traj.get("name") or traj.get("id") or traj.get("source")

@@ -16,6 +16,7 @@ import numpy as np
 from ..analysis import summary_from_columns
 from .schema import (EVENTS, MANIFEST, MEASUREMENTS, RENAMED_COLUMNS, SAMPLES, SCHEMA_VERSION,
                      SUMMARY, TEXT_COLUMNS, SessionError)
+from .unclosed import with_stop_record
 
 
 def summary_total(summary: dict | None, which: str):
@@ -218,7 +219,7 @@ def load_session(path: str | os.PathLike) -> Session:
     """Read a session folder: manifest, samples, measurements, events, summary (None if absent).
     Columns of an older schema come back under today's names (schema.RENAMED_COLUMNS)."""
     path = Path(path)
-    manifest = read_manifest(path)
+    manifest = with_stop_record(read_manifest(path))  # a close the folder refused: its words
     summary = read_summary(path / SUMMARY) if (path / SUMMARY).exists() else None
     version = manifest.get("schema_version")
     samples, bad_samples = read_csv_table(path / SAMPLES)

@@ -15,6 +15,7 @@ from .liveness import writer_alive
 from .reader import read_events, read_manifest, recompute_summary, summary_total
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY,
                      SessionError)
+from .unclosed import forget_stop_record, stop_record
 from .writer import SPACE_RESERVE
 
 
@@ -76,7 +77,12 @@ def recover_session(path: str | os.PathLike) -> dict:
     status = "crashed"
     reason = f"process ended without closing the session (recovered {now})"
     run_end = next((e for e in reversed(events) if e.get("type") == "run_end"), None)
-    if run_end is not None and run_end.get("status") in FINAL_STATUSES:
+    kept = stop_record(manifest)  # the writer's own close, which the folder refused
+    if kept is not None and kept.get("status") in FINAL_STATUSES:
+        status = kept["status"]
+        reason = (f"{kept.get('exit_reason')} (the session could not be closed at the end: "
+                  f"{kept.get('why_unclosed')}; recovered {now})")
+    elif run_end is not None and run_end.get("status") in FINAL_STATUSES:
         # the run itself ended (tracks stopped) but its last manifest could not be written:
         # keep what it recorded as the reason
         status = run_end["status"]
@@ -102,6 +108,7 @@ def recover_session(path: str | os.PathLike) -> dict:
     })
     atomic_write_text(path / MANIFEST, dumps_json(manifest, indent=2) + "\n")
     (path / SPACE_RESERVE).unlink(missing_ok=True)  # the dead writer's, no longer needed
+    forget_stop_record(manifest)
     return manifest
 
 

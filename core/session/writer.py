@@ -31,6 +31,7 @@ from .reader import count_rows, recompute_summary, summary_total
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMNS, MEASUREMENTS,
                      RESERVED_FILES, SAMPLE_COLUMNS, SAMPLES, SCHEMA_VERSION, SUMMARY, SessionError,
                      describe_columns, format_value)
+from .unclosed import keep_stop_record
 
 if TYPE_CHECKING:
     from ..interfaces import Measurement
@@ -444,7 +445,15 @@ class SessionWriter:
                 final["run_samples"] = (summary or {}).get("samples")
                 final["run_total_rms_mm"] = summary_total(summary, "rms_mm")
             self._manifest.update(final)
-            self._finish_files(on_disk)
+            try:
+                self._finish_files(on_disk)
+            except SessionError as exc:  # kept elsewhere: neither "running" nor "crashed" later
+                kept = keep_stop_record(self._manifest, self.path, str(exc))
+                if kept is None:
+                    raise
+                raise SessionError(f"{exc}; how the run ended is kept in {kept} until the "
+                                   f"folder is writable again and `dozer-tui sessions recover` "
+                                   f"closes it") from None
             return status, reason
 
     def _finish_files(self, summary: dict | None) -> None:
