@@ -638,3 +638,6 @@ def validate(cfg: Config) -> None:
         m = getattr(cfg.voltage, side)
         if m.speed_a_mps == m.speed_b_mps:
             raise ConfigError(f"voltage.{side}: the two calibration speeds must differ")
+        if m.volt_a_v == m.volt_b_v:  # no speed could be told from a voltage
+            raise ConfigError(f"voltage.{side}: the two calibration voltages must differ "
+                              f"(volt_a_v = volt_b_v = {m.volt_a_v} V)")

@@ -422,3 +422,93 @@ def test_a_disk_remounted_read_only_keeps_the_reason_for_the_screen_and_the_reco
                     if e["type"] == "recovered"]
     assert recovered["reason"] == m["exit_reason"]
     assert stop_record(raw) is None  # taken by the folder, forgotten
+
+
+# ------------------------------------------ everything from a file through the config's bounds
+
+@pytest.fixture(scope="module")
+def calibration_file(tmp_path_factory) -> Path:
+    from core.calibration.model import Calibration, CurvePoint, SpeedCurve
+    from core.calibration.store import save_calibration
+    from core.vehicle import curvature_from_p
+
+    points = tuple(CurvePoint(float(curvature_from_p(p, 0.184)), float(p), 0.01, 2, 0.01)
+                   for p in (60, 80, 100, 120, 140))
+    cal = Calibration(name="hand", created_utc="2026-01-02T03:04:05Z",
+                      instrument={"kind": "sim"}, vehicle={"track_gauge_m": 0.16},
+                      speeds=(0.1,), drives=(), curves=(SpeedCurve(0.1, points),), meta={},
+                      actuator_lag_s=0.2)
+    return save_calibration(cal, tmp_path_factory.mktemp("cal") / "hand.json")
+
+
+@pytest.mark.parametrize("key, value", [("actuator_lag_s", -1.0), ("actuator_lag_s", 1e308),
+                                        ("actuator_lag_s", float("nan"))])
+def test_a_hand_edited_calibration_goes_through_the_config_bounds(calibration_file, tmp_path,
+                                                                  key, value):
+    data = json.loads(calibration_file.read_text())
+    data[key] = value
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(data))
+    status, _, err = _cli("calibration", "show", str(edited))
+    assert status == 2, err
+    assert len(err.splitlines()) == 1
+    assert f"calibration file {edited}: {key} = " in err and "out of range" in err
+
+
+def test_calibration_show_of_a_file_creates_no_sessions_folder(calibration_file, tmp_path,
+                                                               monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DOZER_TUI_SESSIONS", raising=False)
+    status, out, err = _cli("calibration", "show", str(calibration_file))
+    assert status == 0, err
+    assert "calibration 'hand'" in out
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_voltage_map_with_equal_voltages_is_a_config_error(tmp_path):
+    config = tmp_path / "equal.toml"
+    config.write_text("[voltage.right]\nvolt_a_v = 1.0\nvolt_b_v = 1.0\n")
+    status, _, err = _cli("--batch", "--config", str(config), "--sessions-dir",
+                          str(tmp_path / "s"))
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "voltage.right: the two calibration voltages must differ" in err
+    assert not (tmp_path / "s").exists() or not list((tmp_path / "s").iterdir())
+
+
+def test_deeply_nested_toml_is_a_config_error(tmp_path):
+    depth = random.Random(SEED).randrange(5_000, 50_000)
+    config = tmp_path / "deep.toml"
+    config.write_text("a = " + "[" * depth + "]" * depth + "\n")
+    status, _, err = _cli("--batch", "--config", str(config), "--sessions-dir",
+                          str(tmp_path / "s"))
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert "nested too deeply" in err
+
+
+def test_sessions_list_and_show_on_a_read_only_archive_write_nothing(session, monkeypatch):
+    """As root, chmod does not stop a write: every file opened for writing, folder made or file
+    removed under the archive while listing and showing is caught by an audit hook instead."""
+    archive = session.parent
+    written: list[str] = []
+    watching = [True]
+
+    def audit(event: str, args) -> None:
+        if not watching[0]:
+            return
+        if event == "open" and args[0] is not None and str(args[0]).startswith(str(archive)):
+            mode, flags = args[1], args[2]
+            if (mode and any(c in mode for c in "wax+")) or (flags or 0) & (os.O_WRONLY | os.O_RDWR):
+                written.append(f"open {args[0]}")
+        elif event in ("os.mkdir", "os.remove", "os.rename") \
+                and str(args[0]).startswith(str(archive)):
+            written.append(f"{event} {args[0]}")
+
+    sys.addaudithook(audit)  # cannot be removed: `watching` turns it off
+    try:
+        listed = _cli("sessions", "list", "--sessions-dir", str(archive))
+        shown = _cli("sessions", "show", session.name, "--sessions-dir", str(archive))
+    finally:
+        watching[0] = False
+    assert listed[0] == 0 and session.name in listed[1], listed
+    assert shown[0] == 0 and "All Laps" in shown[1], shown
+    assert written == []

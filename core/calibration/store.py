@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import atomic_write_text, dumps_json, plain_json, read_bounded, utc_stamp
+from ..interfaces import ConfigError
 from .model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
 
 SCHEMA = "dozer-tui/calibration"
@@ -118,6 +119,26 @@ def calibration_from_dict(data: dict) -> Calibration:
                        actuator_lag_sigma_s=_opt_float(data.get("actuator_lag_sigma_s")))
 
 
+# the values of a calibration that a run takes into its config, and the config key whose range
+# they must keep (a hand-edited file goes through the same bounds as a config file)
+_CONFIG_KEYS = {"actuator_lag_s": "filter.model_lag_s", "speeds_mps": "calibration.speeds_mps"}
+
+
+def _within_config_bounds(cal: Calibration, path: Path) -> Calibration:
+    """`cal`, or ConfigError naming the file, the key and the range of a value out of it."""
+    from ..config import BOUNDS  # the config's ranges: one table for both
+
+    for key, config_key in _CONFIG_KEYS.items():
+        value = getattr(cal, "speeds" if key == "speeds_mps" else key)
+        bound = BOUNDS[config_key]
+        for item in value if isinstance(value, tuple) else (value,):
+            if item is not None and not bound.admits(item):
+                raise ConfigError(f"calibration file {path}: {key} = {item!r} is out of range: "
+                                  f"it must be in {bound.describe()} (as {config_key}); "
+                                  f"re-run the calibration or restore the file")
+    return cal
+
+
 def save_calibration(cal: Calibration, path: str | Path) -> Path:
     """Write the calibration as JSON, replacing the file atomically (never half-written); the
     folder is created if needed. Returns the path."""
@@ -148,7 +169,7 @@ def load_calibration(path: str | Path) -> Calibration:
     except RecursionError:
         raise CalibrationError(f"calibration file {path}: values nested too deeply") from None
     try:
-        return calibration_from_dict(data)
+        return _within_config_bounds(calibration_from_dict(data), path)
     except KeyError as exc:
         raise CalibrationError(f"calibration file {path}: missing entry {exc}") from None
     except (TypeError, ValueError) as exc:

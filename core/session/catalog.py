@@ -20,9 +20,11 @@ from .unclosed import with_stop_record
 ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"
 
 
-def resolve_sessions_dir(cli_value: str | os.PathLike | None = None) -> Path:
+def resolve_sessions_dir(cli_value: str | os.PathLike | None = None,
+                         writable: bool = True) -> Path:
     """The sessions folder: CLI value, else $DOZER_TUI_SESSIONS, else ./sessions. Created if needed;
-    SessionError naming the path if it cannot be created or written."""
+    SessionError naming the path if it cannot be created or written. `writable=False` (to read
+    it only: a listing, a read-only archive): neither created nor tried for writing."""
     if cli_value:
         raw, origin = str(cli_value), "--sessions-dir"
     elif os.environ.get(ENV_SESSIONS_DIR):
@@ -30,6 +32,10 @@ def resolve_sessions_dir(cli_value: str | os.PathLike | None = None) -> Path:
     else:
         raw, origin = "sessions", "default"
     path = Path(raw).expanduser()
+    if not writable:
+        if path.exists() and not path.is_dir():
+            raise SessionError(f"sessions folder {path} ({origin}) is not a folder")
+        return path.resolve()
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:

@@ -34,7 +34,7 @@ def register(subparsers) -> None:
 
 
 def _show(args) -> int:
-    path = resolve_calibration(args.ref, resolve_sessions_dir(args.sessions_dir))
+    path = resolve_calibration(args.ref, resolve_sessions_dir(args.sessions_dir, writable=False))
     print(f"calibration {path}")
     print(format_calibration(load_calibration(path)))
     return 0

@@ -49,8 +49,10 @@ def register(subparsers) -> None:
                         help="zip file to write, or a folder to write <session>.zip into")
 
 
-def _sessions_dir(args) -> Path:
-    return resolve_sessions_dir(getattr(args, "sessions_dir", None))
+def _sessions_dir(args, writable: bool = False) -> Path:
+    """The sessions folder, to read (list, show, export from, report from: a read-only archive
+    will do) unless `writable` (recover writes into it)."""
+    return resolve_sessions_dir(getattr(args, "sessions_dir", None), writable=writable)
 
 
 def _session_path(args, name: str | None = None) -> Path:
@@ -144,7 +146,7 @@ def _report(args) -> int:
 
 
 def _recover(args) -> int:
-    directory = _sessions_dir(args)
+    directory = _sessions_dir(args, writable=True)
     damaged: list[tuple[Path, str]] = []
     recovered = recover_crashed(directory, damaged=damaged)
     if not recovered and not damaged:
