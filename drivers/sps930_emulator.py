@@ -85,17 +85,18 @@ class Sps930Emulator(PtyServed):
                 self._write(self.record_at(due - self.latency_s))
 
     def _write(self, record: bytes) -> None:
-        if self._pty is None:
+        pty = self._pty  # close() may clear it while a split record is being written
+        if pty is None:
             return
         self.records_sent += 1
         if self.garbage_every and self.records_sent % self.garbage_every == 0:
-            self._pty.write(b"\x00\xfe#garbage=;;\r\n37=12a\r\n")
+            pty.write(b"\x00\xfe#garbage=;;\r\n37=12a\r\n")
         if self.split_writes:
             for i in range(0, len(record), 7):
-                self._pty.write(record[i:i + 7])
+                pty.write(record[i:i + 7])
                 time.sleep(0.001)
         else:
-            self._pty.write(record)
+            pty.write(record)
 
     def serve_pty(self) -> str:
         return self._serve(None, tick_s=0.005)
