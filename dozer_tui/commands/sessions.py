@@ -50,8 +50,10 @@ def register(subparsers) -> None:
                         help="zip file to write, or a folder to write <session>.zip into")
 
 
-def _sessions_dir(args) -> Path:
-    return resolve_sessions_dir(getattr(args, "sessions_dir", None))
+def _sessions_dir(args, writable: bool = False) -> Path:
+    """The sessions folder, to read (list, show, export from, report from: a read-only archive
+    will do) unless `writable` (recover writes into it)."""
+    return resolve_sessions_dir(getattr(args, "sessions_dir", None), writable=writable)
 
 
 def _session_path(args, name: str | None = None) -> Path:
@@ -143,12 +145,14 @@ def _show_calibration(path: Path, session) -> int:
 
 
 def _report(args) -> int:
-    from core.report import write_report  # matplotlib only for this command
+    from core.report import ReportWriteError, write_report  # matplotlib only for this command
 
     try:
         main = _session_path(args)
         others = [_session_path(args, name) for name in args.compare]
         report = write_report(main, others, args.out)
+    except ReportWriteError:  # a full disk: the run of the command failed (exit 1)
+        raise
     except SessionError as exc:  # a path that is not a session is bad input
         raise ConfigError(str(exc)) from None
     print(f"report: {report.markdown}")
@@ -158,7 +162,7 @@ def _report(args) -> int:
 
 
 def _recover(args) -> int:
-    directory = _sessions_dir(args)
+    directory = _sessions_dir(args, writable=True)
     damaged: list[tuple[Path, str]] = []
     recovered = recover_crashed(directory, damaged=damaged)
     if not recovered and not damaged:
@@ -171,6 +175,9 @@ def _recover(args) -> int:
 
 
 def _export(args) -> int:
-    out = export_session(_session_path(args), args.out)
+    skipped: list[str] = []
+    out = export_session(_session_path(args), args.out, skipped=skipped)
     print(out)
+    for link in skipped:
+        print(f"not exported (a link, never followed): {link}")
     return 0
