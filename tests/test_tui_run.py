@@ -151,11 +151,34 @@ async def test_measure_live_jitter_returns_the_lateness(tmp_path):
 
 
 async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_path, monkeypatch):
+    """Every redraw during a run follows a quiet-slot check that found the last control cycle
+    less than a slot ago. The check's own reading is what is asserted, not the time when the
+    redraw ran: on a loaded host the redraw itself may start late, which says nothing about
+    the screen's choice of moment."""
     from dozer_tui.tui.screens import live as live_mod
 
     # no fallback within the test: on a loaded host a redraw that waited MAX_DEFER_S for a slot
     # (as designed, for runs without cycles) would otherwise go ahead outside one
     monkeypatch.setattr(live_mod, "MAX_DEFER_S", 60.0)
+    tick = {"in": False, "check": None}  # the quiet-slot check of the tick under way
+
+    def checked(runner, *args):
+        since = runner.seconds_since_cycle()
+        tick["check"] = since
+        return since is None or since / getattr(runner.clock, "speed_factor", 1.0) < \
+            live_mod.AFTER_CYCLE_SLOT_S
+
+    real_tick = live_mod.LiveScreen._tick
+
+    def ticking(self):
+        tick.update({"in": True, "check": None})
+        try:
+            real_tick(self)
+        finally:
+            tick["in"] = False
+
+    monkeypatch.setattr(live_mod, "in_quiet_slot", checked)
+    monkeypatch.setattr(live_mod.LiveScreen, "_tick", ticking)
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:
         await _start_slow_run(app, pilot, factor=1.0)  # real time: cycles 0.1 s apart
@@ -165,17 +188,22 @@ async def test_live_redraws_wait_for_the_quiet_slot_after_a_control_cycle(tmp_pa
             original = getattr(screen, name)
 
             def recording(*args, original=original, name=name):
-                if app.run_active:
-                    seen.append((name, app.runner.seconds_since_cycle()))
+                if not app.run_active or app.runner.seconds_since_cycle() is None:
+                    pass
+                elif not tick["in"]:  # a redraw outside the tick's check: fails below
+                    seen.append((name, "outside the tick"))
+                elif tick["check"] is not None:  # (None: checked before the first cycle)
+                    seen.append((name, tick["check"]))
                 original(*args)
 
             setattr(screen, name, recording)
         # wait on the very counts asserted below: 3 plot redraws and 10 redraws in all
         await wait_until(pilot, lambda: sum(n == "refresh_plots" for n, _ in seen) >= 3
-                         and sum(s is not None for _, s in seen) >= 10, timeout=30)
+                         and len(seen) >= 10, timeout=30)
         app.runner.request_stop("test: enough")
         await wait_until(pilot, lambda: app.runner.wait(0))
         await wait_for_summary(app, pilot)
-    slots = [s for _, s in seen if s is not None]
+    slots = [s for _, s in seen]
     assert len(slots) >= 10
+    assert "outside the tick" not in slots, seen
     assert max(slots) < live_mod.AFTER_CYCLE_SLOT_S, sorted(slots)[-5:]
