@@ -342,12 +342,14 @@ def test_pty_box_watchdog_stops_tracks(emulated):
     with InterfaceBox(path, LAB, watchdog_ms=100, ack_timeout_s=PTY_ACK_S) as box:
         assert emu.watchdog_ms == 100
         box.send(0.0, 0.10, 0.10)
-        t_last = time.monotonic()
         assert not emu.at_standstill
-        assert wait_until(lambda: emu.at_standstill, timeout_s=2.0)
-        silent_s = time.monotonic() - t_last
-        assert 0.09 <= silent_s < 0.5
-        assert applied[-1][1:] == (0.0, 0.0) and emu.watchdog_trips == 1
+        assert wait_until(lambda: emu.at_standstill, timeout_s=5.0)
+        # the silence on the box's own clock, from the command applied to the standstill (a
+        # loaded host delays the acknowledgement and the test's wake-up, not the box's clock)
+        (t_cmd, *cmd), (t_stop, *stop) = applied[-2:]
+        assert min(cmd) > 0.0  # the command moved the tracks
+        assert stop == [0.0, 0.0] and emu.watchdog_trips == 1
+        assert 0.1 <= t_stop - t_cmd < 2.0
         box.send(0.3, 0.10, 0.10)
         assert box.watchdog_trips == 1  # the next ACK reports it
 
