@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from waits import DEADLINE_FACTOR
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 
@@ -42,13 +43,13 @@ class Tmux:
         return self.run("capture-pane", "-p", "-t", self.session, check=False)
 
     def wait_for(self, text: str, timeout: float = 20.0) -> str:
-        deadline = time.monotonic() + timeout
+        deadline = time.monotonic() + timeout * DEADLINE_FACTOR
         while True:
             screen = self.screen()
             if text in screen:
                 return screen
             if time.monotonic() > deadline:
-                raise AssertionError(f"{text!r} did not appear within {timeout} s; "
+                raise AssertionError(f"{text!r} did not appear within {timeout * DEADLINE_FACTOR:g} s; "
                                      f"screen:\n{screen}")
             time.sleep(0.1)
 
