@@ -1,72 +1,111 @@
-"""Behaviour is unchanged: the golden scenarios record byte-identical samples.csv and
-measurements.csv (regenerate with `python -m tests.golden` only when behaviour changes on purpose,
-and say why in that commit). With numeric libraries other than those the fixtures were recorded
-with, the comparison is field by field within a relative 1e-8 (see tests/golden.py)."""
+"""Behaviour is unchanged: the golden scenarios end as recorded, with the rows, RMS and calibration
+of their fixtures within physical tolerances (tests/golden.py says which and why; regenerate with
+`python -m tests.golden` only when behaviour changes on purpose, and say why in that commit).
 
-import csv
-import io
-import math
+The tolerances hold on any machine: the BLAS kernel (OPENBLAS_CORETYPE), its thread count and the
+CPU move the last digits only (measured: 1e-15 m in a position, 3e-10 in p). The calibrated
+scenario's laps run through its committed calibration file, so that the closed loop does not turn
+a last-bit difference of the fit into a quantisation step of the tracks; a `--calibrate` run pins
+that calibration within its standard errors. The tests at the end show that the comparison
+reports a real change (a gain 0.1 % off, the prism 0.1 mm further ahead, a node moved by two
+standard errors) and names what changed. Byte identity is checked only between two runs on one
+machine (tests/test_lockstep.py, the TUI-against-batch tests).
+"""
+
+import copy
+import json
 
 import pytest
 
-from tests.golden import (FILES, NUMERIC_RTOL, SCENARIOS, library_versions, read_fixture, record,
-                          recorded_versions)
-
-
-def first_difference(a: bytes, b: bytes) -> str:
-    for i, (x, y) in enumerate(zip(a.splitlines(), b.splitlines()), start=1):
-        if x != y:
-            return f"line {i}:\n  golden: {x.decode()}\n  now:    {y.decode()}"
-    return f"lengths differ: golden {len(a.splitlines())} lines, now {len(b.splitlines())}"
-
-
-def fields_differ(golden: str, now: str) -> bool:
-    """True when two CSV fields differ beyond last-bit rounding (text must be equal)."""
-    if golden == now:
-        return False
-    try:
-        x, y = float(golden), float(now)
-    except ValueError:
-        return True
-    return not math.isclose(x, y, rel_tol=NUMERIC_RTOL, abs_tol=NUMERIC_RTOL)
-
-
-def numeric_difference(golden: bytes, now: bytes) -> str | None:
-    """The first field that differs beyond rounding, or None when the files agree."""
-    rows_g = list(csv.reader(io.StringIO(golden.decode())))
-    rows_n = list(csv.reader(io.StringIO(now.decode())))
-    if len(rows_g) != len(rows_n):
-        return f"golden {len(rows_g)} rows, now {len(rows_n)}"
-    header = rows_g[0]
-    for i, (rg, rn) in enumerate(zip(rows_g, rows_n), start=1):
-        if len(rg) != len(rn):
-            return f"line {i}: golden {len(rg)} fields, now {len(rn)}"
-        for column, g, n in zip(header, rg, rn):
-            if fields_differ(g, n):
-                return f"line {i}, {column}: golden {g}, now {n}"
-    return None
+from tests.golden import (SCENARIOS, compare_calibration, compare_csv, compare_rms,
+                          compare_session, golden_calibration, record, record_calibration, report)
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_session_matches_golden(name, tmp_path):
-    session = record(name, tmp_path)
-    same_libraries = recorded_versions() == library_versions()
-    for file in FILES:
-        now = (session / file).read_bytes()
-        golden = read_fixture(name, file)
-        if same_libraries:
-            assert now == golden, f"{name}/{file} changed, {first_difference(golden, now)}"
-        else:
-            difference = numeric_difference(golden, now)
-            assert difference is None, (f"{name}/{file} changed beyond rounding "
-                                        f"(recorded with {recorded_versions()}, running "
-                                        f"{library_versions()}): {difference}")
+    differences = compare_session(name, record(name, tmp_path))
+    assert not differences, report(name, differences)
 
 
-def test_numeric_comparison_catches_a_change_and_forgives_rounding():
-    header = b"t_s,seg,dev_m\n"
-    golden = header + b"0.1,line,0.0012345678901234\n"
-    assert numeric_difference(golden, header + b"0.1,line,0.0012345678901237\n") is None
-    assert "dev_m" in numeric_difference(golden, header + b"0.1,line,0.0012346\n")
-    assert "seg" in numeric_difference(golden, header + b"0.1,arc,0.0012345678901234\n")
-    assert "rows" in numeric_difference(golden, golden + b"0.2,line,0.0\n")
+@pytest.mark.parametrize("name", sorted(n for n, s in SCENARIOS.items() if s.calibrate))
+def test_calibration_matches_golden(name, tmp_path):
+    session = record_calibration(name, tmp_path)
+    manifest = json.loads((session / "manifest.json").read_text())
+    assert manifest["status"] == "completed", manifest["exit_reason"]
+    fitted = json.loads((session / "calibration.json").read_text())
+    differences = compare_calibration(golden_calibration(name), fitted)
+    assert not differences, report(f"{name} calibration", differences)
+
+
+# ---- the comparison catches a change of behaviour, and forgives rounding ---------------------
+
+GAIN_UP = """[controller.gains_precontrol]  # kp 0.1 % up (8260)
+kp = 8268.26
+ki = 466.0
+kd = 2230.0
+"""
+PRISM_AHEAD = "[vehicle]\nprism_offset_m = 0.0701  # 0.1 mm further ahead than 0.07\n"
+
+
+@pytest.mark.parametrize(("change", "fields"), [
+    (GAIN_UP, ("p_fb", "v_left_mps", "u_left_v")),
+    (PRISM_AHEAD, ("pred_cg_e_m", "pred_heading_rad", "p")),
+], ids=["gain-0.1%", "prism-0.1mm"])
+def test_a_slightly_different_run_is_reported_naming_the_field(change, fields, tmp_path):
+    config = tmp_path / "change.toml"
+    config.write_text(change)
+    session = record("oval-nominal-s3", tmp_path / "sessions", ["--config", str(config)])
+    differences = compare_session("oval-nominal-s3", session)
+    assert differences, "a changed run passed as golden"
+    for field in fields:
+        assert any(f", {field}: golden " in d for d in differences), (field, differences)
+
+
+def test_csv_comparison_applies_the_column_units_tolerance():
+    header = b"t_s,lap,segment,meas_e_m,lat_dev_mm,p\n"
+    golden = header + b"0.1,1,straight,1.0000000,2.0000,100.0000\n"
+
+    def now(row: bytes) -> list[str]:
+        return compare_csv(golden, header + row, "samples.csv")
+
+    assert now(b"0.1000001,1,straight,1.0000009,2.0009,100.0009\n") == []  # within 1 us, um, 1e-3
+    assert "meas_e_m" in "".join(now(b"0.1,1,straight,1.0000011,2.0,100.0\n"))  # 1.1 um
+    assert "lat_dev_mm" in "".join(now(b"0.1,1,straight,1.0,2.0011,100.0\n"))
+    assert "p:" in "".join(now(b"0.1,1,straight,1.0,2.0,100.0011\n"))
+    assert "t_s" in "".join(now(b"0.1000011,1,straight,1.0,2.0,100.0\n"))
+    assert "segment" in "".join(now(b"0.1,1,circle,1.0,2.0,100.0\n"))
+    assert "lap" in "".join(now(b"0.1,2,straight,1.0,2.0,100.0\n"))  # unit 1: exactly
+    assert "meas_e_m" in "".join(now(b"0.1,1,straight,,2.0,100.0\n"))  # a value went missing
+    assert "rows" in "".join(compare_csv(golden, golden + b"0.2,1,straight,1,2,100\n"))
+    assert "header" in "".join(compare_csv(golden, golden.replace(b"p\n", b"p_ff\n")))
+
+
+def test_rms_comparison_allows_a_hundredth_of_a_millimetre():
+    header = b"lap,segment,lat_dev_mm\n"
+    golden = header + b"1,straight,3.0\n1,circle,-4.0\n"
+    assert compare_rms(golden, header + b"1,straight,3.009\n1,circle,-4.0\n") == []
+    assert "lap 1 straight" in "".join(compare_rms(golden, header + b"1,straight,3.02\n"
+                                                            b"1,circle,-4.0\n"))
+
+
+def test_calibration_comparison_allows_a_node_its_standard_error():
+    golden = golden_calibration("oval-stress-calibrated-s2")
+    assert compare_calibration(golden, copy.deepcopy(golden)) == []
+
+    node = golden["curves"][0]["points"][2]
+    moved = copy.deepcopy(golden)
+    moved["curves"][0]["points"][2]["kappa"] += 0.5 * node["sigma_kappa"]
+    assert compare_calibration(golden, moved) == []
+    moved["curves"][0]["points"][2]["kappa"] += 1.5 * node["sigma_kappa"]
+    differences = compare_calibration(golden, moved)
+    assert [d for d in differences if f"node p={node['p']} kappa" in d], differences
+
+    lag = copy.deepcopy(golden)
+    lag["actuator_lag_s"] += 2 * golden["actuator_lag_sigma_s"]
+    assert "actuator_lag_s" in "".join(compare_calibration(golden, lag))
+    renodded = copy.deepcopy(golden)
+    renodded["curves"][1]["points"][0]["p"] += 5.0
+    assert "p" in "".join(compare_calibration(golden, renodded))
+    fewer = copy.deepcopy(golden)
+    fewer["drives"].pop()
+    assert "drives" in "".join(compare_calibration(golden, fewer))
