@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import os
 import signal
@@ -30,6 +31,7 @@ from textual.binding import Binding
 from core.interfaces import Clock, PacedClock, RealClock
 from core.numeric import percentile_ms
 from core.session import SessionWriter, resolve_sessions_dir
+from core.session.log import LogEntry, LogTap
 from core.trajectory import load_trajectory
 
 from .messages import RunFailedToStart, RunFinished, RunStarted
@@ -108,8 +110,9 @@ class DozerApp(App):
     ]
 
     def __init__(self, options: RunOptions | None = None, *, install_signals: bool = True,
-                 first_screen: str = "connect") -> None:
+                 first_screen: str = "connect", log_level: int = logging.WARNING) -> None:
         super().__init__()
+        self.log_level = log_level  # the drivers' and the engine's records on the status bar
         self.options = options or RunOptions()
         self.install_signals = install_signals
         self.first_screen = first_screen
@@ -148,6 +151,7 @@ class DozerApp(App):
         self._switch_interval_s = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval_s, UI_SWITCH_INTERVAL_S))
         self.push_screen(self.first_screen)
+        self._log_tap = LogTap(self.show_log, self.log_level)
         self.set_interval(0.2, self._watch_run)
         self.set_interval(QUIET_TICK_S, self.quiet_gc.tick)
         if self.install_signals:
@@ -169,6 +173,7 @@ class DozerApp(App):
 
     def on_unmount(self) -> None:
         sys.setswitchinterval(self._switch_interval_s)
+        self._log_tap.close()
         self.quiet_gc.stop()
         try:
             loop = asyncio.get_running_loop()
@@ -262,6 +267,14 @@ class DozerApp(App):
         if severity == "error":
             super().notify(message, title=title, severity=severity, timeout=timeout,
                            markup=markup)
+
+    def show_log(self, entry: LogEntry) -> None:
+        """A record of a driver or the engine, from any thread: the status bar's line. Only
+        attributes are set (the bar polls them), so the thread that logged never waits."""
+        self.status_text = entry.line()
+        self.status_severity = ("error" if entry.severe else
+                                "warning" if entry.level == "warning" else "information")
+        self.status_serial += 1
 
     # ---- actions ------------------------------------------------------------------------------
 
@@ -436,14 +449,14 @@ def _locale_is_utf8() -> bool:
     return False
 
 
-def run_app(options: RunOptions) -> int:
+def run_app(options: RunOptions, log_level: int = logging.WARNING) -> int:
     """`dozer-tui` without --batch. Returns the exit status (128 + signal after a signal stop)."""
     if outside_multiplexer():
         print(f"dozer-tui: warning: {MULTIPLEXER_WARNING}", file=sys.stderr, flush=True)
     if not options.ascii and not _locale_is_utf8():
         print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
               "start with --ascii", file=sys.stderr, flush=True)
-    app = DozerApp(options)
+    app = DozerApp(options, log_level=log_level)
     app.hard_exit_after_s = 2.0
     try:
         app.run(mouse=options.mouse)

@@ -310,7 +310,7 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
     p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
     columns = SAMPLE_COLUMNS + [c for c in term_columns(setup.cfg) if c not in SAMPLE_COLUMNS]
     writer = writer_class(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc),
-                          per_cycle_files=per_cycle_files, sample_columns=columns)
+                          per_cycle_files=per_cycle_files, sample_columns=columns, clock=clock.now)
     inst = None
     try:
         inst = open_instruments(setup, clock, writer.path)

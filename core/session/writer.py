@@ -20,12 +20,14 @@ import threading
 import time
 import uuid
 from datetime import datetime, timezone
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from ..files import atomic_write_text, dumps_json, utc_iso, utc_stamp
 from ..interfaces import DozerError
 from .liveness import process_identity
+from .log import session_tap
 from .provenance import git_revision, software_version
 from .reader import count_rows, recompute_summary, summary_total
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMNS, MEASUREMENTS,
@@ -239,12 +241,15 @@ class SessionWriter:
     `per_cycle_files=False` (big sweeps): no samples.csv, measurements.csv or events.jsonl, only
     the manifest and the summary the runner hands to `close` (rows and events are dropped).
     `disk`: how the files are reached (tests pass one that fails, to rehearse a full disk).
+    While it is open, the project's warnings and errors are `log` events (core/session/log.py),
+    with `t_s` from `clock` (the run's control clock; null without one).
     """
 
     def __init__(self, sessions_dir: str | os.PathLike, label: str, manifest: dict | None = None,
                  sample_columns: list[str] = SAMPLE_COLUMNS,
                  measurement_columns: list[str] = MEASUREMENT_COLUMNS,
-                 per_cycle_files: bool = True, disk: Disk = LOCAL_DISK) -> None:
+                 per_cycle_files: bool = True, disk: Disk = LOCAL_DISK,
+                 clock: Callable[[], float] | None = None) -> None:
         self.per_cycle_files = per_cycle_files
         self._disk = disk
         sessions_dir = Path(sessions_dir)
@@ -315,6 +320,7 @@ class SessionWriter:
         self._thread = threading.Thread(target=self._run, name=f"session-writer {self.path.name}",
                                         daemon=True)
         self._thread.start()
+        self._log = session_tap(self, clock) if per_cycle_files else None
 
     @staticmethod
     def _make_folder(sessions_dir: Path, created: datetime, label: str) -> Path:
@@ -398,6 +404,8 @@ class SessionWriter:
             if self._closed:
                 return
             self._closed = True
+            if self._log is not None:  # records from now on are not this session's
+                self._log.close()
             self._queue.put(("close",))
             self._wake.set()
             self._thread.join()
