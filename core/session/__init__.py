@@ -12,7 +12,8 @@
 Rooms: `schema` (file names, columns, units, CSV cells), `writer` (SessionWriter), `reader`
 (load_session, recompute_summary), `recovery` (closing crashed sessions), `catalog` (the sessions
 folder: listing, export), `liveness` (is the writing process alive), `provenance` (software
-version and source revision in the manifest). The names below are re-exported from them.
+version and source revision in the manifest), `log` (the project's log records into an open
+session, the status line and stderr). The names below are re-exported from them.
 """
 
 from .catalog import (ENV_SESSIONS_DIR, export_session, list_sessions, resolve_sessions_dir,
