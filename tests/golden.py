@@ -48,6 +48,7 @@ import math
 import shutil
 import sys
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,8 +116,9 @@ def run_batch(args: list[str], sessions_dir: Path) -> Path:
     return Path(line.removeprefix("session: "))
 
 
-def record(name: str, sessions_dir: Path, extra_args: list[str] = ()) -> Path:
-    """The scenario's lap run (through the committed calibration if it has one)."""
+def record(name: str, sessions_dir: Path, extra_args: Sequence[str] = ()) -> Path:
+    """The scenario's lap run (through the committed calibration if it has one), with
+    `extra_args` after its own."""
     return run_batch([*SCENARIOS[name].lap_args(name), *extra_args], sessions_dir)
 
 

@@ -17,8 +17,9 @@ import json
 
 import pytest
 
-from tests.golden import (SCENARIOS, compare_calibration, compare_csv, compare_rms,
-                          compare_session, golden_calibration, record, record_calibration, report)
+from tests.golden import (FILES, SCENARIOS, compare_calibration, compare_csv, compare_rms,
+                          compare_session, golden_calibration, record, record_calibration, report,
+                          run_batch)
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
@@ -35,6 +36,12 @@ def test_calibration_matches_golden(name, tmp_path):
     fitted = json.loads((session / "calibration.json").read_text())
     differences = compare_calibration(golden_calibration(name), fitted)
     assert not differences, report(f"{name} calibration", differences)
+    # on one machine, laps through the saved file are the --calibrate run's laps, to the byte:
+    # the file keeps the fit exactly, so the golden's laps stand for the --calibrate path
+    again = run_batch([*SCENARIOS[name].args, "--calibration", str(session / "calibration.json")],
+                      tmp_path / "through-the-file")
+    for file in FILES:
+        assert (again / file).read_bytes() == (session / file).read_bytes(), file
 
 
 # ---- the comparison catches a change of behaviour, and forgives rounding ---------------------
