@@ -10,6 +10,7 @@ run itself, so the control thread never calls into Textual. A calibration is a
 from __future__ import annotations
 
 import asyncio
+import logging
 import os
 import signal
 import sys
@@ -26,6 +27,7 @@ from textual.binding import Binding
 
 from core.interfaces import Clock, PacedClock, RealClock
 from core.session import SessionWriter
+from core.session.log import LogEntry, LogTap
 
 from dozer_tui.assembly import prepare_run
 from dozer_tui.instruments import Instruments
@@ -106,8 +108,9 @@ class DozerApp(App):
     ]
 
     def __init__(self, options: RunOptions | None = None, *, install_signals: bool = True,
-                 first_screen: str = "connect") -> None:
+                 first_screen: str = "connect", log_level: int = logging.WARNING) -> None:
         super().__init__()
+        self.log_level = log_level  # the drivers' and the engine's records on the status bar
         self.options = options or RunOptions()
         self.install_signals = install_signals
         self.first_screen = first_screen
@@ -146,6 +149,7 @@ class DozerApp(App):
         self._switch_interval_s = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval_s, UI_SWITCH_INTERVAL_S))
         self.push_screen(self.first_screen)
+        self._log_tap = LogTap(self.show_log, self.log_level)
         self.set_interval(0.2, self._watch_run)
         self.set_interval(QUIET_TICK_S, self.quiet_gc.tick)
         if self.install_signals:
@@ -167,6 +171,7 @@ class DozerApp(App):
 
     def on_unmount(self) -> None:
         sys.setswitchinterval(self._switch_interval_s)
+        self._log_tap.close()
         self.quiet_gc.stop()
         try:
             loop = asyncio.get_running_loop()
@@ -260,6 +265,14 @@ class DozerApp(App):
         if severity == "error":
             super().notify(message, title=title, severity=severity, timeout=timeout,
                            markup=markup)
+
+    def show_log(self, entry: LogEntry) -> None:
+        """A record of a driver or the engine, from any thread: the status bar's line. Only
+        attributes are set (the bar polls them), so the thread that logged never waits."""
+        self.status_text = entry.line()
+        self.status_severity = ("error" if entry.severe else
+                                "warning" if entry.level == "warning" else "information")
+        self.status_serial += 1
 
     # ---- actions ------------------------------------------------------------------------------
 
@@ -434,14 +447,14 @@ def _locale_is_utf8() -> bool:
     return False
 
 
-def run_app(options: RunOptions) -> int:
+def run_app(options: RunOptions, log_level: int = logging.WARNING) -> int:
     """`dozer-tui` without --batch. Returns the exit status (128 + signal after a signal stop)."""
     if outside_multiplexer():
         print(f"dozer-tui: warning: {MULTIPLEXER_WARNING}", file=sys.stderr, flush=True)
     if not options.ascii and not _locale_is_utf8():
         print("dozer-tui: warning: the locale is not UTF-8; if plots show diamonds or boxes, "
               "start with --ascii", file=sys.stderr, flush=True)
-    app = DozerApp(options)
+    app = DozerApp(options, log_level=log_level)
     app.hard_exit_after_s = 2.0
     try:
         app.run(mouse=options.mouse)
