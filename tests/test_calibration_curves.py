@@ -347,7 +347,7 @@ def test_format_shows_tables_fit_quality_and_the_dead_zone(calibration):
 
 
 def test_core_modules_import_without_ui_or_plotting():
-    code = ("import sys, core.calibration, core.circlefit; "
+    code = ("import sys, core.calibration, core.calibration.circlefit; "
             "bad = [m for m in ('textual', 'rich', 'drivers', 'dozer_tui', 'matplotlib') "
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 HEADLESS = ["core.config", "core.vehicle", "core.trajectory", "core.kalman", "core.controllers",
             "core.plant", "core.runner", "core.session", "core.analysis", "core.calibration",
-            "core.circlefit", "drivers.simulated", "drivers.geocom",
+            "core.calibration.circlefit", "drivers.simulated", "drivers.geocom",
             "drivers.geocom_emulator", "drivers.interface_box", "drivers.interface_box_emulator",
             "drivers.serial_lines", "drivers.prism_paths", "drivers.sps930",
             "dozer_tui.cli", "dozer_tui.options", "dozer_tui.services", "dozer_tui.latency",

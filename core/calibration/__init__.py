@@ -3,11 +3,11 @@ as JSON and used by the pre-control (paper, sec. 4).
 
 Rooms: `model` (DriveResult, CurvePoint, SpeedCurve, Calibration and its p <-> kappa maps),
 `drift` (a drive's drift-tolerant curvature with its standard error, and its start lag),
-`fitting` (a drive's fit, repeats combined into tables), `apply` (what a loaded calibration
-sets in a run's configuration: lag and gauge), `store` (JSON files and the library in
-`<sessions_dir>/calibrations/`), `figure` (the PNG), `report` (the text of `calibration show`),
-and `drives` (the procedure that plans and drives the calibration on the dozer or the simulator;
-import it from there). The names below are re-exported from them.
+`circlefit` (circle, line and arc fits of a drive's path), `fitting` (a drive's fit, repeats
+combined into tables), `apply` (what a loaded calibration sets in a run's configuration: lag and
+gauge), `store` (JSON files and the library in `<sessions_dir>/calibrations/`), `figure` (the
+PNG), `report` (the text of `calibration show`), and `drives` (the procedure that plans and drives
+the calibration on the dozer or the simulator; import it from there). The names below are re-exported from them.
 """
 
 from .apply import apply_calibration

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import circlefit
 from ..files import utc_iso
+from .circlefit import decimated_path, heading_change_estimate
 from .drift import (combine_lags, prism_to_cg_curvature, start_lag, window_count,
                     windowed_curvature)
 from .model import (KIND_CIRCLE, KIND_DEAD_ZONE, KIND_LINE, Calibration, CalibrationError,
@@ -71,13 +71,13 @@ def process_drive(t, xy, speed_mps: float, p: float, prism_offset_m: float,
     if len(path) < 2:
         raise CalibrationError(f"{where}: only {len(path)} positions recorded")
 
-    _, s = circlefit.decimated_path(path)
+    _, s = decimated_path(path)
     start = int(np.searchsorted(s, transient_length_m)) if transient_length_m > 0 else 0
     body = path[start:]
     if len(body) < min_points:
         raise CalibrationError(f"{where}: only {len(body)} positions left after dropping the first "
                                f"{transient_length_m} m (path {s[-1]:.2f} m); drive longer")
-    turned = circlefit.heading_change_estimate(body)
+    turned = heading_change_estimate(body)
     try:
         win = windowed_curvature(body, window_count(n_windows, turned), threshold_m)
         kappa_cg, dk = prism_to_cg_curvature(win.kappa_1pm, prism_offset_m)
