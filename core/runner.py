@@ -42,7 +42,7 @@ from .interfaces import InstrumentError, LockState
 from .kalman import DozerFilter
 from .trajectory.frame import MEASUREMENT_COORDINATES, SAMPLE_COORDINATES, LocalFrame
 from .trajectory.geometry import SEGMENT_TYPES
-from .trajectory.projection import Projector
+from .trajectory.tracking import Projector
 from .vehicle import cg_from_prism, ideal_kappa_of_p, ideal_p_of_kappa
 
 if TYPE_CHECKING:

@@ -10,9 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from core.alignment import Alignment, AlignmentError, fit_alignment
 from core.interfaces import ConfigError
 from core.trajectory import load_trajectory
+from core.trajectory.alignment import Alignment, AlignmentError
+from core.trajectory.fitting import fit_alignment
 from core.trajectory.pieces import PieceGeometry, chain
 from core.trajectory.shapes import _eight, _kidney, _oval
 

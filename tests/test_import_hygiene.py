@@ -53,9 +53,10 @@ def test_package_names_resolve_to_this_project():
         assert Path(pkg.__file__).resolve().parent.parent == ROOT
 
 
-def _module_imports(root: Path) -> dict[str, set[str]]:
-    """Each project module -> the project modules it imports (at any depth of its code, so a
-    function-level import counts too; `if TYPE_CHECKING:` blocks do not, they never run)."""
+def _module_imports(root: Path, type_checking: bool = True) -> dict[str, set[str]]:
+    """Each project module -> the project modules it imports, at any depth of its code: a
+    function-level import counts, and so does one under `if TYPE_CHECKING:` (it never runs, but
+    it is an arrow in the picture a reader draws); type_checking=False leaves those out."""
     import ast
 
     modules: dict[str, Path] = {}
@@ -84,7 +85,7 @@ def _module_imports(root: Path) -> dict[str, set[str]]:
             node, parents = stack.pop()
             for child in ast.iter_child_nodes(node):
                 stack.append((child, parents + [node]))
-            if type_checking_only(node, parents):
+            if not type_checking and type_checking_only(node, parents):
                 continue
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
@@ -146,9 +147,19 @@ def test_cycle_finder_sees_a_cycle():
     assert _cycles({"a": {"b"}, "b": set()}) == []
 
 
+def test_cycle_check_counts_type_checking_imports(tmp_path):
+    pkg = tmp_path / "core"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from .b import B\n")
+    (pkg / "b.py").write_text("from .a import A\n")
+    assert _cycles(_module_imports(tmp_path)) == [["core.a", "core.b"]]
+    assert _cycles(_module_imports(tmp_path, type_checking=False)) == []
+
+
 def test_no_import_cycles():
     """No module imports, directly or through others, a module that imports it back: inside a
-    package or across packages, at module level or inside a function."""
+    package or across packages, at module level, inside a function or for type checking only."""
     cycles = _cycles(_module_imports(ROOT))
     assert cycles == [], "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
@@ -161,7 +172,7 @@ ENTRY_IMPORTERS = {"dozer_tui.cli": {"dozer_tui.__main__"},
 
 def test_only_the_cli_imports_the_entry_points():
     """Screens, services and commands never reach back into cli, app or the commands."""
-    graph = _module_imports(ROOT)
+    graph = _module_imports(ROOT, type_checking=False)
     wrong = []
     for module, targets in graph.items():
         for target in targets:

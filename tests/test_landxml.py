@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.special import fresnel
 
-from core.alignment import Alignment
 from core.interfaces import ConfigError
-from core.landxml import US_SURVEY_FOOT_M, LandXMLError, read_landxml, write_landxml
+from core.trajectory.alignment import Alignment
+from core.trajectory.landxml import US_SURVEY_FOOT_M, LandXMLError, read_landxml, write_landxml
 from core.trajectory.shapes import _eight, _kidney, _oval
 
 BUILTINS = {"oval": _oval, "eight": _eight, "kidney": _kidney}

@@ -11,7 +11,7 @@ import pytest
 
 from core.config import build_config
 from core.interfaces import Measurement
-from core.landxml import write_landxml
+from core.trajectory.landxml import write_landxml
 from core.report.data import read_report_session
 from core.session import load_session
 from core.session.reader import recompute_summary

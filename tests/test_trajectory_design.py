@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from core.config import build_config
-from core.landxml import write_landxml
+from core.trajectory.landxml import write_landxml
 from core.trajectory import TrajectoryError, load_for_run, load_trajectory
 from core.trajectory import pointfile
 from dozer_tui.cli import main

@@ -1,35 +1,20 @@
-"""Trajectories made of design elements: an `Alignment` (lines, clothoids, arcs) fitted to a point
-file or read from LandXML becomes a `Trajectory` over analytic pieces, so its curvature is the
-elements' (no noise for the pre-control) and its segment labels are the elements' kinds.
+"""Trajectories made of design elements: the `Alignment` of a `Design` (lines, clothoids, arcs
+fitted to a point file or read from LandXML) becomes a `Trajectory` over its pieces, so its
+curvature is the elements' (no noise for the pre-control) and its segment labels are the elements'
+kinds; and the size a designer gives an element.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..alignment import Alignment
+from .alignment import Alignment, Design
 from .path import Trajectory
 from .pieces import PieceGeometry, chain
 
 _JOINT_TOL_M = 1e-3  # a start station this close to a joint starts there (no sliver element)
-
-
-@dataclass(frozen=True)
-class Design:
-    """Where a trajectory's elements come from.
-
-    alignment: the elements, with the fit's residuals when fitted (rms_m, max_m, worst_index).
-    how: a phrase for `trajectory show` ("fitted to the file's points", "LandXML alignment 'A'").
-    worst_line: the file line of the point farthest from a fitted alignment (None for LandXML).
-    units: how the file's lengths were converted ("" when metres)."""
-
-    alignment: Alignment
-    how: str
-    worst_line: int | None = None
-    units: str = ""
 
 
 def from_design(name: str, design: Design, source: str, start_e_n: tuple[float, float] | None = None

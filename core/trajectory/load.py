@@ -6,10 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..landxml import read_landxml
-from .design import Design, from_design
+from .alignment import Design
+from .design import from_design
 from .drivability import check_drivable
 from .geometry import TrajectoryError
+from .landxml import read_landxml
 from .path import Trajectory
 from .pointfile import DEFAULT_MAX_RESIDUAL_M, load_point_file
 from .shapes import builtin, builtin_names

@@ -1,27 +1,27 @@
 """The `Trajectory`: a reference path for one vehicle point, over either geometry backend.
 
-It wraps stations on closed paths and clamps them on open ones, samples the path into points,
-and answers the projection queries of the control loop through its `SampleTable`.
+It wraps stations on closed paths and clamps them on open ones, samples the path into points
+(also as the CSV text `export` writes and the digest is taken of), and answers the projection
+queries of the control loop through its `SampleTable`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .export import csv_text
 from .frame import local_origin_for
 from .geometry import KAPPA_ZERO_1PM, Geometry, TrajectoryError
 from .projection import Projection, SampleTable
 
 if TYPE_CHECKING:
-    from .design import Design
+    from .alignment import Design
 
 GUIDED_POINTS = ("prism", "cg")
+EXPORT_HEADER = "s_m,e_m,n_m,heading_rad,curvature_1pm,segment"
 _COUNT_TOL_M = 1e-6  # points(): a station this close to the end of a closed path is the start again
 
 
@@ -155,8 +155,14 @@ class Trajectory:
         return (float(x.min()), float(y.min()), float(x.max()), float(y.max()))
 
     def csv_text(self, spacing_m: float = 0.1) -> str:
-        """The point list every spacing_m as CSV text (see `export`)."""
-        return csv_text(self, spacing_m)
+        """The point list every spacing_m [m] as CSV text with the header EXPORT_HEADER, 9
+        decimals (it reads back through `load_trajectory` to the same points)."""
+        pts = self.points(spacing_m)
+        lines = [EXPORT_HEADER]
+        for i in range(len(pts["s_m"])):
+            nums = (pts["s_m"][i], pts["e_m"][i], pts["n_m"][i], pts["heading_rad"][i], pts["curvature_1pm"][i])
+            lines.append(",".join(_fmt(v) for v in nums) + "," + pts["segment"][i])
+        return "\n".join(lines) + "\n"
 
     def digest(self) -> str:
         """sha256 (hex) of the exported 0.1 m point list."""
@@ -171,3 +177,7 @@ class Trajectory:
         if near_station_m is None:
             return self.samples.project(e_m, n_m)
         return self.samples.project_near(e_m, n_m, near_station_m, self.samples.offsets(window_m))
+
+
+def _fmt(v: float) -> str:
+    return f"{round(float(v), 9) + 0.0:.9f}"  # + 0.0 turns -0.0 into 0.0

@@ -1,6 +1,6 @@
 """Point files: the reader (columns, labels, errors naming the file and line, size limits checked
 while streaming) and the loader: our export columns become a `NodeGeometry` trajectory as they
-are; plain E N points are fitted with lines, clothoids and arcs (`core.alignment`), or, when
+are; plain E N points are fitted with lines, clothoids and arcs (`fitting`), or, when
 they are too few for that (a handful of vertices written by hand), joined by a cubic spline.
 """
 
@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ..alignment import MIN_POINTS, AlignmentError, fit_alignment
-from .design import Design, from_design
+from .alignment import AlignmentError, Design
+from .design import from_design
+from .fitting import MIN_POINTS, fit_alignment
 from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError
 from .nodes import NodeGeometry
 from .path import Trajectory

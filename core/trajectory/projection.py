@@ -1,5 +1,5 @@
 """Lateral deviation: the foot point of a position on the smooth path (`Projection`), found on a
-table of samples (`SampleTable`) and tracked from cycle to cycle by the control loop (`Projector`).
+table of samples (`SampleTable`); `tracking` follows it from cycle to cycle for the control loop.
 
 A trajectory is a smooth curve, never its polyline: for projection the curve is sampled every
 <= 5 mm and the nearest sample is refined on its osculating circle, which leaves an error of
@@ -13,15 +13,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from math import atan2, cos, sin
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..interfaces import with_fast_of
 from .geometry import KAPPA_ZERO_1PM, Geometry, TrajectoryError
-
-if TYPE_CHECKING:
-    from .path import Trajectory
 
 DENSE_SPACING_M = 0.005  # projection samples; sagitta 0.004 mm at R 0.75 m before the arc refinement
 
@@ -175,48 +171,3 @@ class SampleTable:
         return Projection.of(station_m=s, lat_dev_m=lat, segment=label, curvature_1pm=kappa,
                              heading_rad=heading, e_m=x0 + c * fx - sn * fy,
                              n_m=y0 + sn * fx + c * fy)
-
-
-class Projector:
-    """Monotone station tracker for the control loop: each update searches only +-window_m around
-    the last station, so it cannot jump to the other branch where the figure eight crosses itself."""
-
-    def __init__(self, traj: Trajectory, start_station_m: float = 0.0, window_m: float = 0.6) -> None:
-        self.traj = traj
-        self._table = traj.samples
-        self._offsets = self._table.offsets(window_m)
-        self._first_off, self._last_off = int(self._offsets[0]), int(self._offsets[-1])
-        self._s = traj.wrap_station(start_station_m)
-        self._wraps = 0
-
-    @property
-    def station_m(self) -> float:
-        return self._s
-
-    @property
-    def laps_completed(self) -> int:
-        """Net count of forward passes over the end of a closed path (never below 0)."""
-        return max(self._wraps, 0)
-
-    def reset(self, station_m: float = 0.0) -> None:
-        self._s = self.traj.wrap_station(station_m)
-        self._wraps = 0
-
-    def update(self, e_m: float, n_m: float) -> Projection:
-        table = self._table
-        # Between two control cycles the foot point moves a few samples: walk to it from the last
-        # station (osculating-circle steps, bounded by the window) instead of scanning the whole
-        # window. A walk that does not settle falls back to the nearest sample in the window.
-        i = round(self._s / table.h)
-        lo, hi = i + self._first_off, i + self._last_off
-        foot = table.walk(e_m, n_m, i, lo, hi)
-        if foot is None:
-            foot = table.project_near(e_m, n_m, self._s, self._offsets)
-        if table.closed:
-            ds = foot.station_m - self._s
-            if ds < -0.5 * table.length_m:
-                self._wraps += 1
-            elif ds > 0.5 * table.length_m:
-                self._wraps -= 1
-        self._s = foot.station_m
-        return foot

@@ -12,7 +12,7 @@ from scipy.optimize import least_squares
 
 from .geometry import TrajectoryError
 from .path import Trajectory
-from .pieces import Piece, PieceGeometry, chain
+from .pieces import Piece, PieceGeometry, chain, chained
 
 
 def _oval() -> list[Piece]:
@@ -36,8 +36,8 @@ def _eight() -> list[Piece]:
     k = 1.0 / R
     La = R * (math.pi + 2.0 * alpha) - Lc
     # Height of the loop's midpoint above its entry point (entry heading -alpha at the origin).
-    probe = chain((0.0, 0.0, -alpha), [("clothoid", Lc, 0.0, k), ("circle", La / 2.0, k, k)])
-    rise = probe[-1].end()[1]
+    probe = chained((0.0, 0.0, -alpha), [("clothoid", Lc, 0.0, k), ("circle", La / 2.0, k, k)])
+    rise = probe.end_pose[1]
     d = rise / math.sin(alpha)  # entry point to crossing along the straight
     u0 = R * alpha - Lc / 2.0  # arc length into the east arc where the heading is 0
     if u0 <= 0.0:
@@ -70,7 +70,7 @@ def _kidney() -> list[Piece]:
     closure (end pose = start pose + one turn) is solved by least squares over three lengths."""
 
     def residual(v):
-        x, y, th, _ = chain((0.0, 0.0, 0.0), _kidney_specs(*v))[-1].end()
+        x, y, th, _ = chained((0.0, 0.0, 0.0), _kidney_specs(*v)).end_pose
         return [x, y, th - 2.0 * math.pi]
 
     sol = least_squares(residual, [2.0, 1.5, 2.0], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)

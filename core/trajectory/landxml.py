@@ -29,9 +29,10 @@ from xml.parsers import expat
 
 import numpy as np
 
+from ..files import atomic_write_text
+from ..interfaces import ConfigError
+from ..numeric import wrap_pi
 from .alignment import Alignment
-from .interfaces import ConfigError
-from .numeric import wrap_pi
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
@@ -442,7 +443,7 @@ def write_landxml(path, name: str, start, specs, origin=(0.0, 0.0)) -> None:
             raise LandXMLError(f"cannot write element kind {kind!r}")
     lines += ['      </CoordGeom>', '    </Alignment>', '  </Alignments>', '</LandXML>', '']
     try:
-        Path(path).write_text("\n".join(lines), encoding="utf-8")
+        atomic_write_text(path, "\n".join(lines))
     except OSError as exc:
         raise LandXMLError(f"cannot write {path}: {exc.strerror}") from None
 
