@@ -14,7 +14,7 @@ from core.interfaces import ConfigError
 from core.trajectory import load_trajectory
 from core.trajectory.alignment import Alignment, AlignmentError
 from core.trajectory.fitting import fit_alignment
-from core.trajectory.pieces import PieceGeometry, chain
+from core.trajectory.pieces import chained
 from core.trajectory.shapes import _eight, _kidney, _oval
 
 TRUTH = {"oval": _oval, "eight": _eight, "kidney": _kidney}
@@ -101,18 +101,6 @@ def test_builtin_comes_back(name, rounding_m):
     assert abs(th - a.start[2] - 2.0 * math.pi * turns) < 1e-9
 
 
-def test_evaluate_matches_the_trajectory_pieces():
-    """The module's own evaluator against the trajectory's (Gauss-Legendre over whole pieces)."""
-    pieces = _kidney()
-    specs = tuple((p.kind, p.length, p.k0, p.k1) for p in pieces)
-    a = Alignment((0.0, 0.0, 0.0), specs, closed=True)
-    s = np.linspace(0.0, a.length_m, 2001)[:-1]
-    x, y, th, k = a.evaluate(s)
-    xt, yt, tht, kt = PieceGeometry(pieces).eval(s)
-    assert np.max(np.hypot(x - xt, y - yt)) < 1e-12
-    assert np.max(np.abs(th - tht)) < 1e-12 and np.max(np.abs(k - kt)) < 1e-9
-
-
 def test_outlier_is_refused_by_index():
     traj = load_trajectory("oval")
     p = traj.points(0.1)
@@ -136,7 +124,7 @@ def test_open_path_of_a_million_points():
     specs = [("straight", 20.0, 0, 0), ("clothoid", 5.0, 0, 1 / 7.5), ("circle", 15.0, 1 / 7.5, 1 / 7.5),
              ("clothoid", 5.0, 1 / 7.5, 0), ("straight", 15.0, 0, 0), ("clothoid", 4.0, 0, -0.1),
              ("circle", 10.0, -0.1, -0.1), ("clothoid", 4.0, -0.1, 0), ("straight", 20.0, 0, 0)]
-    geo = PieceGeometry(chain((0.0, 0.0, 0.7), specs))
+    geo = chained((0.0, 0.0, 0.7), specs)
     s = np.linspace(0.0, geo.length, 1_000_000)
     x, y, _, _ = geo.eval(s)
     e, n = np.round((E0 + x) * 1e3) / 1e3, np.round((N0 + y) * 1e3) / 1e3

@@ -22,10 +22,10 @@ from .geometry import GL_T, GL_W, KAPPA_ZERO_1PM, TrajectoryError
 # An arc flatter than this is evaluated through its chord (2 sin(k u / 2) / k): the difference of
 # sines over k loses eps / k [m] to cancellation (1e-14 m at R = 100 m, 1e-4 m at R = 1e12 m).
 _CHORD_FORM_BELOW_1PM = 1e-2
-# 24-point Gauss-Legendre is exact to 1e-15 m while the heading changes by less than this along
-# the integral (cross-checked against Fresnel in the tests); a clothoid that may turn more (the
-# bound max |kappa| * length) is integrated from anchors this far apart in heading.
-_GL_SPAN_RAD = 2.0
+# 24-point Gauss-Legendre from a clothoid's start stays within 4e-15 m of Fresnel's integrals
+# while it turns up to 20 rad (2e-10 m at 30 rad, 0.3 mm at 50); a clothoid whose bound
+# max |kappa| * length reaches this is integrated from anchors this far apart instead.
+_GL_SPAN_RAD = 8.0
 _GL_CHUNK = 200_000  # stations per quadrature (bounds the (n, 24) temporaries to 40 MB)
 _LINE, _CHORD, _ARC, _SPIRAL, _LONG_SPIRAL = range(5)  # how a piece is evaluated
 
