@@ -306,7 +306,7 @@ def test_digests_differ():
 
 def _write(tmp_path, name, text):
     path = tmp_path / name
-    path.write_text(text)
+    path.write_bytes(text.encode("utf-8"))  # line ends as given
     return str(path)
 
 
@@ -315,9 +315,11 @@ def _circle_points(n=40, r=1.0):
     return [(f"{r * math.sin(t):.9f}", f"{r - r * math.cos(t):.9f}") for t in a]
 
 
-@pytest.mark.parametrize("fmt", ["whitespace", "comma", "header_en", "header_swapped", "tabs_extra"])
+@pytest.mark.parametrize("fmt", ["whitespace", "comma", "header_en", "header_swapped", "tabs_extra",
+                                 "excel_csv_utf8", "german_decimal_comma", "tabs_decimal_comma", "header_units"])
 def test_point_file_formats(tmp_path, fmt):
     pts = _circle_points()
+    comma = [(e.replace(".", ","), n.replace(".", ",")) for e, n in pts]
     if fmt == "whitespace":
         text = "# a circle\n\n" + "\n".join(f"  {e}   {n}  # point" for e, n in pts) + "\n"
     elif fmt == "comma":
@@ -326,8 +328,16 @@ def test_point_file_formats(tmp_path, fmt):
         text = "# lab survey\nE N\n" + "\n".join(f"{e} {n}" for e, n in pts)
     elif fmt == "header_swapped":
         text = "n_m,h_m,e_m\n" + "\n".join(f"{n},0.1,{e}" for e, n in pts)
-    else:
+    elif fmt == "tabs_extra":
         text = "e_m\tn_m\th_m\n" + "\n".join(f"{e}\t{n}\t0.0" for e, n in pts)
+    elif fmt == "excel_csv_utf8":  # Excel's "CSV UTF-8": a byte-order mark, Windows line ends
+        text = "\ufeffPoint,Easting,Northing\r\n" + "".join(f"P{i},{e},{n}\r\n" for i, (e, n) in enumerate(pts))
+    elif fmt == "german_decimal_comma":  # a German spreadsheet: ';' between values, decimal commas
+        text = "Punkt;Rechtswert;Hochwert;Höhe\r\n" + "".join(f"{i};{e};{n};0,5\r\n" for i, (e, n) in enumerate(comma))
+    elif fmt == "tabs_decimal_comma":
+        text = "".join(f"{e}\t{n}\n" for e, n in comma)
+    else:
+        text = '"E [m]","N [m]","H (m)"\n' + "\n".join(f"{e},{n},0.0" for e, n in pts)
     t = load_trajectory(_write(tmp_path, "c.txt", text))
     assert t.closed and t.name == "c"
     assert t.length_m == pytest.approx(2 * math.pi, abs=1e-4)
@@ -369,7 +379,10 @@ def test_point_file_derives_labels_of_the_oval(tmp_path):
 
 
 @pytest.mark.parametrize("text, line, what", [
-    ("0 0\n1 0\n2 x\n3 1\n", 3, "'x' is not a number"),
+    ("0 0\n1 0\n2 x\n3 1\n", 3, "column 2 (n): 'x' is not a number"),
+    ("E;N\n0,0;0,0\n1,0;0,0\n2,0;1.000,5\n", 4, "column 2 (n): '1.000.5' is not a number (decimal commas"),
+    ("Id;E;N\n1;0,0;0,0\n2;;0,0\n3;2,0;1,0\n", 3, "column 2 (e): '' is not a number"),
+    ("E,N\n0,0\n1,5;0\n2,0\n", 3, "column 2 (n): '5;0' is not a number"),
     ("E N\n0 0\n1\n2 0\n", 3, "expected E N"),
     ("0 0\n1 0\n1 0\n2 1\n", 3, "repeats line 2"),
     ("0 0\n1 nan\n2 0\n", 2, "non-finite"),

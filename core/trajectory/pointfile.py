@@ -1,5 +1,5 @@
-"""Point files: the reader (columns, labels, errors naming the file and line, size limits checked
-while streaming) and the loader: our export columns become a `NodeGeometry` trajectory as they
+"""Point files: the reader (the separator and decimal mark, columns, labels, errors naming the
+file, line and column, size limits checked while streaming) and the loader: our export columns become a `NodeGeometry` trajectory as they
 are; plain E N points are fitted with lines, clothoids and arcs (`fitting`), or, when
 they are too few for that (a handful of vertices written by hand), joined by a cubic spline.
 """
@@ -30,16 +30,30 @@ _KAPPA_STRAIGHT_1PM = 0.02  # |kappa| below this (R > 50 m) counts as straight
 _DKAPPA_CIRCLE_1PM2 = 0.2  # |dkappa/ds| below this counts as constant curvature
 
 _COLUMN_NAMES = {
-    "s": ("s_m", "s", "station", "station_m"),
-    "e": ("e_m", "e", "east", "easting", "x", "x_m"),
-    "n": ("n_m", "n", "north", "northing", "y", "y_m"),
+    "s": ("s_m", "s", "station", "station_m", "sta"),
+    "e": ("e_m", "e", "east", "easting", "east_m", "easting_m", "x", "x_m", "rechtswert", "ost"),
+    "n": ("n_m", "n", "north", "northing", "north_m", "northing_m", "y", "y_m", "hochwert", "nord"),
     "heading": ("heading_rad", "heading", "theta", "theta_rad"),
     "kappa": ("curvature_1pm", "curvature", "kappa", "kappa_1pm"),
     "segment": ("segment", "seg", "label", "kind"),
 }
 _LABEL_ALIASES = {"straight": "straight", "line": "straight", "clothoid": "clothoid", "spiral": "clothoid",
                   "circle": "circle", "arc": "circle"}
-_SPLIT = re.compile(r"[,\s;]+")
+_UNITS = re.compile(r"\s*(\[[^\]]*\]|\([^)]*\))")  # "E [m]", "Northing (m)" in a header
+# How a file separates its values, from its first line: semicolons or tabs (a comma inside a value
+# is then a decimal comma, as a spreadsheet in a German locale writes it), else commas and
+# whitespace (decimal points).
+_SPLIT = re.compile(r"[,\s]+")
+_SEPARATED = {";": re.compile(r"\s*;\s*"), "\t": re.compile(r" *\t *")}
+
+
+def _dialect(line: str) -> re.Pattern | None:
+    """The separator of a file whose first line is `line`: a pattern for `;` or tab (values may
+    have decimal commas), None for commas and whitespace."""
+    for sep, pattern in _SEPARATED.items():
+        if sep in line:
+            return pattern
+    return None
 
 
 def _is_number(tok: str) -> bool:
@@ -54,7 +68,7 @@ def _open_text(path: Path):
     """The file opened for reading text; TrajectoryError naming it if that fails."""
     try:
         size = path.stat().st_size
-        fh = open(path, encoding="utf-8")
+        fh = open(path, encoding="utf-8-sig")  # a byte-order mark (Excel's "CSV UTF-8") is dropped
     except FileNotFoundError:
         raise TrajectoryError(f"trajectory file {path} not found "
                               f"(built-ins: {', '.join(builtin_names())})") from None
@@ -69,9 +83,15 @@ def _open_text(path: Path):
     return fh
 
 
-def _tokens(line: str) -> list[str]:
-    """The values of a line (stripped, comment removed): split at whitespace, commas and
-    semicolons, quotes around a value dropped."""
+def _tokens(line: str, sep: re.Pattern | None = None) -> list[str]:
+    """The values of a line (stripped, comment removed), quotes around a value dropped: split at
+    commas and whitespace, or at `sep` (`;` or tab; decimal commas become points, and an empty
+    value between two separators is a column)."""
+    if sep is not None:
+        toks = sep.split(line)
+        if '"' in line or "'" in line:
+            toks = [t.strip().strip('"').strip("'") for t in toks]
+        return [t.replace(",", ".") for t in toks]
     toks = _SPLIT.split(line)
     if toks[0] and toks[-1] and '"' not in line and "'" not in line:
         return toks  # the common case, without a pass over the tokens
@@ -85,6 +105,7 @@ def _read_point_file(path: Path) -> dict:
     Each line's numbers are read in one go (about 2 us a line); only a line that fails is
     parsed again value by value (`_parse_row`) for the message naming what is wrong."""
     cols: dict[str, int] | None = None
+    sep: re.Pattern | None = None
     numeric: list[tuple[str, int]] = []  # (key, column) of the numeric columns
     seg: int | None = None  # the column of the segment labels
     rows: list[list[float]] = []
@@ -99,10 +120,12 @@ def _read_point_file(path: Path) -> dict:
                 line = raw.strip()
                 if not line:
                     continue
-                toks = _tokens(line)
+                if cols is None:
+                    sep = _dialect(line)
+                toks = _tokens(line, sep)
                 if cols is None:
                     if not any(_is_number(t) for t in toks):
-                        cols = _header_columns(path, lineno, toks)
+                        cols = _header_columns(path, lineno, _tokens(_UNITS.sub("", line), sep))
                         numeric = [(key, c) for key, c in cols.items() if key != "segment"]
                         seg = cols.get("segment")
                         continue
@@ -161,27 +184,36 @@ def _parse_row(path: Path, lineno: int, line: str, toks: list[str], cols: dict[s
         raise TrajectoryError(f"{path}:{lineno}: expected {what}, found {len(toks)} value(s): {line!r}")
     for key, c in cols.items():
         tok = toks[c]
+        where = f"{path}:{lineno}: column {c + 1} ({key})"
         if key == "segment":
             label = _LABEL_ALIASES.get(tok.lower())
             if label is None:
-                raise TrajectoryError(f"{path}:{lineno}: unknown segment {tok!r} "
-                                      f"(expected {', '.join(SEGMENT_TYPES)})")
+                raise TrajectoryError(f"{where}: unknown segment {tok!r} (expected {', '.join(SEGMENT_TYPES)})")
             values[key].append(label)
             continue
         try:
             v = float(tok)
         except ValueError:
-            raise TrajectoryError(f"{path}:{lineno}: {tok!r} is not a number ({key} column)") from None
+            raise TrajectoryError(f"{where}: {tok!r} is not a number{_hint(tok)}") from None
         if not math.isfinite(v):
-            raise TrajectoryError(f"{path}:{lineno}: non-finite value {tok!r} ({key} column)")
+            raise TrajectoryError(f"{where}: non-finite value {tok!r}")
         values[key].append(v)
 
 
+def _hint(tok: str) -> str:
+    """Why a value that looks like a number in another notation is not read as one."""
+    if "," in tok or tok.count(".") > 1:
+        return " (decimal commas need ';' or tab between the values; no thousands separators)"
+    return ""
+
+
 def _header_columns(path: Path, lineno: int, toks: list[str]) -> dict[str, int]:
+    """The columns a header line (its units removed) names, in any case."""
     cols: dict[str, int] = {}
     for i, tok in enumerate(toks):
+        name = tok.strip().lower().replace(" ", "_")
         for key, names in _COLUMN_NAMES.items():
-            if tok.lower() in names:
+            if name in names:
                 if key in cols:
                     raise TrajectoryError(f"{path}:{lineno}: header names the {key} column twice")
                 cols[key] = i

@@ -11,7 +11,7 @@ from .survey import MIN_SAMPLES
 
 _DP_FULL_MAX = 800  # exact DP over all segment lengths up to this many heading samples
 _DP_WINDOW = 400  # otherwise the longest segment the DP considers (longer ones are merged after)
-N_PARAMS = {"straight": 1, "circle": 2, "clothoid": 3}  # heading polynomial degree + 1
+_N_PARAMS = {"straight": 1, "circle": 2, "clothoid": 3}  # heading polynomial degree + 1
 
 
 def _rcum(a: np.ndarray) -> np.ndarray:
@@ -48,17 +48,17 @@ def poly_fit(s, th, kind, w=None):
     returns (coefficients, weighted SSE, centre)."""
     c = 0.5 * (s[0] + s[-1])
     w = np.ones_like(s) if w is None else w
-    coef = np.polyfit(s - c, th, N_PARAMS[kind] - 1, w=np.sqrt(w))
+    coef = np.polyfit(s - c, th, _N_PARAMS[kind] - 1, w=np.sqrt(w))
     return coef, float(np.sum(w * (np.polyval(coef, s - c) - th) ** 2)), c
 
 
 def best_kind(s, th, w, lam):
     best = None
     for kind in ("straight", "circle", "clothoid"):
-        if len(s) < N_PARAMS[kind]:
+        if len(s) < _N_PARAMS[kind]:
             continue
         _, sse, _ = poly_fit(s, th, kind, w)
-        cost = sse + lam * (1 + N_PARAMS[kind])
+        cost = sse + lam * (1 + _N_PARAMS[kind])
         if best is None or cost < best[1]:
             best = (kind, cost)
     return best
@@ -69,7 +69,7 @@ def segment(s: np.ndarray, th: np.ndarray, w: np.ndarray, lam: float) -> list[li
     m = len(s)
     window = m if m <= _DP_FULL_MAX else _DP_WINDOW
     kinds = ("straight", "circle", "clothoid")
-    pen = np.array([lam * (1 + N_PARAMS[k]) for k in kinds])
+    pen = np.array([lam * (1 + _N_PARAMS[k]) for k in kinds])
     F = np.full(m + 1, np.inf)
     F[0] = 0.0
     arg = np.zeros(m + 1, dtype=int)
