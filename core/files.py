@@ -153,8 +153,8 @@ def _size_text(n: int) -> str:
 
 
 def open_bounded(path: str | os.PathLike, limit_bytes: int, what: str, *, text: bool = False,
-                 max_line_bytes: int | None = None) -> IO:
-    """`path` opened for reading (binary, or UTF-8 text with `text`), reading at most
+                 max_line_bytes: int | None = None, encoding: str = "utf-8") -> IO:
+    """`path` opened for reading (binary, or text in `encoding` with `text`), reading at most
     `limit_bytes` + 1 bytes: InputTooLarge (a ConfigError naming the file and `what` it should
     be, e.g. "a config file") once it holds more, or a line longer than `max_line_bytes`. A pipe
     with no writer reads as empty instead of blocking. OSError as open() raises it."""
@@ -170,7 +170,7 @@ def open_bounded(path: str | os.PathLike, limit_bytes: int, what: str, *, text: 
         os.close(fd)
         raise
     fh = io.BufferedReader(_Bounded(raw, path, limit_bytes, max_line_bytes, what))
-    return io.TextIOWrapper(fh, encoding="utf-8") if text else fh
+    return io.TextIOWrapper(fh, encoding=encoding) if text else fh
 
 
 def read_bounded(path: str | os.PathLike, limit_bytes: int, what: str) -> bytes:

@@ -3,7 +3,7 @@ as JSON and used by the pre-control (paper, sec. 4).
 
 Rooms: `model` (DriveResult, CurvePoint, SpeedCurve, Calibration and its p <-> kappa maps),
 `drift` (a drive's drift-tolerant curvature with its standard error, and its start lag),
-`fitting` (a drive's fit, repeats combined into tables), `apply` (what a loaded calibration
+`circlefit` (circle, line and arc fits of a drive's path), `fitting` (a drive's fit, repeats combined into tables), `apply` (what a loaded calibration
 sets in a run's configuration: lag and gauge), `store` (JSON files and the library in
 `<sessions_dir>/calibrations/`), `figure` (the PNG), `report` (the text of `calibration show`
 and of a calibration session), `drives` (the plan of the drives and their stop conditions),

@@ -13,14 +13,29 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 from ..interfaces import LockState
 from .records import Stop
 
 if TYPE_CHECKING:
     from ..trajectory.frame import LocalFrame
-    from .loop import ControlLoop
+
+
+class ControlLoop(Protocol):
+    """What a loop guard reads of the loop (`core.runner.loop.ControlLoop`, which imports the
+    guards: this protocol keeps the import one way)."""
+
+    _lock: Any
+    _stop_request: tuple[str, str] | None
+    _first: bool
+    source: Any
+    writer: Any
+    age_s: float
+    age_limit_s: float
+    max_age_s: float
+    _deadline_s: float
+    _deadline_reason: str
 
 
 # ---- loop guards: (loop, now) -> Stop | None ------------------------------------------------------

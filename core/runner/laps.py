@@ -40,7 +40,7 @@ from ..kalman import DozerFilter
 from ..numeric import wrap_pi
 from ..trajectory.frame import MEASUREMENT_COORDINATES, SAMPLE_COORDINATES, LocalFrame
 from ..trajectory.geometry import SEGMENT_TYPES
-from ..trajectory.projection import Projector
+from ..trajectory.tracking import Projector
 from ..vehicle import cg_from_prism, ideal_kappa_of_p, ideal_p_of_kappa
 from .curvature import CurvatureLookup
 from .envelope import Envelope

@@ -21,12 +21,9 @@ import logging
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from ..interfaces import ConfigError
 
-if TYPE_CHECKING:
-    from .writer import SessionWriter
 
 PROJECT_LOGGERS = ("core", "drivers")
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
@@ -90,12 +87,13 @@ class LogTap(logging.Handler):
         super().close()
 
 
-def session_tap(writer: SessionWriter, clock: Callable[[], float] | None = None) -> LogTap:
-    """WARNING and above into `writer`'s events.jsonl; `t_s` from `clock` (the run's control
+def session_tap(event: Callable[..., None], clock: Callable[[], float] | None = None) -> LogTap:
+    """WARNING and above as `log` events through `event` (a session writer's `event(kind, t_s,
+    **fields)`, which puts them into its events.jsonl); `t_s` from `clock` (the run's control
     clock), null without one."""
     def deliver(entry: LogEntry) -> None:
-        writer.event("log", clock() if clock is not None else None, level=entry.level,
-                     source=entry.source, message=entry.message)
+        event("log", clock() if clock is not None else None, level=entry.level,
+              source=entry.source, message=entry.message)
 
     return LogTap(deliver, SESSION_LEVEL)
 

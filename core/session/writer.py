@@ -323,7 +323,7 @@ class SessionWriter:
         self._thread = threading.Thread(target=self._run, name=f"session-writer {self.path.name}",
                                         daemon=True)
         self._thread.start()
-        self._log = session_tap(self, clock) if per_cycle_files else None
+        self._log = session_tap(self.event, clock) if per_cycle_files else None
 
     @staticmethod
     def _make_folder(sessions_dir: Path, created: datetime, label: str) -> Path:

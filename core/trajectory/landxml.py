@@ -29,10 +29,10 @@ from xml.parsers import expat
 
 import numpy as np
 
+from ..files import atomic_write_text, read_bounded
+from ..interfaces import ConfigError
+from ..numeric import wrap_pi
 from .alignment import Alignment
-from .files import atomic_write_text, read_bounded
-from .interfaces import ConfigError
-from .numeric import wrap_pi
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
