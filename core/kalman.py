@@ -117,6 +117,9 @@ class DozerFilter:
         self.rejected = 0
         self.accepted = 0
         self.forced = 0
+        # the last update's innovation (E, N) [m], its covariance S (ee, en, nn) [m^2] and its
+        # normalised square d2 (NIS), before the gate: read by a replay (core.estimation)
+        self.innovation: tuple[float, float, float, float, float, float] | None = None
 
     @property
     def initialised(self) -> bool:
@@ -227,6 +230,7 @@ class DozerFilter:
         (s00, s01), (s10, s11) = (H @ ekf.P @ H.T + ekf.R).tolist()
         det = s00 * s11 - s01 * s10
         d2 = (s11 * nu_e ** 2 - (s01 + s10) * nu_e * nu_n + s00 * nu_n ** 2) / det
+        self.innovation = (nu_e, nu_n, s00, s01, s11, d2)
         if d2 > self.cfg.gate_chi2:
             if self.rejects_in_row < self.cfg.max_consecutive_rejects:
                 self.rejects_in_row += 1

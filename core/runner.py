@@ -333,7 +333,7 @@ class Runner:
         try:
             self.source.start(t_start)
             out = self.controller.straight_ahead(speed, self.traj.curvature_at(0.0))
-            self._send(t_start, out.v_left_mps, out.v_right_mps)
+            self._send(t_start, out.v_left_mps, out.v_right_mps, cause="run start")
             wake = t_start
             while True:
                 now = self.clock.now()
@@ -389,7 +389,7 @@ class Runner:
                 if now >= keepalive_at:
                     # no position for a while: keep the interface box's watchdog fed with the
                     # last command (the stale check above stops the tracks if it goes on)
-                    self._send(now, *self._last_cmd)
+                    self._send(now, *self._last_cmd, cause="keep-alive")
                     keepalive_at = now + keepalive_s
                 hint = self.source.next_arrival_hint(now)
                 wake = now + poll_s
@@ -549,13 +549,19 @@ class Runner:
             return max(0, min(self.meas_projector.laps_completed, covered))
         return 1 if station_m >= length - 0.02 and covered >= 1 else 0
 
-    def _send(self, now: float, v_left: float, v_right: float) -> TrackCommand:
+    def _send(self, now: float, v_left: float, v_right: float, cause: str = "") -> TrackCommand:
+        """Send a command (and give it to the filter). `cause`: a command no samples.csv row
+        records (the run's first, a keep-alive), recorded as a `command` event instead, so that
+        a replay of the filter (core.estimation) has every command the filter had."""
         with self._sink_lock:
             cmd = self.sink.send(now, v_left, v_right)
         self._last_cmd = (v_left, v_right)
         self._last_send_t = now
         if self.filter is not None:
             self.filter.command(now, cmd.v_left_mps, cmd.v_right_mps)
+        if cause:
+            self._event("command", now, cause=cause, v_left_mps=cmd.v_left_mps,
+                        v_right_mps=cmd.v_right_mps)
         return cmd
 
     def _record(self, now, m, mp, out, row, lap, filt_pose) -> None:

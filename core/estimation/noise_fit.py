@@ -1,0 +1,249 @@
+"""The filter's noise from recorded sessions: maximum likelihood of the innovations (`fit_noise`).
+
+A filter whose noise is right produces white innovations nu with covariance S, so the
+likelihood of a recording given the `[filter]` values is the product of their Gaussian
+densities (the prediction-error decomposition). The negative log-likelihood summed over the
+scored updates of every replay, 0.5 (log det S + min(d2, gate)) + log(2 pi): a position the gate
+rejects counts as if at the gate (the outlier it is taken for), which keeps the objective
+continuous. It needs the positions and the commands only, never the simulator's truth.
+
+The search runs on the logarithms of the values (positive, and relative steps), bounded by
+core.config.BOUNDS; L-BFGS-B with forward differences. Uncertainty: the inverse Hessian of the
+negative log-likelihood in the log-values at the optimum (central differences), sigma of a value
+= value * sigma of its logarithm. `model_lag_s` joins the fit only if it earns its place: a
+likelihood-ratio test against the fit without it (2 dNLL above the chi-square 95 % point for one
+degree of freedom, 3.84).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..config import BOUNDS
+from ..interfaces import ConfigError
+from .replay import innovation_stats, replay
+
+if TYPE_CHECKING:
+    from ..config import FilterConfig
+    from .recording import Recording
+
+# the noise terms fitted by default: the total station's along and across the line of sight,
+# the motion model's on the speed and on the turn rate
+FIT_KEYS = ("sigma_meas_m", "sigma_cross_m", "sigma_speed_rel", "sigma_omega_base_radps",
+            "sigma_omega_rel")
+LAG_KEY = "model_lag_s"
+LR_CHI2_1DOF_95 = 3.841
+LOG_2PI = math.log(2.0 * math.pi)
+HESSIAN_STEP = 0.02  # in the logarithm: 2 % of each value
+GRADIENT_STEP = 1e-4
+
+
+def negative_log_likelihood(recordings: Sequence[Recording],
+                            values: dict[str, float] | None = None) -> tuple[float, int]:
+    """(NLL, scored updates) of the recordings' innovations with these `[filter]` values
+    replacing each recording's own."""
+    total, count = 0.0, 0
+    for rec in recordings:
+        fcfg = dataclasses.replace(rec.cfg.filter, **values) if values else rec.cfg.filter
+        r = replay(rec, fcfg, track=False)
+        idx = r.scored()
+        det = r.s_ee[idx] * r.s_nn[idx] - r.s_en[idx] ** 2
+        d2 = np.minimum(r.nis[idx], r.gate)
+        total += float(np.sum(0.5 * (np.log(det) + d2) + LOG_2PI))
+        count += idx.size
+    return total, count
+
+
+def bounds_of(key: str) -> tuple[float, float]:
+    """Positive (lo, hi) of `filter.key` from core.config.BOUNDS; a lower end of 0 becomes a
+    millionth of the upper (a log needs a positive floor; that little noise is none)."""
+    b = BOUNDS[f"filter.{key}"]
+    lo = b.lo if b.lo > 0 else b.hi * 1e-6
+    return float(lo), float(b.hi)
+
+
+@dataclass
+class NoiseFit:
+    """The fitted `[filter]` values. keys: fitted; start, values, sigma: per key (sigma NaN
+    where undetermined: at a bound, or the curvature not positive); at_bound: the keys the
+    optimum sits on a bound of; nll_start, nll over `updates` scored innovations; stats_before,
+    stats_after: innovation_stats with the start and the fitted values; lag: what the test of
+    model_lag_s found."""
+
+    keys: tuple[str, ...]
+    start: dict[str, float]
+    values: dict[str, float]
+    sigma: dict[str, float]
+    at_bound: tuple[str, ...]
+    nll_start: float
+    nll: float
+    updates: int
+    sessions: tuple[str, ...]
+    stats_before: dict
+    stats_after: dict
+    evaluations: int
+    message: str
+    lag: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def toml(self) -> str:
+        """A `[filter]` table for --config: the fitted values with their uncertainty."""
+        b, a = self.stats_before, self.stats_after
+        lines = [f"# dozer-tui filter fit: maximum likelihood of the innovations over "
+                 f"{len(self.sessions)} session(s), {self.updates} updates",
+                 *(f"#   {name}" for name in self.sessions),
+                 f"# mean NIS {b.get('mean_nis', math.nan):.3f} -> "
+                 f"{a.get('mean_nis', math.nan):.3f} (expected 2), outside the 95 % band "
+                 f"{100 * b.get('outside_95', math.nan):.1f} % -> "
+                 f"{100 * a.get('outside_95', math.nan):.1f} % (expected 5 %)"]
+        if self.lag:
+            lines.append(f"# {self.lag}")
+        lines.append("[filter]")
+        for key in self.keys:
+            v, s = self.values[key], self.sigma[key]
+            note = "at its bound" if key in self.at_bound else (
+                f"+- {s:.2g}" if math.isfinite(s) else "uncertainty not determined")
+            lines.append(f"{key} = {float(f'{v:.4g}')!r}  # {note}")
+        return "\n".join(lines) + "\n"
+
+
+def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *,
+              try_lag: bool = True, max_iter: int = 60, uncertainty: bool = True,
+              progress: Callable[[str], None] | None = None) -> NoiseFit:
+    """Fit `keys` of `[filter]` (shared by all recordings; every other value stays each
+    recording's own) from the start values of the first recording. `try_lag`: also test
+    model_lag_s (kept if it earns it). `max_iter`: L-BFGS-B iterations per fit."""
+    if not recordings:
+        raise ConfigError("filter fit needs at least one session")
+    for key in keys:
+        if f"filter.{key}" not in BOUNDS or not isinstance(
+                getattr(recordings[0].cfg.filter, key, None), float):
+            raise ConfigError(f"filter fit: {key} is not a [filter] number")
+    say = progress or (lambda msg: None)
+    start = _start_values(recordings[0].cfg.filter, keys)
+    counter = {"n": 0}
+    nll0, updates = negative_log_likelihood(recordings, start)
+    counter["n"] += 1
+    if updates == 0:
+        raise ConfigError("filter fit: the sessions hold no scored innovations (too short?)")
+    say(f"start: NLL {nll0:.1f} over {updates} updates")
+    values, nll, message = _optimise(recordings, start, max_iter, counter, say)
+    lag_note = ""
+    if try_lag and LAG_KEY not in keys:
+        with_lag = {**values, LAG_KEY: _start_values(recordings[0].cfg.filter, (LAG_KEY,))[LAG_KEY]}
+        values_l, nll_l, message_l = _optimise(recordings, with_lag, max_iter, counter, say)
+        gain = 2.0 * (nll - nll_l)
+        if gain > LR_CHI2_1DOF_95:
+            lag_note = (f"model_lag_s fitted: 2 dNLL = {gain:.1f} > {LR_CHI2_1DOF_95} "
+                        f"(it earns its place)")
+            values, nll, message = values_l, nll_l, message_l
+        else:
+            lag_note = (f"model_lag_s not fitted: 2 dNLL = {gain:.1f} <= {LR_CHI2_1DOF_95} "
+                        f"(fitted {values_l[LAG_KEY]:.3f} s would not earn its place); each "
+                        f"session's own kept")
+        say(lag_note)
+    fitted = tuple(values)
+    at_bound = tuple(k for k in fitted if _on_bound(k, values[k]))
+    sigma = {k: math.nan for k in fitted}
+    if uncertainty:
+        free = [k for k in fitted if k not in at_bound]
+        sigma.update(_log_sigmas(recordings, values, free, counter))
+        sigma = {k: values[k] * s if math.isfinite(s) else math.nan for k, s in sigma.items()}
+    before = innovation_stats([replay(r, dataclasses.replace(r.cfg.filter, **start), False)
+                               for r in recordings])
+    after = innovation_stats([replay(r, dataclasses.replace(r.cfg.filter, **values), False)
+                              for r in recordings])
+    return NoiseFit(keys=fitted, start={**start, **_start_values(recordings[0].cfg.filter,
+                                                                 fitted)},
+                    values=values, sigma=sigma, at_bound=at_bound, nll_start=nll0, nll=nll,
+                    updates=updates, sessions=tuple(r.name for r in recordings),
+                    stats_before=before, stats_after=after, evaluations=counter["n"],
+                    message=message, lag=lag_note)
+
+
+def _start_values(fcfg: FilterConfig, keys: Sequence[str]) -> dict[str, float]:
+    """The start of the search: the configured values, inside the bounds (a sigma_cross_m of 0,
+    isotropic noise, starts as sigma_meas_m)."""
+    out = {}
+    for key in keys:
+        v = float(getattr(fcfg, key))
+        if key == "sigma_cross_m" and v <= 0.0:
+            v = fcfg.sigma_meas_m
+        lo, hi = bounds_of(key)
+        out[key] = min(max(v, lo), hi)
+    return out
+
+
+def _on_bound(key: str, value: float) -> bool:
+    lo, hi = bounds_of(key)
+    return abs(math.log(value) - math.log(lo)) < 1e-3 or abs(math.log(value) - math.log(hi)) < 1e-3
+
+
+def _optimise(recordings, start: dict[str, float], max_iter: int, counter: dict,
+              say: Callable[[str], None]) -> tuple[dict[str, float], float, str]:
+    from scipy.optimize import minimize
+
+    keys = list(start)
+    _, updates = negative_log_likelihood(recordings, start)
+    counter["n"] += 1
+
+    def f(x: np.ndarray) -> float:
+        counter["n"] += 1
+        nll, _ = negative_log_likelihood(recordings, dict(zip(keys, np.exp(x).tolist(),
+                                                              strict=True)))
+        return nll / updates if math.isfinite(nll) else 1e6
+
+    x0 = np.log([start[k] for k in keys])
+    bounds = [tuple(math.log(b) for b in bounds_of(k)) for k in keys]
+    res = minimize(f, x0, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": max_iter, "eps": GRADIENT_STEP,
+                            "ftol": 1e-12, "gtol": 1e-7})
+    values = dict(zip(keys, np.exp(res.x).tolist(), strict=True))
+    nll = float(res.fun) * updates
+    say(f"fit of {', '.join(keys)}: NLL {nll:.1f} after {res.nit} iterations ({res.message})")
+    return values, nll, str(res.message)
+
+
+def _log_sigmas(recordings, values: dict[str, float], free: list[str], counter: dict
+                ) -> dict[str, float]:
+    """Standard deviations of the logarithms of the `free` values: the square roots of the
+    inverse Hessian's diagonal (central differences of step HESSIAN_STEP)."""
+    n = len(free)
+    if n == 0:
+        return {}
+    x0 = np.log([values[k] for k in free])
+    h = HESSIAN_STEP
+
+    def nll(x: np.ndarray) -> float:
+        counter["n"] += 1
+        return negative_log_likelihood(recordings, {**values, **dict(
+            zip(free, np.exp(x).tolist(), strict=True))})[0]
+
+    f0 = nll(x0)
+    hess = np.zeros((n, n))
+    step = np.eye(n) * h
+    plus = [nll(x0 + step[i]) for i in range(n)]
+    minus = [nll(x0 - step[i]) for i in range(n)]
+    for i in range(n):
+        hess[i, i] = (plus[i] - 2.0 * f0 + minus[i]) / h ** 2
+    for i in range(n):
+        for j in range(i + 1, n):
+            fpp = nll(x0 + step[i] + step[j])
+            fmm = nll(x0 - step[i] - step[j])
+            # f(x+hi+hj) + f(x-hi-hj) = 2 f0 + h^2 (Hii + Hjj + 2 Hij) + O(h^4)
+            hess[i, j] = hess[j, i] = ((fpp + fmm - 2.0 * f0) / h ** 2
+                                       - hess[i, i] - hess[j, j]) / 2.0
+    try:
+        cov = np.linalg.inv(hess)
+        eig = np.linalg.eigvalsh(hess)
+    except np.linalg.LinAlgError:
+        return {k: math.nan for k in free}
+    if eig.min() <= 0:  # not a minimum in every direction: no honest figure
+        return {k: math.nan for k in free}
+    return {k: math.sqrt(cov[i, i]) for i, k in enumerate(free)}
