@@ -15,10 +15,12 @@ from core.interfaces import ConfigError, DozerError
 from core.session import software_version
 
 from .commands import batch, bench, calibration, emulate, instrument, sessions, trajectory
-from .commands import sweep, tune
+from .commands import filter as filter_fit
+from .commands import replay, sweep, tune
 from .options import RunOptions, add_run_arguments
 
-SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, bench, sweep, tune)
+SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, replay, bench, sweep, tune,
+               filter_fit)  # replay: an action of `sessions`, after it
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -140,15 +140,12 @@ def innovation_stats(results: list[ReplayResult]) -> dict:
     lo, hi = NIS_BAND
     los_a, cross_a = np.concatenate(los)[acc_all], np.concatenate(cross)[acc_all]
 
-    def rms(x: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
-
     return {
         "updates": int(nis_all.size), "rejected": int((~acc_all).sum()),
         "mean_nis": float(np.mean(nis_all[acc_all])) if acc_all.any() else math.nan,
         "expected_nis": 2.0,
         "outside_95": float(np.mean((nis_all < lo) | (nis_all > hi))),
-        "rms_los_mm": 1000.0 * rms(los_a), "rms_cross_mm": 1000.0 * rms(cross_a),
+        "rms_los_mm": _rms_mm(los_a), "rms_cross_mm": _rms_mm(cross_a),
         "predicted_los_mm": 1000.0 * math.sqrt(float(np.mean(np.concatenate(var_los)[acc_all]))),
         "predicted_cross_mm": 1000.0 * math.sqrt(float(np.mean(
             np.concatenate(var_cross)[acc_all]))),
@@ -178,6 +175,8 @@ def truth_errors(result: ReplayResult) -> dict | None:
     ok = counted & np.isfinite(result.filt_e[newest])
     # the truth as a function of time: strictly increasing epochs only
     keep = np.concatenate([[True], np.diff(t_epoch) > 0]) & np.isfinite(te)
+    if keep.sum() < 4:
+        return None
     spline_e, spline_n = CubicSpline(t_epoch[keep], te[keep]), CubicSpline(t_epoch[keep], tn[keep])
     t_s = s["t_s"]
     inside = (t_s >= t_epoch[keep][0]) & (t_s <= t_epoch[keep][-1])
@@ -191,10 +190,13 @@ def truth_errors(result: ReplayResult) -> dict | None:
         c, sn = np.cos(heading[mask]), np.sin(heading[mask])
         across = -ee[mask] * sn + en[mask] * c
         along = ee[mask] * c + en[mask] * sn
-        out[name] = {"rms_across_mm": 1000.0 * float(np.sqrt(np.mean(across ** 2))),
-                     "rms_along_mm": 1000.0 * float(np.sqrt(np.mean(along ** 2))),
+        out[name] = {"rms_across_mm": _rms_mm(across), "rms_along_mm": _rms_mm(along),
                      "rows": int(mask.sum())}
     return out
+
+
+def _rms_mm(x: np.ndarray) -> float:
+    return 1000.0 * float(np.sqrt(np.mean(x * x))) if x.size else math.nan
 
 
 def reproduction(result: ReplayResult) -> dict:

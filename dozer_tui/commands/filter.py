@@ -1,0 +1,79 @@
+"""`dozer-tui filter fit SESSION...`: the Kalman filter's noise fitted by maximum likelihood of
+the innovations over replays of recorded sessions (core.estimation.noise_fit), each value with
+its uncertainty, written as a `[filter]` table for --config. Never imports textual.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from core.interfaces import ConfigError
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "filter", help="the Kalman filter learned from recorded sessions (filter fit)",
+        description="The Kalman filter's settings from what a lab records.")
+    sub = parser.add_subparsers(dest="filter_command", metavar="ACTION", required=True)
+    text = ("fit the filter's measurement and process noise by maximum likelihood of the "
+            "innovations over replays of sessions; write a [filter] table for --config")
+    fit = sub.add_parser("fit", help=text, description=text + ". Uses the positions and the "
+                         "commands only (never a simulator's truth); sessions without the "
+                         "filter are replayed with it.")
+    fit.add_argument("--sessions-dir", default=None, metavar="DIR",
+                     help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+    fit.add_argument("paths", nargs="+", metavar="SESSION", help="session folders or names")
+    fit.add_argument("--out", metavar="FILE.toml", default="filter-fit.toml",
+                     help="where the [filter] table goes (default filter-fit.toml)")
+    fit.add_argument("--config", metavar="FILE.toml",
+                     help="settings over the sessions' own before the fit (its [filter] "
+                          "values are the start)")
+    fit.add_argument("--calibration", metavar="NAME|FILE",
+                     help="steering calibration for the filter's motion model instead of the "
+                          "sessions' own")
+    fit.add_argument("--keys", metavar="KEY,KEY",
+                     help="the [filter] values to fit (default: sigma_meas_m, sigma_cross_m, "
+                          "sigma_speed_rel, sigma_omega_base_radps, sigma_omega_rel)")
+    fit.add_argument("--no-lag", action="store_true",
+                     help="do not test whether fitting model_lag_s earns its place")
+    fit.add_argument("--max-iter", type=int, default=60, metavar="N",
+                     help="optimizer iterations per fit (default 60)")
+    fit.set_defaults(func=handler)
+
+
+def handler(args) -> int:
+    from core.estimation import FIT_KEYS, fit_noise
+    from core.files import atomic_write_text
+
+    from .replay import load_recordings
+
+    if args.max_iter < 1:
+        raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")
+    keys = tuple(k.strip() for k in args.keys.split(",") if k.strip()) if args.keys else FIT_KEYS
+    recordings = load_recordings(args, args.paths, require_filter=False)
+    print(f"filter fit: {', '.join(keys)} over {len(recordings)} session(s)", flush=True)
+    fit = fit_noise(recordings, keys, try_lag=not args.no_lag, max_iter=args.max_iter,
+                    progress=lambda msg: print(f"  {msg}", flush=True))
+    print()
+    width = max(len(k) for k in fit.keys)
+    print(f"{'value':<{width}}  {'start':>10}  {'fitted':>10}  {'+-':>9}")
+    for key in fit.keys:
+        s = fit.sigma[key]
+        err = "bound" if key in fit.at_bound else (f"{s:9.2g}" if math.isfinite(s) else "-")
+        print(f"{key:<{width}}  {fit.start[key]:10.4g}  {fit.values[key]:10.4g}  {err:>9}")
+    print()
+    for label, st in (("before", fit.stats_before), ("after", fit.stats_after)):
+        print(f"{label:<6} mean NIS {st['mean_nis']:.3f} (expected 2), outside the 95 % band "
+              f"{100 * st['outside_95']:.1f} % (expected 5 %), RMS along / across the line of "
+              f"sight {st['rms_los_mm']:.3f} / {st['rms_cross_mm']:.3f} mm (expected "
+              f"{st['predicted_los_mm']:.3f} / {st['predicted_cross_mm']:.3f})")
+    print(f"negative log-likelihood {fit.nll_start:.1f} -> {fit.nll:.1f} over {fit.updates} "
+          f"updates, {fit.evaluations} replays of each session")
+    out = Path(args.out)
+    try:
+        atomic_write_text(out, fit.toml())
+    except OSError as exc:
+        raise ConfigError(f"cannot write {out}: {exc.strerror or exc}") from None
+    print(f"wrote {out} (use it with --config)")
+    return 0

@@ -1,0 +1,72 @@
+"""`dozer-tui filter fit`: the filter's noise by maximum likelihood of the innovations over
+replays, from a deliberately wrong start; its uncertainty; the [filter] table it writes."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from pathlib import Path
+
+import pytest
+
+from core.config import build_config
+from core.estimation import fit_noise, load_recording, negative_log_likelihood
+from core.estimation.noise_fit import bounds_of
+from dozer_tui.cli import main
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    """One short simulated session (nominal: 1.5 mm along the line of sight, 0.5 mm across)."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["--batch", "--laps", "1", "--seed", "5", "--sessions-dir",
+                     str(tmp_path_factory.mktemp("fit"))]) == 0
+    return Path(out.getvalue().strip().splitlines()[-1].removeprefix("session: "))
+
+
+def test_the_fit_mends_a_measurement_noise_five_times_too_large(session):
+    wrong = load_recording(session).with_filter(sigma_meas_m=0.0075, sigma_cross_m=0.0015)
+    keys = ("sigma_meas_m", "sigma_cross_m", "sigma_omega_base_radps")
+    fit = fit_noise([wrong], keys, try_lag=False, max_iter=12)
+    before, after = fit.stats_before, fit.stats_after
+    assert before["mean_nis"] < 1.0  # the filter expects far more noise than it sees
+    assert abs(after["mean_nis"] - 2.0) < 0.25 * abs(before["mean_nis"] - 2.0)
+    assert after["predicted_los_mm"] < 0.5 * before["predicted_los_mm"]
+    assert fit.nll < fit.nll_start
+    assert fit.nll == pytest.approx(negative_log_likelihood([wrong], fit.values)[0], rel=1e-9)
+    assert fit.start["sigma_meas_m"] == 0.0075
+    # the simulator's station noise (1.5 mm along the line of sight, 0.5 mm across), found
+    # a little low: the filter's white process noise takes up some of it (docs/estimation.md)
+    for key, true in (("sigma_meas_m", 0.0015), ("sigma_cross_m", 0.0005)):
+        value, sigma = fit.values[key], fit.sigma[key]
+        assert abs(value - true) < 0.2 * true, (key, value)
+        assert math.isfinite(sigma) and 0.0 < sigma < 0.1 * value, (key, value, sigma)
+    assert not fit.at_bound
+
+
+def test_filter_fit_writes_a_filter_table_for_config(session, tmp_path, capsys):
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text("[filter]\nsigma_meas_m = 0.0075\n")
+    out = tmp_path / "fitted.toml"
+    assert main(["filter", "fit", str(session), "--config", str(wrong), "--keys",
+                 "sigma_meas_m", "--max-iter", "4", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "before" in text and "after" in text and "model_lag_s" in text
+    cfg = build_config(config_file=out)
+    assert 0.001 < cfg.filter.sigma_meas_m < 0.0025
+    assert "[filter]" in out.read_text() and "mean NIS" in out.read_text()
+
+
+def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys):
+    for args in ([str(tmp_path)], [str(session), "--keys", "enabled"],
+                 [str(session), "--keys", "no_such_key"], [str(session), "--max-iter", "0"]):
+        assert main(["filter", "fit", *args, "--out", str(tmp_path / "x.toml")]) == 2, args
+        assert capsys.readouterr().err.count("\n") == 1, args
+    assert not (tmp_path / "x.toml").exists()
+
+
+def test_the_bounds_are_the_configs():
+    assert bounds_of("sigma_meas_m") == (1e-6, 1.0)  # (0, 1] in BOUNDS: a positive floor
+    assert bounds_of("model_lag_s") == pytest.approx((5e-6, 5.0))
