@@ -18,6 +18,7 @@ simulator's on the lab floor (the local frame is the file's), not in projected c
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ if TYPE_CHECKING:
 
 COMMAND = 0  # an op: (COMMAND, t_s, v_left_mps, v_right_mps)
 CYCLE = 1  # an op: (CYCLE, t_s, first measurement, end measurement, samples row or -1)
+KAPPA_CACHE = 1 << 18  # steering-map answers kept per recording (a few per position)
 
 
 class ReplayError(DozerError):
@@ -120,6 +122,10 @@ def load_recording(path: str | Path, config_file: str | Path | None = None,
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, enabled=True))
     kappa_of_p = cal.kappa_of_p if cal is not None else ideal_kappa_of_p(
         cfg.controller.effective_gauge_m)
+    # the model's lagged speeds, so the map's arguments, depend on the commands and the lag
+    # only: a fit replaying the session hundreds of times asks the same questions (a
+    # calibration's map is most of a replay's time); the answers are the map's own floats
+    kappa_of_p = functools.lru_cache(maxsize=KAPPA_CACHE)(kappa_of_p)
     frame = LocalFrame(float(m.get("local_origin_e_m") or 0.0),
                        float(m.get("local_origin_n_m") or 0.0))
     simulated = m.get("mode") == "simulator"
