@@ -51,17 +51,20 @@ def test_filter_fit_writes_a_filter_table_for_config(session, tmp_path, capsys):
     wrong.write_text("[filter]\nsigma_meas_m = 0.0075\n")
     out = tmp_path / "fitted.toml"
     assert main(["filter", "fit", str(session), "--config", str(wrong), "--keys",
-                 "sigma_meas_m", "--max-iter", "4", "--out", str(out)]) == 0
+                 "sigma_meas_m,sigma_cross_m", "--max-iter", "4", "--write",
+                 "sigma_meas_m,model_lag_s", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "before" in text and "after" in text and "model_lag_s" in text
     cfg = build_config(config_file=out)
     assert 0.001 < cfg.filter.sigma_meas_m < 0.0025
-    assert "[filter]" in out.read_text() and "mean NIS" in out.read_text()
+    table = out.read_text()
+    assert "[filter]" in table and "mean NIS" in table and "sigma_cross_m" not in table
 
 
 def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys):
     for args in ([str(tmp_path)], [str(session), "--keys", "enabled"],
-                 [str(session), "--keys", "no_such_key"], [str(session), "--max-iter", "0"]):
+                 [str(session), "--keys", "no_such_key"], [str(session), "--max-iter", "0"],
+                 [str(session), "--keys", "sigma_meas_m", "--write", "sigma_omega_rel"]):
         assert main(["filter", "fit", *args, "--out", str(tmp_path / "x.toml")]) == 2, args
         assert capsys.readouterr().err.count("\n") == 1, args
     assert not (tmp_path / "x.toml").exists()

@@ -92,8 +92,14 @@ class NoiseFit:
     lag: str = ""
     extra: dict = field(default_factory=dict)
 
-    def toml(self) -> str:
-        """A `[filter]` table for --config: the fitted values with their uncertainty."""
+    def toml(self, keys: Sequence[str] | None = None) -> str:
+        """A `[filter]` table for --config: the fitted values `keys` (default all) with their
+        uncertainty."""
+        keys = self.keys if keys is None else tuple(keys)
+        unknown = [k for k in keys if k not in self.values]
+        if unknown:
+            raise ConfigError(f"filter fit: {', '.join(unknown)} was not fitted (fitted: "
+                              f"{', '.join(self.keys)})")
         b, a = self.stats_before, self.stats_after
         lines = [f"# dozer-tui filter fit: maximum likelihood of the innovations over "
                  f"{len(self.sessions)} session(s), {self.updates} updates",
@@ -105,7 +111,7 @@ class NoiseFit:
         if self.lag:
             lines.append(f"# {self.lag}")
         lines.append("[filter]")
-        for key in self.keys:
+        for key in keys:
             v, s = self.values[key], self.sigma[key]
             note = "at its bound" if key in self.at_bound else (
                 f"+- {s:.2g}" if math.isfinite(s) else "uncertainty not determined")

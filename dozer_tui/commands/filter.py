@@ -35,6 +35,10 @@ def register(subparsers) -> None:
     fit.add_argument("--keys", metavar="KEY,KEY",
                      help="the [filter] values to fit (default: sigma_meas_m, sigma_cross_m, "
                           "sigma_speed_rel, sigma_omega_base_radps, sigma_omega_rel)")
+    fit.add_argument("--write", metavar="KEY,KEY",
+                     help="the fitted values written to the table (default: all fitted); e.g. "
+                          "sigma_meas_m,sigma_cross_m,model_lag_s keeps the configured process "
+                          "noise, which the shipped laws were tuned with (docs/estimation.md)")
     fit.add_argument("--no-lag", action="store_true",
                      help="do not test whether fitting model_lag_s earns its place")
     fit.add_argument("--max-iter", type=int, default=60, metavar="N",
@@ -51,6 +55,11 @@ def handler(args) -> int:
     if args.max_iter < 1:
         raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")
     keys = tuple(k.strip() for k in args.keys.split(",") if k.strip()) if args.keys else FIT_KEYS
+    write = tuple(k.strip() for k in args.write.split(",") if k.strip()) if args.write else None
+    fittable = set(keys) | (set() if args.no_lag else {"model_lag_s"})
+    if write is not None and not set(write) <= fittable:
+        raise ConfigError(f"--write {', '.join(sorted(set(write) - fittable))}: not fitted "
+                          f"(fitted: {', '.join(sorted(fittable))})")
     recordings = load_recordings(args, args.paths, require_filter=False)
     print(f"filter fit: {', '.join(keys)} over {len(recordings)} session(s)", flush=True)
     fit = fit_noise(recordings, keys, try_lag=not args.no_lag, max_iter=args.max_iter,
@@ -70,9 +79,13 @@ def handler(args) -> int:
               f"{st['predicted_los_mm']:.3f} / {st['predicted_cross_mm']:.3f})")
     print(f"negative log-likelihood {fit.nll_start:.1f} -> {fit.nll:.1f} over {fit.updates} "
           f"updates, {fit.evaluations} replays of each session")
+    if write is not None:
+        for key in (k for k in write if k not in fit.values):
+            print(f"{key} left out of the table: it did not earn its place")
+        write = tuple(k for k in write if k in fit.values)
     out = Path(args.out)
     try:
-        atomic_write_text(out, fit.toml())
+        atomic_write_text(out, fit.toml(write))
     except OSError as exc:
         raise ConfigError(f"cannot write {out}: {exc.strerror or exc}") from None
     print(f"wrote {out} (use it with --config)")
