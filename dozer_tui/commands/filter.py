@@ -50,7 +50,7 @@ def handler(args) -> int:
     from core.estimation import FIT_KEYS, fit_noise
     from core.files import atomic_write_text
 
-    from .replay import load_recordings
+    from ..recordings import load_recordings
 
     if args.max_iter < 1:
         raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")

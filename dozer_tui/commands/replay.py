@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from core.interfaces import ConfigError, DozerError
+from core.interfaces import ConfigError
 
 
 def register(subparsers) -> None:
@@ -36,29 +36,13 @@ def register(subparsers) -> None:
     parser.set_defaults(func=handler)
 
 
-def load_recordings(args, names: list[str], require_filter: bool):
-    """The sessions `names` as core.estimation Recordings with --config and --calibration;
-    anything wrong with them is bad input (ConfigError: one line, exit 2)."""
-    from core.estimation import load_recording
-
-    from ..experiments import calibration_of
-    from .sessions import _session_path
-
-    try:
-        calibration, _ = calibration_of(args)
-        return [load_recording(_session_path(args, name), args.config, calibration,
-                               require_filter=require_filter) for name in names]
-    except ConfigError:
-        raise
-    except DozerError as exc:  # a folder that is no session, a calibration that cannot be read
-        raise ConfigError(str(exc)) from None
-
-
 def handler(args) -> int:
     from pathlib import Path
 
     from core.estimation import innovation_stats, replay, truth_errors, write_replay
     from core.estimation.replay import NIS_BAND, WARMUP_UPDATES, reproduction
+
+    from ..recordings import load_recordings
 
     (rec,) = load_recordings(args, [args.path], require_filter=True)
     result = replay(rec)
