@@ -173,7 +173,7 @@ class Runner(ControlLoop):
 
     def _start(self, t_start: float) -> None:
         out = self.controller.straight_ahead(self._speed, self.traj.curvature_at(0.0))
-        self._send(t_start, out.v_left_mps, out.v_right_mps)
+        self._send(t_start, out.v_left_mps, out.v_right_mps, cause="run start")
 
     # ---- one control cycle -------------------------------------------------------------------
 

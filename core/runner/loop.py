@@ -207,7 +207,10 @@ class ControlLoop:
 
     # ---- the tracks --------------------------------------------------------------------------
 
-    def _send(self, now: float, v_left: float, v_right: float) -> TrackCommand:
+    def _send(self, now: float, v_left: float, v_right: float, cause: str = "") -> TrackCommand:
+        """Send a command (and give it to the filter). `cause`: a command no samples.csv row
+        records (the run's first, a keep-alive), recorded as a `command` event instead, so that
+        a replay of the filter (core.estimation) has every command the filter had."""
         with self._sink_lock:
             cmd = self.sink.send(now, v_left, v_right)
         self._last_cmd = (v_left, v_right)
@@ -215,6 +218,9 @@ class ControlLoop:
         self._tracks_stopped = False
         if self.filter is not None:
             self.filter.command(now, cmd.v_left_mps, cmd.v_right_mps)
+        if cause:
+            self._event("command", now, cause=cause, v_left_mps=cmd.v_left_mps,
+                        v_right_mps=cmd.v_right_mps)
         return cmd
 
     def _stop_tracks(self, now: float) -> None:
@@ -229,7 +235,7 @@ class ControlLoop:
         if self._tracks_stopped:
             self._stop_tracks(now)
         else:
-            self._send(now, *self._last_cmd)
+            self._send(now, *self._last_cmd, cause="keep-alive")
 
     # ---- the record --------------------------------------------------------------------------
 
