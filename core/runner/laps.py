@@ -119,6 +119,7 @@ class Runner(ControlLoop):
         self._path = deque(maxlen=self.PATH_BUFFER)
         self._dev = deque(maxlen=self.PATH_BUFFER)
         self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
+        self._lap_panel = (0, False)  # (the lap the panel sums, whether it is finished)
         self.envelope = Envelope(cfg, trajectory, self.frame)
         # one pass is the lap on an open path
         self.laps_total = cfg.run.laps if trajectory.closed else 1
@@ -334,7 +335,7 @@ class Runner(ControlLoop):
         if recorded and late_s > self._late_limit_s:
             self._late["cycles"] += 1
         self._late["late_s"] = late_s
-        self._update_live(now, m, mp, out, row, lap, filt_pose)
+        self._update_live(now, m, mp, out, row, lap, filt_pose, recorded)
         return row if self.writer is not None and recorded else None
 
     def _laps_done(self, now: float, laps_now: int) -> Stop | None:
@@ -375,14 +376,24 @@ class Runner(ControlLoop):
             return max(0, min(self.meas_projector.laps_completed, covered))
         return 1 if station_m >= length - 0.02 and covered >= 1 else 0
 
-    def _update_live(self, now, m, mp, out, row, lap, filt_pose) -> None:
-        """Keep what the UI shows; the snapshot dataclass is only built when someone asks."""
+    def _update_live(self, now, m, mp, out, row, lap, filt_pose, recorded: bool) -> None:
+        """Keep what the UI shows; the snapshot dataclass is only built when someone asks.
+
+        The lap panel sums the rows of one lap as Table 2 does (core.analysis: the rows of that
+        lap, NaN deviations left out): the cycle that ends the last lap is no row, so it neither
+        starts a new lap's sums nor counts; the panel then shows the lap just finished."""
         seg = mp.segment
-        if lap != self._live.get("lap"):
-            self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
-        acc = self._lap_sq.setdefault(seg, [0.0, 0])
-        acc[0] += row["lat_dev_mm"] ** 2
-        acc[1] += 1
+        dev = row["lat_dev_mm"]
+        if recorded:
+            if lap != self._lap_panel[0]:
+                self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
+                self._lap_panel = (lap, False)
+            if math.isfinite(dev):
+                acc = self._lap_sq.setdefault(seg, [0.0, 0])
+                acc[0] += dev ** 2
+                acc[1] += 1
+        else:
+            self._lap_panel = (self._lap_panel[0], True)
         with self._lock:
             self._path.append((m.e_m, m.n_m))
             self._dev.append((now, row["lat_dev_mm"]))
@@ -426,7 +437,8 @@ class Runner(ControlLoop):
             tuple(warnings), self._reason, dozer_pose=live["dozer_pose"],
             effective_factor=getattr(self.clock, "effective_factor", None),
             speed_factor=getattr(self.clock, "speed_factor", None), late_s=late_s,
-            late_cycles=self._late["cycles"])
+            late_cycles=self._late["cycles"], lap_rms_lap=self._lap_panel[0],
+            lap_rms_finished=self._lap_panel[1])
 
 
     def _summary(self) -> dict:

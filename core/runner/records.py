@@ -48,6 +48,8 @@ class RunnerSnapshot:
     speed_factor: float | None = None  # paced simulation: the maximum
     late_s: float = 0.0  # lateness of the last cycle's wake-up (real time), control-clock s
     late_cycles: int = 0  # cycles that woke more than half a measurement period late
+    lap_rms_lap: int = 0  # the lap `lap_rms_mm` sums (Table 2's rows of that lap)
+    lap_rms_finished: bool = False  # True: that lap is done (the run's last), not in progress
 
 
 @dataclass

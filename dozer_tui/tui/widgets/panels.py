@@ -37,6 +37,14 @@ def _num(value, fmt: str, unit: str = "") -> str:
 DROP_FIRST = ("filter", "p", "sim time")
 
 
+def lap_rms_heading(snap) -> str:
+    """The lap panel's heading: which lap its RMS is of, finished or in progress."""
+    lap = getattr(snap, "lap_rms_lap", 0)
+    if not lap:
+        return "lap RMS [mm]"
+    return f"lap {lap} RMS [mm]" + (" done" if getattr(snap, "lap_rms_finished", False) else "")
+
+
 class LiveNumbers(Static):
     """The numbers of one runner snapshot (core.runner.RunnerSnapshot), as a small table.
 
@@ -74,7 +82,7 @@ class LiveNumbers(Static):
         for k, v in rows:
             text.append(f"{k:<12}", style="bold")
             text.append(f"{v}\n")
-        text.append("lap RMS [mm]\n", style="bold underline")
+        text.append(lap_rms_heading(snap) + "\n", style="bold underline")
         for k, v in rms:
             text.append(f"{k}{v}\n")
         text.rstrip()  # no empty row below the table: it would cost the short column a row
