@@ -92,7 +92,7 @@ async def test_sighup_during_a_run_stops_the_tracks_and_aborts_the_session(tmp_p
         await wait_until(pilot, lambda: app.runner.wait(0))
         await wait_until(pilot, lambda: app.run_ctx.closed)
     assert app.signals_received == ["SIGHUP"]
-    assert app.return_code == 128 + signal.SIGHUP
+    assert app.return_code == 1  # the README: 1 when a run did not complete, signals too
     assert sink.stopped
     session = load_session(app.run_ctx.session_path)
     assert session.status == "aborted"

@@ -183,7 +183,7 @@ class DozerApp(App):
         """SIGINT / SIGTERM / SIGHUP: safe stop, then exit (runs on the UI loop, not in C)."""
         name = signal.Signals(signum).name
         self.signals_received.append(name)
-        self.run_worker(self.safe_stop(f"stopped by signal {name}", return_code=128 + signum),
+        self.run_worker(self.safe_stop(f"stopped by signal {name}", return_code=1)  # README: 1, the run did not complete,
                         group="safe-stop", exit_on_error=False)
 
     async def safe_stop(self, reason: str, return_code: int = 0, exit_app: bool = True) -> None:
@@ -435,7 +435,7 @@ def _locale_is_utf8() -> bool:
 
 
 def run_app(options: RunOptions) -> int:
-    """`dozer-tui` without --batch. Returns the exit status (128 + signal after a signal stop)."""
+    """`dozer-tui` without --batch. Returns the exit status (1 after a signal stop, as the README says)."""
     if outside_multiplexer():
         print(f"dozer-tui: warning: {MULTIPLEXER_WARNING}", file=sys.stderr, flush=True)
     if not options.ascii and not _locale_is_utf8():
