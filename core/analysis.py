@@ -80,8 +80,15 @@ def max_abs_table(lap, segment, lat_dev_mm, excluded_laps: Iterable[int] = (1,))
 
 def summary_from_columns(columns: Mapping[str, np.ndarray],
                          excluded_laps: Iterable[int] = (1,),
-                         late_limit_s: float | None = None) -> dict:
-    """The results summary of a run from its sample columns (as in samples.csv).
+                         late_limit_s: float | None = None,
+                         run_in_m: float | None = None) -> dict:
+    """The results summary of a run from its sample columns (as in samples.csv): the one function
+    every table (screen, report, listing, --batch, summary.json) is computed with.
+
+    `run_in_m` [m]: an open path's run-in (None on a closed path). An open path has one pass, so
+    leaving out its lap 1 would leave nothing: with `run_in_m` and lap 1 among `excluded_laps`, the
+    rows of lap 1 before station `run_in_m` are left out instead (needs `station_m`), and the
+    summary says so in "run_in_m".
 
     Needs `lap`, `segment`, `lat_dev_mm`; uses `true_lat_dev_mm` (simulator truth) when present and
     not all empty. Returns {"rms_mm", "max_abs_mm", "counts", "true_rms_mm", "true_max_abs_mm",
@@ -96,19 +103,28 @@ def summary_from_columns(columns: Mapping[str, np.ndarray],
         columns = {"lap": np.zeros(0, int), "segment": np.zeros(0, str), "lat_dev_mm": np.zeros(0)}
     n = len(columns["lap"])
     lap, segment = columns["lap"], columns["segment"]
+    run_in: dict = {}
+    if run_in_m is not None and 1 in excluded:
+        excluded = [x for x in excluded if x != 1]
+        station = columns.get("station_m")
+        lap = _lap_numbers(lap).copy()
+        if station is not None and len(station) == n:
+            station = np.asarray(station, dtype=float)
+            lap[(lap == 1) & ~(station >= run_in_m)] = 0  # as the lead-in: not counted
+        run_in = {"run_in_m": float(run_in_m)}
     rms, mx, counts = _tables(lap, segment, columns["lat_dev_mm"], excluded)
     true_rms = true_max = None
     true = columns.get("true_lat_dev_mm")
     if true is not None and len(true) == n and np.isfinite(np.asarray(true, dtype=float)).any():
         true_rms, true_max, _ = _tables(lap, segment, true, excluded)
-    laps = sorted(int(x) for x in np.unique(_lap_numbers(lap)) if x >= 1)
+    laps = sorted(int(x) for x in np.unique(_lap_numbers(columns["lap"])) if x >= 1)
     late: dict = {}
     late_s = columns.get("late_s")
     if late_limit_s is not None and late_s is not None and len(late_s) == n:
         late_s = np.nan_to_num(np.asarray(late_s, dtype=float))
         late = {"late_cycles": int(np.count_nonzero(late_s > late_limit_s)),
                 "late_max_s": float(late_s.max()) if n else 0.0}
-    return {**late,
+    return {**late, **run_in,
         "rms_mm": rms,
         "max_abs_mm": mx,
         "counts": counts,

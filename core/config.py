@@ -241,6 +241,10 @@ class RunConfig:
     sim_profile: str = "nominal"
     max_measurement_age_s: float = 1.0  # older than this: stop the tracks
     excluded_laps: tuple[int, ...] = (1,)
+    # an open path has one pass: instead of its lap 1, its first run_in_m [m] are left out of the
+    # tables (the start's settling: simulated, the deviation is at its running level within
+    # 0.3 m of the start, nominal and stress profiles, seeds 1-5)
+    run_in_m: float = 0.3
     poll_period_s: float = 0.005
     command_keepalive_s: float = 0.1  # resend the last command when no position came this long
     max_duration_factor: float = 3.0  # abort if the laps take this many times their nominal time
@@ -465,6 +469,7 @@ BOUNDS: dict[str, Bound] = {
     "run.sim_profile": TEXT,  # checked against SIM_PROFILES with the list of known ones
     "run.max_measurement_age_s": _above(0.0, 60.0),
     "run.excluded_laps": _in(0, 10000),
+    "run.run_in_m": _in(0.0, 5.0),
     "run.poll_period_s": _in(0.001, 1.0),
     "run.command_keepalive_s": _above(0.0, 10.0),
     "run.max_duration_factor": _above(0.0, 100.0),

@@ -45,13 +45,15 @@ class Report:
 
 
 def write_report(session: str | Path, compare: Sequence[str | Path] = (),
-                 out_dir: str | Path | None = None) -> Report:
+                 out_dir: str | Path | None = None, excluded_laps=None) -> Report:
     """Write the report of session folder `session` (compared with the `compare` folders) into
     `out_dir` (default: <session>/report/). SessionError naming a folder that is not a session,
     ConfigError for a report folder that is a symbolic link (its files would land in the link's
     target), ReportWriteError for a file that cannot be written (a full disk: the files already
-    there are kept whole)."""
-    sessions = [read_report_session(p) for p in (session, *compare)]
+    there are kept whole). `excluded_laps`: the lap choice of `session` (None: its manifest's); each
+    compared session has its own manifest's."""
+    sessions = [read_report_session(session, excluded_laps),
+                *(read_report_session(p) for p in compare)]
     out = Path(out_dir) if out_dir is not None else sessions[0].path / REPORT_DIR
     if out.is_symlink():
         raise ConfigError(f"report folder {out} is a symbolic link (to {os.readlink(out)}): "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..session import Session, SessionError, load_session, recompute_summary
+from ..session import Session, SessionError, guided_point_name, load_session, session_summary
 from ..trajectory import Trajectory, load_trajectory
 
 # the paper's Figure 8: straight red, circle arc blue, clothoid green
@@ -17,7 +17,8 @@ SEGMENT_COLOURS = {"straight": "tab:red", "clothoid": "tab:green", "circle": "ta
 
 @dataclass
 class ReportSession:
-    """One session as the report sees it. `summary`: summary.json, else recomputed."""
+    """One session as the report sees it. `summary`: computed from its rows with its lap choice
+    (core.session.session_summary: the manifest's unless the caller chose), as the screen does."""
 
     session: Session
     summary: dict
@@ -52,17 +53,35 @@ class ReportSession:
         laps = sorted(int(k) for k in (self.summary.get("rms_mm") or {}).get("laps", {}))
         return laps or [int(x) for x in self.summary.get("laps", [])]
 
+    def counted_rows(self) -> np.ndarray:
+        """The sample rows the summary counts: its laps, without an open path's run-in."""
+        laps = self.column("lap")
+        if laps is None:
+            return np.zeros(0, bool)
+        keep = np.isin(laps, self.counted_laps())
+        run_in = self.summary.get("run_in_m")
+        station = self.column("station_m")
+        if run_in is not None and station is not None:
+            keep &= ~((laps == 1) & ~(station >= run_in))
+        return keep
+
+    @property
+    def guided_point(self) -> str:
+        """The point the deviations are of: "prism" or "CG" (the trajectory's guided point)."""
+        return guided_point_name(self.manifest)
+
     def column(self, name: str) -> np.ndarray | None:
         return self.session.samples.get(name)
 
 
-def read_report_session(path: str | Path) -> ReportSession:
-    """Read session folder `path` (SessionError naming it if it is not one)."""
+def read_report_session(path: str | Path, excluded_laps=None) -> ReportSession:
+    """Read session folder `path` (SessionError naming it if it is not one). `excluded_laps`: the
+    lap choice (None: the manifest's)."""
     session = load_session(path)
     if session.manifest.get("kind") == "calibration":
         raise SessionError(f"{session.path} is a calibration session: it has drives, not laps, "
                            f"so no lap report; `dozer-tui sessions show` lists its drives")
-    summary = session.summary or recompute_summary(session.path)
+    summary = session_summary(session.samples, session.manifest, excluded_laps)
     traj = None
     traj_file = session.path / "trajectory.csv"
     if traj_file.is_file():

@@ -44,7 +44,7 @@ def _dev_limit_mm(sessions: list[ReportSession], percentile: float = 100.0) -> f
         dev, laps = rs.column("lat_dev_mm"), rs.column("lap")
         if dev is None or laps is None:
             continue
-        keep = np.isin(laps, rs.counted_laps()) & np.isfinite(dev)
+        keep = rs.counted_rows() & np.isfinite(dev)
         if keep.any():
             top = max(top, float(np.percentile(np.abs(dev[keep]), percentile)))
     return math.ceil(top * 1.1)
@@ -204,7 +204,7 @@ def track_map(sessions: list[ReportSession], path: Path) -> Path:
         if e is None or dev is None or laps is None:
             _no_data(ax, "no samples")
             continue
-        keep = np.isin(laps, rs.counted_laps()) & np.isfinite(dev)
+        keep = rs.counted_rows() & np.isfinite(dev)
         points = ax.scatter(e[keep], n[keep], c=dev[keep], s=7, cmap="RdBu_r", vmin=-lim,
                             vmax=lim, linewidths=0)
         saturated = int(np.count_nonzero(np.abs(dev[keep]) > lim))
@@ -241,7 +241,7 @@ def histograms(sessions: list[ReportSession], path: Path) -> Path:
             if dev is None or laps is None or seg is None:
                 _no_data(ax, "no samples")
                 continue
-            keep = np.isin(laps, rs.counted_laps()) & np.isfinite(dev) & (seg == kind)
+            keep = rs.counted_rows() & np.isfinite(dev) & (seg == kind)
             ax.hist(dev[keep], bins=edges, color=SEGMENT_COLOURS[kind], alpha=0.85)
             rms = cells.get(kind)
             rms_text = f"RMS {rms:.2f} mm" if rms is not None else "RMS -"
@@ -249,12 +249,16 @@ def histograms(sessions: list[ReportSession], path: Path) -> Path:
             if beyond:
                 clip_note(ax, beyond, lim)
                 ax.legend(fontsize=7, loc="upper right")
-            ax.set_title(f"{kind}: {rms_text}, n = {int(keep.sum())}", fontsize=9)
+            title = f"{kind}: {rms_text}, n = {int(keep.sum())}"
+            if c == 0 and rows > 1:  # which session the row is
+                title = f"{rs.name}\n{title}"
+            ax.set_title(title, fontsize=9)
             ax.set_xlim(-lim, lim)
             ax.grid(True, alpha=0.3)
             if r == rows - 1:
                 ax.set_xlabel("lateral deviation [mm]")
             if c == 0:
-                ax.set_ylabel(f"{rs.name.split('_')[0]}\nsamples", fontsize=8)
-    fig.suptitle("Lateral deviation per segment type (laps that count)", fontsize=10)
+                ax.set_ylabel("samples [count]", fontsize=8)
+    fig.suptitle(f"Lateral deviation of the {sessions[0].guided_point} per segment type "
+                 f"(laps that count)", fontsize=10)
     return _save(fig, path)

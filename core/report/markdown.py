@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from ..analysis import CELL_KEYS
+from ..session import describe_left_out, mixed_points_note
 from .data import ReportSession
 
 
@@ -31,7 +32,8 @@ def table_2(summary: dict, which: str = "rms_mm") -> list[str]:
     """Rows "Lap n" and "All Laps" of summary table `which`, in mm; the total in bold."""
     table = summary.get(which) or {}
     if not table.get("laps"):
-        return ["(no lap that counts: the run ended before one)"]
+        return [f"(no rows left to show: left out {describe_left_out(summary)}, "
+                f"laps recorded {_value(summary.get('laps'))})"]
     lines = _head("[mm]")
     for key in sorted(table["laps"], key=int):
         lines.append(_row(f"Lap {key}", table["laps"][key]))
@@ -40,10 +42,11 @@ def table_2(summary: dict, which: str = "rms_mm") -> list[str]:
 
 
 def table_3(sessions: list[ReportSession], which: str = "rms_mm") -> list[str]:
-    """One row per session: its "All Laps" cells, in mm."""
+    """One row per session: its "All Laps" cells, in mm, and the point it measures."""
     lines = _head("session")
     for rs in sessions:
-        lines.append(_row(f"{rs.name}<br>{rs.label}", (rs.summary.get(which) or {}).get("all")))
+        lines.append(_row(f"{rs.name}<br>{rs.label}; {rs.guided_point}",
+                          (rs.summary.get(which) or {}).get("all")))
     return lines
 
 
@@ -59,6 +62,26 @@ def _value(v) -> str:
     return str(v).replace("|", "\\|")
 
 
+def _metres(v) -> str:
+    return f"{v:.3f} m" if isinstance(v, (int, float)) and not isinstance(v, bool) else "- m"
+
+
+def _controller_pairs(rs: ReportSession) -> list[tuple[str, object]]:
+    """The controller's settings, with the guided point the session's (never empty) and lengths
+    to the millimetre."""
+    cfg = rs.manifest.get("config") or {}
+    pairs = []
+    for k, v in (cfg.get("controller") or {}).items():
+        if k == "guided_point" and not v:
+            v = f"{rs.guided_point} (the trajectory's)"
+        elif isinstance(v, float) and k.endswith("_m"):
+            v = _metres(v)
+        elif isinstance(v, float):
+            v = f"{v:.6g}"
+        pairs.append((k, v))
+    return pairs
+
+
 def _key_table(pairs: list[tuple[str, object]]) -> list[str]:
     return ["| setting | value |", "|---|---|"] + [f"| {k} | {_value(v)} |" for k, v in pairs]
 
@@ -71,13 +94,14 @@ def _settings(rs: ReportSession) -> list[tuple[str, object]]:
         ("status", f"{m.get('status')} ({m.get('exit_reason') or '-'})"),
         ("created (UTC)", m.get("created_utc")),
         ("mode", m.get("mode")),
-        ("trajectory", f"{traj.get('name', '-')} ({traj.get('length_m', '-')} m, guided point "
-                       f"{traj.get('guided_point', '-')})"),
+        ("trajectory", f"{traj.get('name', '-')} ({_metres(traj.get('length_m'))}, "
+                       f"{'closed' if traj.get('closed', True) else 'open'}, guided point "
+                       f"{rs.guided_point})"),
         ("laps completed / asked", f"{m.get('laps_completed')} / {m.get('laps')}"),
         ("speed [m/s]", m.get("speed_mps")),
         ("pre-control", m.get("precontrol")),
         ("Kalman filter", m.get("filter")),
-        ("laps left out of All Laps", rs.summary.get("excluded_laps")),
+        ("left out of All Laps", describe_left_out(rs.summary)),
         ("samples", rs.summary.get("samples")),
         ("total station", m.get("total_station")),
         ("simulator profile, seed", f"{m.get('sim_profile') or '-'}, {m.get('seed')}"),
@@ -96,18 +120,22 @@ def report_text(sessions: list[ReportSession], figures: dict[str, Path], out_dir
     out = [f"# Session {main.name}", "", main.label, ""]
     for n, rs in enumerate(sessions):
         what = "" if n == 0 else f" (compared: {rs.name})"
-        out += [f"## Table 2: RMS of the lateral deviation{what}", "",
-                f"{rs.label}; laps left out: {_value(rs.summary.get('excluded_laps'))}.", ""]
+        out += [f"## Table 2: RMS of the lateral deviation of the {rs.guided_point}{what}", "",
+                f"{rs.label}; left out: {describe_left_out(rs.summary)}.", "",
+                f"Measured ({rs.guided_point}):", ""]
         out += table_2(rs.summary)
         if rs.summary.get("true_rms_mm"):
-            out += ["", "True RMS (simulator truth of the guided point):", ""]
+            out += ["", f"True ({rs.guided_point}, simulator truth):", ""]
             out += table_2(rs.summary, "true_rms_mm")
         out.append("")
     if len(sessions) > 1:
         out += ["## Table 3: comparison of the sessions (All Laps, RMS [mm])", ""]
-        out += table_3(sessions)
+        note = mixed_points_note(rs.guided_point for rs in sessions)
+        if note:
+            out += [note, ""]
+        out += ["Measured:", ""] + table_3(sessions)
         if all(rs.summary.get("true_rms_mm") for rs in sessions):
-            out += ["", "True RMS (simulator truth):", ""] + table_3(sessions, "true_rms_mm")
+            out += ["", "True (simulator truth):", ""] + table_3(sessions, "true_rms_mm")
         out.append("")
     out += ["## Figures", ""]
     for title, path in figures.items():
@@ -117,7 +145,7 @@ def report_text(sessions: list[ReportSession], figures: dict[str, Path], out_dir
     cal_png = main.path / "calibration.png"
     if cal_png.is_file():
         out += [f"![calibration]({_link(cal_png, out_dir)})", ""]
-    out += ["## Controller", ""] + _key_table(list((cfg.get("controller") or {}).items())) + [""]
+    out += ["## Controller", ""] + _key_table(_controller_pairs(main)) + [""]
     if cfg.get("filter"):
         out += ["## Kalman filter", ""] + _key_table(list(cfg["filter"].items())) + [""]
     if len(sessions) > 1:

@@ -115,7 +115,7 @@ class Runner(ControlLoop):
         # the columns the summary needs, as written (repr floats read back exactly: the
         # summary from these equals the one recomputed from samples.csv, which a test checks)
         self._rows: dict[str, list] = {"lap": [], "segment": [], "lat_dev_mm": [],
-                                       "true_lat_dev_mm": [], "late_s": []}
+                                       "true_lat_dev_mm": [], "late_s": [], "station_m": []}
         self._path = deque(maxlen=self.PATH_BUFFER)
         self._dev = deque(maxlen=self.PATH_BUFFER)
         self._lap_sq = {s: [0.0, 0] for s in SEGMENT_TYPES}
@@ -332,6 +332,7 @@ class Runner(ControlLoop):
             self._rows["lat_dev_mm"].append(lat_dev_mm)
             self._rows["true_lat_dev_mm"].append(row.get("true_lat_dev_mm", math.nan))
             self._rows["late_s"].append(late_s)
+            self._rows["station_m"].append(mp.station_m)
         if recorded and late_s > self._late_limit_s:
             self._late["cycles"] += 1
         self._late["late_s"] = late_s
@@ -445,7 +446,10 @@ class Runner(ControlLoop):
         cols = {k: np.asarray(v) for k, v in self._rows.items()}
         if self.truth is None:
             del cols["true_lat_dev_mm"]
-        return summary_from_columns(cols, self.cfg.run.excluded_laps, self._late_limit_s)
+        # an open path leaves out its run-in instead of its only lap (core.analysis)
+        run_in_m = None if self.traj.closed else self.cfg.run.run_in_m
+        return summary_from_columns(cols, self.cfg.run.excluded_laps, self._late_limit_s,
+                                    run_in_m=run_in_m)
 
     def _lap_end(self, lap: int, now: float) -> None:
         # the writer records the lap_end event itself (and fsyncs): one event per lap

@@ -19,6 +19,8 @@ from .catalog import (ENV_SESSIONS_DIR, export_session, list_sessions, resolve_s
                       session_info)
 from .provenance import software_version
 from .reader import (Session, current_names, load_session, manifest_excluded_laps, read_csv_columns, read_events,
+                     describe_left_out, guided_point_name, manifest_run_in_m,
+                     mixed_points_note, session_summary,
                      read_manifest, recompute_summary)
 from .recovery import recover_crashed, recover_session
 from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMN_INFO, MEASUREMENT_COLUMNS,
@@ -33,6 +35,8 @@ __all__ = [
     "SAMPLE_COLUMN_INFO", "SCHEMA_VERSION", "STATUSES", "SUMMARY", "TEXT_COLUMNS", "Session",
     "SessionError", "SessionWriter", "column_unit", "current_names", "describe_columns", "export_session",
     "format_value", "list_sessions", "load_session", "manifest_excluded_laps", "read_csv_columns",
+    "describe_left_out", "guided_point_name", "manifest_run_in_m", "mixed_points_note",
+    "session_summary",
     "read_events", "read_manifest", "recompute_summary", "recover_crashed", "recover_session",
     "resolve_sessions_dir", "session_info", "software_version",
 ]

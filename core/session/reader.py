@@ -245,6 +245,59 @@ def manifest_excluded_laps(manifest: dict):
     return (1,)
 
 
+def guided_point_name(manifest: dict) -> str:
+    """"prism" or "CG": the point a session guided and measured its deviation of."""
+    traj = manifest.get("trajectory") or {}
+    chosen = ((manifest.get("config") or {}).get("controller") or {}).get("guided_point")
+    point = (chosen or (manifest.get("controller") or {}).get("guided_point")
+             or (traj.get("guided_point") if isinstance(traj, dict) else None) or "prism")
+    return "CG" if str(point).lower() == "cg" else "prism"
+
+
+def mixed_points_note(points) -> str | None:
+    """One line when compared sessions measure different points (their RMS do not compare)."""
+    points = sorted(set(points))
+    if len(points) < 2:
+        return None
+    return (f"Note: these sessions measure different points ({' and '.join(points)}): their "
+            f"measured RMS are of different points and do not compare directly.")
+
+
+def manifest_run_in_m(manifest: dict) -> float | None:
+    """An open path's run-in [m] (left out instead of its only lap): config.run.run_in_m, else the
+    default; None on a closed path (or one whose manifest does not say it is open)."""
+    traj = manifest.get("trajectory")
+    if not isinstance(traj, dict) or traj.get("closed", True):
+        return None
+    run = ((manifest.get("config") or {}).get("run") or {})
+    value = run.get("run_in_m")
+    if value is None:
+        from ..config import RunConfig  # a session written before the key existed
+        value = RunConfig.run_in_m
+    return float(value)
+
+
+def session_summary(columns: dict, manifest: dict, excluded_laps=None) -> dict:
+    """The summary of a session's sample rows with one explicit lap choice: `excluded_laps`, else
+    the manifest's (manifest_excluded_laps); an open path leaves out its run-in instead of lap 1.
+    The Summary screen, the report and `sessions show` all compute their tables here."""
+    if excluded_laps is None:
+        excluded_laps = manifest_excluded_laps(manifest)
+    return summary_from_columns(columns, excluded_laps, manifest.get("late_limit_s"),
+                                run_in_m=manifest_run_in_m(manifest))
+
+
+def describe_left_out(summary: dict) -> str:
+    """What a summary leaves out, in words: "lap 1", "the first 0.30 m (run-in)", "nothing"."""
+    parts = []
+    if summary.get("run_in_m") is not None:
+        parts.append(f"the first {summary['run_in_m']:.2f} m of the open path (run-in)")
+    laps = summary.get("excluded_laps") or []
+    if laps:
+        parts.append(("lap " if len(laps) == 1 else "laps ") + ", ".join(map(str, laps)))
+    return " and ".join(parts) or "nothing"
+
+
 def recompute_summary(path: str | os.PathLike, excluded_laps=None,
                       manifest: dict | None = None) -> dict:
     """The summary from samples.csv alone. Excluded laps: the argument, else the manifest
@@ -256,11 +309,9 @@ def recompute_summary(path: str | os.PathLike, excluded_laps=None,
     if session_kind(manifest) == KIND_CALIBRATION:
         raise SessionError(f"{path} is a calibration session: its drives have no lap summary "
                            f"(`dozer-tui sessions show` lists them)")
-    if excluded_laps is None:
-        excluded_laps = manifest_excluded_laps(manifest)
     columns, skipped = read_csv_table(path / SAMPLES)
-    summary = summary_from_columns(current_names(columns, SAMPLES, manifest.get("schema_version")),
-                                   excluded_laps, manifest.get("late_limit_s"))
+    summary = session_summary(current_names(columns, SAMPLES, manifest.get("schema_version")),
+                              manifest, excluded_laps)
     summary["recomputed_from"] = SAMPLES
     if skipped:
         summary["rows_skipped"] = len(skipped)

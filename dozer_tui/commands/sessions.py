@@ -9,7 +9,8 @@ from pathlib import Path
 from core.analysis import format_cell as _fmt
 from core.analysis import format_rms_table
 from core.interfaces import ConfigError
-from core.session import (SessionError, export_session, list_sessions, load_session,
+from core.session import (SessionError, describe_left_out, export_session, guided_point_name,
+                          list_sessions, load_session,
                           read_manifest, recompute_summary, recover_crashed, resolve_sessions_dir)
 from core.session.reader import samples_cut_short
 from core.session.schema import KIND_CALIBRATION, session_kind
@@ -43,6 +44,10 @@ def register(subparsers) -> None:
                         help="sessions to compare with (Table 3, figures side by side)")
     report.add_argument("--out", default=None, metavar="DIR",
                         help="folder for report.md and the figures (default: SESSION/report/)")
+    report.add_argument("--excluded-laps", default=None, metavar="LIST|none",
+                        help="laps of SESSION left out of 'All Laps', e.g. 1 or 1,2, or none "
+                             "(default: its manifest's; an open path leaves out its run-in "
+                             "instead of lap 1); compared sessions keep their own")
     add("recover", "close sessions left 'running' by a process that died, as crashed", _recover)
     export = add("export", "zip a session folder", _export)
     export.add_argument("path", metavar="PATH", help="session folder or its name")
@@ -102,11 +107,7 @@ def _show(args) -> int:
     if args.recompute or session.summary is None or cut_short:
         excluded = None
         if args.exclude_laps is not None:
-            try:
-                excluded = [int(x) for x in args.exclude_laps.replace(" ", "").split(",") if x]
-            except ValueError:
-                raise ConfigError(f"--exclude-laps: expected lap numbers such as 1 or 1,2, "
-                                  f"got {args.exclude_laps!r}") from None
+            excluded = parse_lap_list(args.exclude_laps, "--exclude-laps")
         summary = recompute_summary(path, excluded)
         origin = "recomputed from samples.csv"
         if cut_short:
@@ -119,15 +120,17 @@ def _show(args) -> int:
     reason = f" ({m['exit_reason']})" if m.get("exit_reason") else ""
     print(f"status    {m.get('status')}{reason}")
     print(f"created   {m.get('created_utc', '-')}   laps completed {_fmt(m.get('laps_completed'))}")
-    excluded = summary.get("excluded_laps", [])
     print(f"samples   {summary.get('samples', 0)}   laps {summary.get('laps', [])}   "
-          f"excluded {excluded}   ({origin})")
+          f"left out {describe_left_out(summary)}   ({origin})   point {guided_point_name(m)}")
     for name, n in session.rows_skipped.items():
         print(f"skipped   {n} malformed rows of {name}")
     print()
-    print(format_rms_table(summary, "Measured RMS of the lateral deviation", "rms_mm"))
+    point = guided_point_name(m)
+    print(format_rms_table(summary, f"Measured RMS of the lateral deviation of the {point}",
+                           "rms_mm"))
     print()
-    print(format_rms_table(summary, "True RMS of the lateral deviation (simulator)", "true_rms_mm"))
+    print(format_rms_table(summary, f"True RMS of the lateral deviation of the {point} "
+                                    f"(simulator)", "true_rms_mm"))
     return 0
 
 
@@ -144,13 +147,30 @@ def _show_calibration(path: Path, session) -> int:
     return 0
 
 
+def parse_lap_list(text: str, option: str) -> list[int]:
+    """"1", "1,2" or "none" (no lap left out) -> the laps; ConfigError naming `option` otherwise."""
+    text = text.replace(" ", "")
+    if text.lower() in ("none", ""):
+        return []
+    try:
+        laps = [int(x) for x in text.split(",") if x]
+    except ValueError:
+        laps = None
+    if not laps or any(x < 1 for x in laps):
+        raise ConfigError(f"{option}: expected lap numbers such as 1 or 1,2, or none, "
+                          f"got {text!r}")
+    return laps
+
+
 def _report(args) -> int:
     from core.report import ReportWriteError, write_report  # matplotlib only for this command
 
     try:
         main = _session_path(args)
         others = [_session_path(args, name) for name in args.compare]
-        report = write_report(main, others, args.out)
+        excluded = (None if args.excluded_laps is None
+                    else parse_lap_list(args.excluded_laps, "--excluded-laps"))
+        report = write_report(main, others, args.out, excluded_laps=excluded)
     except ReportWriteError:  # a full disk: the run of the command failed (exit 1)
         raise
     except SessionError as exc:  # a path that is not a session is bad input

@@ -1,8 +1,11 @@
 """Summary: the paper's Table 2 for one session (per lap and segment type, measured and, in
 simulation, true), a histogram of the deviations, and the Table 3 comparison of chosen sessions.
 
-The tables are recomputed from the session's samples (core.analysis) when the first-lap exclusion
-is toggled; the session is read in a thread worker.
+The tables are computed from the session's sample rows with the session's own lap choice
+(core.session.session_summary, the one function the report and `sessions show` use): the manifest's
+excluded laps until `e` toggles them, per session, never carried to another. `p` writes the report
+with that choice. Table 3 is of the sessions compared (Sessions, c) and goes into the report only of
+a session among them; opening another session clears it. The session is read in a thread worker.
 """
 
 from __future__ import annotations
@@ -17,9 +20,9 @@ from textual.containers import Horizontal, ScrollableContainer
 from textual.screen import Screen
 from textual.widgets import Static
 
-from core.analysis import format_comparison, format_rms_table, summary_from_columns
-from core.session import load_session, manifest_excluded_laps, recompute_summary
-from core.session.reader import samples_cut_short
+from core.analysis import format_comparison, format_rms_table
+from core.session import (describe_left_out, guided_point_name, load_session,
+                          manifest_excluded_laps, mixed_points_note, session_summary)
 
 from ..messages import ComparisonLoaded, ReportWritten, SessionLoaded
 from ..widgets.histogram import HistogramView
@@ -28,12 +31,13 @@ from ..widgets.footer import KeysFooter
 
 
 def table_text(summary: dict, title: str, which: str) -> str:
-    """core.analysis.format_rms_table, or a plain note when no lap is left to show."""
+    """core.analysis.format_rms_table, or a plain note when no row is left to show."""
     table = summary.get(which) or {}
     if not table.get("laps"):
-        return (f"{title} [mm]\n  no laps to show: the run ended before a lap\n"
-                f"  that counts (excluded laps {summary.get('excluded_laps') or 'none'};\n"
-                f"  e takes lap 1 in)")
+        laps = summary.get("laps") or []
+        return (f"{title} [mm]\n  no rows to show: left out\n  {describe_left_out(summary)}"
+                f"\n  of laps recorded: {', '.join(map(str, laps)) or 'none'}"
+                + ("\n  (e takes them in)" if laps else ""))
     return format_rms_table(summary, title, which)
 
 
@@ -49,7 +53,7 @@ def comparison_label(manifest: dict, name: str, seconds: bool = False) -> str:
         when = name[:15]
     else:
         when = f"{stamp[:2]}:{stamp[2:4]}" + (f":{stamp[4:]}" if seconds else "")
-    return f"{when} {traj} {pre}/{filt}"
+    return f"{when} {traj} {pre}/{filt} {guided_point_name(manifest)}"
 
 
 class SummaryScreen(Screen):
@@ -69,7 +73,9 @@ class SummaryScreen(Screen):
         super().__init__(*args, **kwargs)
         self.session = None
         self.path: Path | None = None
-        self.include_excluded = False  # False: leave out the manifest's excluded laps (lap 1)
+        # the lap choice of each session viewed: its path -> the laps left out (absent: the
+        # manifest's); `e` changes the viewed session's only
+        self.lap_choices: dict[Path, list[int]] = {}
         self.summary: dict | None = None
         self._shown_path: Path | None = None
         self._shown_compare: tuple = ()
@@ -98,6 +104,10 @@ class SummaryScreen(Screen):
         app = self.app
         if app.summary_path is not None and app.summary_path != self._shown_path:
             self._shown_path = app.summary_path
+            if app.compare_paths and Path(app.summary_path) not in map(Path, app.compare_paths):
+                # the comparison was of other sessions: not silently carried into this one's
+                app.compare_paths = []
+                self.notify("comparison cleared: it was of other sessions (Sessions: space, c)")
             self.query_one("#head", Static).update(f"loading {app.summary_path.name} ...")
             self._load(app.summary_path)
         compare = tuple(app.compare_paths)
@@ -124,8 +134,8 @@ class SummaryScreen(Screen):
         for path in paths:
             try:
                 s = load_session(path)
-                stale = s.summary is None or samples_cut_short(path, s.manifest)
-                summary = recompute_summary(path) if stale else s.summary
+                # the viewed session with its lap choice, the others with their manifests'
+                summary = session_summary(s.samples, s.manifest, self.lap_choices.get(Path(path)))
                 loaded.append((s.manifest, path.name, summary))
             except Exception as exc:
                 errors.append(f"{Path(path).name}: {exc}")
@@ -137,7 +147,8 @@ class SummaryScreen(Screen):
             while label in summaries:  # still alike: keep both rows
                 label += "'"
             summaries[label] = summary
-        self.post_message(ComparisonLoaded(summaries, errors))
+        note = mixed_points_note(guided_point_name(m) for m, _, _ in loaded)
+        self.post_message(ComparisonLoaded(summaries, [note, *errors] if note else errors))
 
     def on_session_loaded(self, message: SessionLoaded) -> None:
         if message.session is None:
@@ -155,13 +166,18 @@ class SummaryScreen(Screen):
                                            "Table 3: measured RMS, all laps"))
             if any(s.get("true_rms_mm") for s in message.summaries.values()):
                 parts.append(format_comparison(message.summaries, "true_rms_mm",
-                                               "True RMS (simulator), all laps"))
+                                               "Table 3: true RMS (simulator), all laps"))
+            parts.append("p puts this comparison into the report")
         parts += message.errors
         self.query_one("#compare", TextPanel).show("\n\n".join(parts))
 
     def excluded_laps(self) -> list[int]:
-        if self.include_excluded or self.session is None:
+        """The viewed session's lap choice: the laps left out (its manifest's until `e`)."""
+        if self.session is None:
             return []
+        chosen = self.lap_choices.get(self.session.path)
+        if chosen is not None:
+            return list(chosen)
         # core's one place for the rule (manifest, then config, then lap 1)
         return [int(x) for x in manifest_excluded_laps(self.session.manifest)]
 
@@ -169,17 +185,19 @@ class SummaryScreen(Screen):
         s = self.session
         m = s.manifest
         excluded = self.excluded_laps()
-        self.summary = summary_from_columns(s.samples, excluded)
+        self.summary = session_summary(s.samples, m, excluded)
+        point = guided_point_name(m)
         reason = f" ({m.get('exit_reason')})" if m.get("exit_reason") else ""
         self.query_one("#head", Static).update(
             f"[b]{s.path.name}[/b]\nstatus [b]{m.get('status')}[/b]{reason}\n"
-            f"laps {m.get('laps_completed')}  samples {self.summary['samples']}\n"  # whole at 60
-            f"left out: lap {', '.join(map(str, excluded)) if excluded else 'none'} (e)")
+            f"laps {m.get('laps_completed')}  samples {self.summary['samples']}  "
+            f"point {point}\n"  # whole at 60
+            f"left out: {describe_left_out(self.summary)} (e)")
         self.query_one("#measured", TextPanel).show(table_text(
-            self.summary, "Table 2: measured RMS of the lateral deviation", "rms_mm"))
+            self.summary, f"Table 2: measured RMS of the {point}", "rms_mm"))
         if self.summary.get("true_rms_mm"):
             self.query_one("#true", TextPanel).show(table_text(
-                self.summary, "True RMS (simulator)", "true_rms_mm"))
+                self.summary, f"Table 2: true RMS of the {point} (simulator)", "true_rms_mm"))
         else:
             self.query_one("#true", TextPanel).show("")
         dev = s.samples.get("lat_dev_mm")
@@ -188,7 +206,10 @@ class SummaryScreen(Screen):
         if dev is None or lap is None or not len(dev):
             hist.set_values([], message="no samples")
             return
-        keep = (lap >= 1) & ~_isin(lap, excluded)
+        keep = (lap >= 1) & ~_isin(lap, self.summary["excluded_laps"])
+        station = s.samples.get("station_m")
+        if self.summary.get("run_in_m") is not None and station is not None:
+            keep &= ~((lap == 1) & ~(station >= self.summary["run_in_m"]))
         if not keep.any():
             hist.set_values([], message="no samples in the laps that count")
             return
@@ -198,24 +219,36 @@ class SummaryScreen(Screen):
         if self.session is None:
             self.notify("no session loaded", severity="warning")
             return
-        self.include_excluded = not self.include_excluded
+        path = self.session.path
+        default = [int(x) for x in manifest_excluded_laps(self.session.manifest)]
+        self.lap_choices[path] = [] if self.excluded_laps() else (default or [1])
         self._show()
+        if len(self.app.compare_paths) >= 2 and path in map(Path, self.app.compare_paths):
+            self._shown_compare = ()  # Table 3 again, with this session's new choice
+            self._sync()
 
     def action_report(self) -> None:
         """The session's report (figures and report.md) into <session>/report/, in a thread."""
         if self.session is None:
             self.notify("no session loaded", severity="warning")
             return
-        self.notify(f"writing the report of {self.session.path.name} ...")
-        self._write_report(self.session.path, [Path(p) for p in self.app.compare_paths
-                                               if Path(p) != self.session.path])
+        path = self.session.path
+        marked = [Path(p) for p in self.app.compare_paths]
+        # Table 3 only of a comparison this session is in (shown below the tables)
+        compare = [p for p in marked if p != path] if path in marked else []
+        excluded = self.excluded_laps()
+        with_what = f", compared with {len(compare)}" if compare else ""
+        self.notify(f"writing the report of {path.name} (left out: "
+                    f"{describe_left_out(self.summary or {'excluded_laps': excluded})}{with_what}) ...")
+        self._write_report(path, compare, excluded)
 
     @work(thread=True, exclusive=True, group="summary-report", exit_on_error=False)
-    def _write_report(self, path: Path, compare: list[Path]) -> None:
+    def _write_report(self, path: Path, compare: list[Path], excluded: list[int]) -> None:
         from core.report import write_report  # matplotlib only when a report is asked for
 
         try:
-            self.post_message(ReportWritten(write_report(path, compare).markdown))
+            self.post_message(ReportWritten(write_report(path, compare,
+                                                         excluded_laps=excluded).markdown))
         except Exception as exc:
             self.post_message(ReportWritten(None, str(exc)))
 
