@@ -14,6 +14,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
+from core.session import describe_left_out
 from core.interfaces import ConfigError, PacedClock, RealClock, VirtualClock
 
 from ..assembly import prepare_run
@@ -71,15 +72,17 @@ def run_batch(options: RunOptions) -> int:
     # the runner's in-memory summary: the disk may have refused summary.json (full, vanished)
     summary = writer.summary or {}
     c = setup.cfg
+    point = "prism" if runner.traj.guided_point == "prism" else "CG"  # as the run guided it
     title = (f"Dozer {'with' if c.controller.precontrol else 'without'} pre-control, "
              f"filter {'on' if c.filter.enabled else 'off'}: RMS of the lateral deviation [mm], "
-             f"measured")
+             f"measured {point}")
     print(format_rms_table(summary, title=title))
     if summary.get("true_rms_mm"):
         print()
-        point = "prism" if runner.traj.guided_point == "prism" else "CG"  # as the run guided it
         print(format_rms_table(summary, title=f"True {point} path (simulation) [mm]",
                                which="true_rms_mm"))
+    if summary:
+        print(f"left out of All Laps: {describe_left_out(summary)}")
     print()
     if result.status != "completed":
         print(f"run {result.status}: {result.reason}", file=sys.stderr)

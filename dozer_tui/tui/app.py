@@ -183,7 +183,8 @@ class DozerApp(App):
         """SIGINT / SIGTERM / SIGHUP: safe stop, then exit (runs on the UI loop, not in C)."""
         name = signal.Signals(signum).name
         self.signals_received.append(name)
-        self.run_worker(self.safe_stop(f"stopped by signal {name}", return_code=1)  # README: 1, the run did not complete,
+        # the README: exit status 1 when a run did not complete, a signal's stop too
+        self.run_worker(self.safe_stop(f"stopped by signal {name}", return_code=1),
                         group="safe-stop", exit_on_error=False)
 
     async def safe_stop(self, reason: str, return_code: int = 0, exit_app: bool = True) -> None:
