@@ -197,7 +197,7 @@ class SummaryScreen(Screen):
             self.summary, f"Table 2: measured RMS of the {point}", "rms_mm"))
         if self.summary.get("true_rms_mm"):
             self.query_one("#true", TextPanel).show(table_text(
-                self.summary, f"Table 2: true RMS of the {point} (simulator)", "true_rms_mm"))
+                self.summary, f"True RMS of the {point} (simulator), Table 2", "true_rms_mm"))
         else:
             self.query_one("#true", TextPanel).show("")
         dev = s.samples.get("lat_dev_mm")
