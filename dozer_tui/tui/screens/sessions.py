@@ -94,6 +94,7 @@ class SessionsScreen(Screen):
         super().__init__(*args, **kwargs)
         self.rows: list[dict] = []
         self.marked: set[str] = set()
+        self._compared = False  # the marks became the app's comparison (c)
 
     def compose(self) -> ComposeResult:
         yield Static("", id="where")
@@ -117,6 +118,9 @@ class SessionsScreen(Screen):
 
     def action_reload(self) -> None:
         directory = self.app.options.sessions_dir
+        if self._compared and not self.app.compare_paths:  # the comparison was cleared
+            self.marked.clear()
+            self._compared = False
         try:
             self.rows = list_sessions(directory)
         except Exception as exc:
@@ -138,9 +142,12 @@ class SessionsScreen(Screen):
                                    rms_cell(r, "true_total_rms_mm"), r["name"])), key=r["name"])
         if self.rows:
             t.move_cursor(row=min(max(cursor, 0), len(self.rows) - 1))
+        compared = len(self.app.compare_paths)
+        marks = (f"; Table 3 of {compared} (*)" if compared
+                 else f"; {len(self.marked)} marked, c compares" if self.marked else "")
         self.query_one("#where", Static).update(
             f"[b]Sessions[/b] in {directory}: {len(self.rows)}  (UTC, mm; "
-            f"ff pre-control, kf filter)")
+            f"ff pre-control, kf filter{marks})")
 
     def _current(self) -> dict | None:
         t = self.query_one(DataTable)
@@ -177,6 +184,7 @@ class SessionsScreen(Screen):
             self.notify("mark 2 or more sessions with space first", severity="warning")
             return
         self.app.compare_paths = paths
+        self._compared = True
         self.app.goto("summary")
 
     def action_recover(self) -> None:
