@@ -151,6 +151,9 @@ async def test_an_open_landxml_path_run_to_completion_has_numbers_everywhere(tmp
     rows = report_table(md, "Measured (prism)")
     assert all(v is not None for v in rows["Lap 1"].values()), rows
     assert "(run-in)" in md and "the run ended before" not in md
+    # the settings and controller tables: lengths to the millimetre, the guided point named
+    assert re.search(r"\| trajectory \| open-path \(\d+\.\d{3} m, open, guided point prism\) \|", md)
+    assert "| guided_point | prism (the trajectory's) |" in md and "|  |" not in md
     app = DozerApp(RunOptions(sessions_dir=tmp_path / "s"), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:
         app.show_summary(path)

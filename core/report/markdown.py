@@ -56,7 +56,7 @@ def _value(v) -> str:
     if v is None:
         return "-"
     if isinstance(v, dict):
-        return ", ".join(f"{k} {_value(x)}" for k, x in v.items())
+        return ", ".join(f"{k} {_value(x)}" for k, x in v.items()) or "none"
     if isinstance(v, (list, tuple)):
         return ", ".join(_value(x) for x in v) or "none"
     return str(v).replace("|", "\\|")
