@@ -177,3 +177,16 @@ def test_table_3_of_different_guided_points_says_so(tmp_path):
     assert "measure different points (CG and prism)" in md
     assert "; prism |" in md and "; CG |" in md
     assert "guided point CG" not in md.split("## Settings")[1]  # the main one is the prism
+
+
+def test_the_histograms_y_label_is_a_count_not_the_session_stamp(tmp_path, monkeypatch):
+    from core.report import figures
+    from core.report.data import read_report_session
+
+    _, _, path = batch(tmp_path, "--laps", "2")
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda fig, p: drawn.append(fig) or p)
+    figures.histograms([read_report_session(path)], tmp_path / "h.png")
+    labels = [ax.get_ylabel() for ax in drawn[0].axes if ax.get_ylabel()]
+    assert labels == ["samples [count]"]
+    assert "prism" in drawn[0]._suptitle.get_text()
