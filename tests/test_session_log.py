@@ -8,7 +8,6 @@ import contextlib
 import io
 import logging
 import threading
-import time
 
 from faults import CallbackClock
 from waits import wait_until, wait_until_ui
@@ -85,20 +84,25 @@ def test_a_driver_warning_during_a_run_is_a_log_event_at_the_runs_time(tmp_path)
 
 
 class StalledDisk(Disk):
-    """A disk whose appends wait until `release` is set (a writer thread stuck in the kernel)."""
+    """A disk whose appends, once `stall` is set, wait until `release` is (a writer thread
+    stuck in the kernel)."""
 
     def __init__(self) -> None:
+        self.stall = threading.Event()
         self.release = threading.Event()
+        self.stalled = threading.Event()  # a write is waiting
 
     def open_append(self, path):
-        file, release = super().open_append(path), self.release
+        file, disk = super().open_append(path), self
 
         class Stalled:
             def __getattr__(self, name):
                 return getattr(file, name)
 
             def write(self, text):
-                release.wait(5.0)
+                if disk.stall.is_set():
+                    disk.stalled.set()
+                    disk.release.wait()
                 return file.write(text)
 
         return Stalled()
@@ -106,24 +110,25 @@ class StalledDisk(Disk):
 
 def test_records_from_many_threads_all_land_and_logging_never_waits_for_the_disk(tmp_path):
     disk = StalledDisk()
-    writer = SessionWriter(tmp_path, "threads", disk=disk)
+    writer = SessionWriter(tmp_path, "threads", disk=disk)  # its headers written
+    disk.stall.set()
     log = logging.getLogger("drivers.test_threads")
-    worst = [0.0]
 
     def reader(k: int) -> None:
         for i in range(50):
-            t0 = time.perf_counter()
             log.warning("reader %d line %d", k, i)
-            worst[0] = max(worst[0], time.perf_counter() - t0)
         log.error("reader %d gave up", k)
 
     threads = [threading.Thread(target=reader, args=(k,)) for k in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert worst[0] < 0.05  # the disk is stalled the whole time: nobody waited for it
-    disk.release.set()
+    try:
+        for t in threads:
+            t.start()
+        # the writer thread sits in a write that only `release` ends: a logging call that
+        # waited for the disk would never return before it
+        assert wait_until(lambda: disk.stalled.is_set() and not any(t.is_alive() for t in threads),
+                          timeout_s=20.0)
+    finally:
+        disk.release.set()
     writer.close("completed", "test")
     events = log_events(writer.path)
     assert len(events) == 4 * 51
