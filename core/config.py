@@ -252,7 +252,7 @@ class RunConfig:
 @dataclass(frozen=True)
 class CalibrationConfig:
     speeds_mps: tuple[float, ...] = (0.06, 0.10)
-    p_values: tuple[float, ...] = (60, 70, 80, 90, 95, 105, 110, 120, 130, 140)
+    p_values: tuple[int, ...] = (60, 70, 80, 90, 95, 105, 110, 120, 130, 140)
     repeats: int = 2
     min_heading_change_rad: float = 13.0  # two full circles: averages the slip and speed noise
     min_path_length_m: float = 1.0
@@ -335,6 +335,7 @@ class Bound:
     max_items: int = 1000
     pattern: str | None = None
     what: str = ""
+    whole: bool = False  # whole numbers only (the describe says so)
 
     def describe(self) -> str:
         if self.choices is not None:
@@ -344,7 +345,8 @@ class Bound:
         def num(x: float) -> str:
             return str(x) if isinstance(x, int) else f"{x:g}"
 
-        return (f"{'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}"
+        return (("whole numbers in " if self.whole else "")
+                + f"{'(' if self.lo_open else '['}{num(self.lo)}, {num(self.hi)}"
                 f"{')' if self.hi_open else ']'}")
 
     def admits(self, value: Any) -> bool:
@@ -358,7 +360,7 @@ class Bound:
             return True
         above = value > self.lo if self.lo_open else value >= self.lo
         below = value < self.hi if self.hi_open else value <= self.hi
-        return above and below  # NaN fails both
+        return above and below and (not self.whole or value == int(value))  # NaN fails both
 
 
 def _in(lo: float, hi: float) -> Bound:
@@ -478,7 +480,7 @@ BOUNDS: dict[str, Bound] = {
     "total_station.frozen_at_s": _in(-1.0, 1e6),
     "total_station.frozen_duration_s": _in(0.0, 1e6),
     "calibration.speeds_mps": TRACK_SPEED_MPS,
-    "calibration.p_values": _above(0.0, 10000.0),
+    "calibration.p_values": Bound(0, 10000, lo_open=True, whole=True),
     "calibration.repeats": _in(1, 100),
     "calibration.min_heading_change_rad": _above(0.0, 100.0),
     "calibration.min_path_length_m": _above(0.0, 1000.0),
@@ -699,6 +701,13 @@ def validate(cfg: Config) -> None:
     positive("run.command_keepalive_s", cfg.run.command_keepalive_s)
     if cfg.run.laps < 1:
         raise ConfigError(f"run.laps must be at least 1, got {cfg.run.laps}")
+    period = 1.0 / cfg.total_station.rate_hz
+    if period >= cfg.run.max_measurement_age_s:  # every gap between positions would stop the run
+        raise ConfigError(f"total_station.rate_hz {cfg.total_station.rate_hz:g} Hz gives a position "
+                          f"every {period:g} s, not within run.max_measurement_age_s "
+                          f"{cfg.run.max_measurement_age_s:g} s: raise rate_hz above "
+                          f"{1.0 / cfg.run.max_measurement_age_s:g} Hz or max_measurement_age_s "
+                          f"above {period:g} s")
     if not 0 < cfg.run.speed_mps <= cfg.vehicle.max_track_speed_mps:
         raise ConfigError(f"run.speed_mps {cfg.run.speed_mps} m/s must be above 0 and at most the "
                           f"maximum track speed {cfg.vehicle.max_track_speed_mps} m/s")

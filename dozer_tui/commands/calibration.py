@@ -8,10 +8,12 @@ as a calibration session in the sessions folder beside the library file.
 
 from __future__ import annotations
 
-from core.calibration import (default_calibration_name, format_calibration, load_calibration,
-                              resolve_calibration)
+from core.calibration import (CalibrationError, default_calibration_name, format_calibration,
+                              load_calibration, resolve_calibration)
+from core.calibration.store import _check_name as check_name  # the library's one name rule
 from core.calibration.drives import trajectory_kappa_range
 from core.config import build_config
+from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 from core.trajectory import builtin_names, load_trajectory
 
@@ -36,9 +38,14 @@ def register(subparsers) -> None:
 
 
 def _show(args) -> int:
-    path = resolve_calibration(args.ref, resolve_sessions_dir(args.sessions_dir, writable=False))
+    try:  # a name or file that is not a calibration is bad input (exit 2)
+        path = resolve_calibration(args.ref, resolve_sessions_dir(args.sessions_dir,
+                                                                  writable=False))
+        cal = load_calibration(path)
+    except CalibrationError as exc:
+        raise ConfigError(str(exc)) from None
     print(f"calibration {path}")
-    print(format_calibration(load_calibration(path)))
+    print(format_calibration(cal))
     return 0
 
 
@@ -48,6 +55,10 @@ def _run(args) -> int:
     sessions_dir = resolve_sessions_dir(args.sessions_dir)
     kr = trajectory_kappa_range([load_trajectory(n) for n in builtin_names()])
     name = args.name or default_calibration_name(f"sim-{cfg.run.sim_profile}")
+    try:  # before any drive runs: a name the library refuses would lose the calibration
+        check_name(name)
+    except CalibrationError as exc:
+        raise ConfigError(f"--name: {exc}") from None
     cal = calibrate_simulated(cfg, name, kr, calibration_progress_lines(stderr_line),
                               sessions_dir=sessions_dir)
     path = save_with_figure(cal, sessions_dir)

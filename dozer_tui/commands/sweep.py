@@ -13,12 +13,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from core.calibration import CalibrationError
 from core.interfaces import ConfigError
 
 from ..experiments.aggregate import aggregate, format_aggregate, plot_sweep, write_aggregate
 from ..experiments.plan import ALIASES, SweepPlan, parse_param, parse_profiles, parse_seeds
-from ..experiments.pool import add_pool_arguments, open_pool
-from ..experiments.sweep import run_sweep
+from ..experiments.pool import add_pool_arguments, check_pool_arguments, open_pool
+from ..experiments.sweep import run_sweep, sweep_fingerprint, sweep_folder
 from ..options import add_config_arguments, calibration_of, config_overrides
 
 
@@ -57,21 +58,30 @@ def handler(args) -> int:
         raise ConfigError(f"sweep: a parameter is given twice ({', '.join(names)})")
     plan = SweepPlan(params, tuple(parse_seeds(args.seeds)), tuple(parse_profiles(args.sim_profile)),
                      args.config, config_overrides(args))
-    plan.configs()  # every key and value checked before the pool starts
-    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
+    plan.check_size()  # counted before anything is built
+    check_pool_arguments(args.jobs, args.scheduler)
+    plan.combo_configs  # noqa: B018 - every key and value checked before the pool starts
+    try:  # a calibration that cannot be found or read is bad input (exit 2)
+        calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
+    except CalibrationError as exc:
+        raise ConfigError(f"--calibration: {exc}") from None
     out = Path(args.out)
-    pool = open_pool(args.jobs, args.scheduler)
-    try:
-        print(f"sweep: {len(plan.specs())} runs on {pool.describe()}, into {out}",
-              file=sys.stderr, flush=True)
-        outcome = run_sweep(plan, out, pool, summary_only=args.summary_only,
-                            calibration=calibration, calibration_ref=calibration_ref)
-    finally:
-        pool.close()
-    table = aggregate(outcome.rows, names)
-    write_aggregate(out / "aggregate.csv", table)
-    print(format_aggregate(table, names))
-    plots = [] if args.no_plots else plot_sweep(table, params, out)
+    with sweep_folder(out, sweep_fingerprint(plan, calibration_ref)):
+        pool = open_pool(args.jobs, args.scheduler)
+        try:
+            print(f"sweep: {plan.count()} runs on {pool.describe()}, into {out}",
+                  file=sys.stderr, flush=True)
+            outcome = run_sweep(plan, out, pool, summary_only=args.summary_only,
+                                calibration=calibration, held=True)
+        finally:
+            pool.close()
+        table = aggregate(outcome.rows, names)
+        write_aggregate(out / "aggregate.csv", table)
+        print(format_aggregate(table, names))
+        plots = [] if args.no_plots else plot_sweep(table, params, out)
+    if outcome.damaged or outcome.lost:
+        print(f"sweep: results.csv held {outcome.damaged} damaged row(s) and {outcome.lost} run(s) "
+              "lost to I/O errors: dropped and run again", file=sys.stderr)
     for line in outcome.errors:
         print(f"sweep: run failed: {line}", file=sys.stderr)
     print(f"\n{outcome.ran} runs done, {outcome.skipped} already in results.csv, "

@@ -11,10 +11,11 @@ import sys
 from pathlib import Path
 
 from core.config import build_config
+from core.calibration import CalibrationError
 from core.interfaces import ConfigError
 
 from ..experiments.plan import parse_seeds
-from ..experiments.pool import add_pool_arguments, open_pool
+from ..experiments.pool import add_pool_arguments, check_pool_arguments, open_pool
 from ..experiments.progress import ProgressBar
 from ..experiments.tune import CLIPPED_LIMIT, FAILURE_PENALTY_MM, TUNABLES, tune_gains, tuned_toml
 from ..options import add_config_arguments, calibration_of, config_overrides
@@ -49,12 +50,21 @@ def handler(args) -> int:
     if set(train) & set(test):
         raise ConfigError(f"--train-seeds and --test-seeds share seeds "
                           f"{sorted(set(train) & set(test))}: the held-out figure needs others")
+    check_pool_arguments(args.jobs, args.scheduler)
     base = build_config(profile=args.sim_profile, config_file=args.config,
                         overrides=config_overrides(args))
+    scored = [lap for lap in range(1, base.run.laps + 1) if lap not in base.run.excluded_laps]
+    if not scored:
+        raise ConfigError(f"tune: with {base.run.laps} lap(s) every lap is left out of the RMS "
+                          f"(run.excluded_laps = {list(base.run.excluded_laps)}), so there is "
+                          f"nothing to optimise: give --laps {max(base.run.excluded_laps) + 1} or more")
     if not base.controller.precontrol and args.controller == "pid":
         raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
                           "is off in this configuration")
-    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
+    try:  # a calibration that cannot be found or read is bad input (exit 2)
+        calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
+    except CalibrationError as exc:
+        raise ConfigError(f"--calibration: {exc}") from None
     out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
     pool = open_pool(args.jobs, args.scheduler)
     bar = ProgressBar(args.budget + 2, f"tune {args.controller}")

@@ -5,10 +5,12 @@ profiles, and the plan that turns them into one validated config per run.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import math
-from collections.abc import Iterable
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,35 @@ ALIASES: dict[str, tuple[str, ...]] = {
 
 # Set by the sweep itself, never by --param.
 RESERVED_KEYS = ("run.seed", "run.sim_profile")
+
+
+# The sizes a sweep may take, each checked before anything is built, each raised by its
+# environment variable (docs/cluster.md).
+LIMITS = {"runs": ("DOZER_TUI_MAX_RUNS", 100_000),
+          "values": ("DOZER_TUI_MAX_VALUES", 10_000),
+          "seeds": ("DOZER_TUI_MAX_SEEDS", 100_000)}
+
+
+def limit(what: str) -> int:
+    """The bound on `what` (runs in a grid, values per parameter, seeds): its environment
+    variable if set to a whole number >= 1, else the default."""
+    env, default = LIMITS[what]
+    text = os.environ.get(env, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ConfigError(f"{env}={text!r}: expected a whole number of at least 1")
+    return value
+
+
+def _over_limit(what: str, count: int, where: str) -> ConfigError:
+    env, _ = LIMITS[what]
+    return ConfigError(f"{where}: {count} {what}, more than the limit of {limit(what)} "
+                       f"(set {env} to raise it)")
 
 
 @dataclass(frozen=True)
@@ -89,14 +120,20 @@ def parse_param(text: str) -> SweepParam:
         start, stop, step = (_parse_value(p, 0.0, lhs) for p in parts)
         if step <= 0 or stop < start:
             raise ConfigError(f"--param {lhs}: range '{rhs}' needs STEP > 0 and STOP >= START")
-        n = int(math.floor((stop - start) / step + 1e-9)) + 1
+        n = int(math.floor((stop - start) / step + 1e-9)) + 1 if (stop - start) / step < 1e15 \
+            else 10 ** 15  # counted before any value is built
+        if n > limit("values"):
+            raise _over_limit("values", n, f"--param {lhs}={rhs}")
         values = [round(start + i * step, 10) for i in range(n)]
         if isinstance(proto, int):
             if any(v != int(v) for v in values):
                 raise ConfigError(f"--param {lhs}: whole numbers only, got range '{rhs}'")
             values = [int(v) for v in values]
     else:
-        values = [_parse_value(v, proto, lhs) for v in rhs.split(",") if v.strip()]
+        texts = [v for v in rhs.split(",") if v.strip()]
+        if len(texts) > limit("values"):
+            raise _over_limit("values", len(texts), f"--param {lhs}")
+        values = [_parse_value(v, proto, lhs) for v in texts]
     if not values:
         raise ConfigError(f"--param {lhs}: no values")
     if len(set(values)) != len(values):
@@ -106,8 +143,9 @@ def parse_param(text: str) -> SweepParam:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """`1-20`, `3`, `1,4,7-9` -> the seeds in order, each once. ConfigError if bad."""
-    seeds: list[int] = []
+    """`1-20`, `3`, `1,4,7-9` -> the seeds in order, each once (at most limit("seeds"), counted
+    before any is listed; linear time). ConfigError if bad."""
+    ranges: list[tuple[int, int]] = []
     try:
         for part in text.split(","):
             part = part.strip()
@@ -115,11 +153,22 @@ def parse_seeds(text: str) -> list[int]:
                 continue
             lo, dash, hi = part.partition("-")
             first, last = int(lo), int(hi) if dash else int(lo)
-            if last < first:
+            if last < first or first < 0:
                 raise ValueError
-            seeds.extend(s for s in range(first, last + 1) if s not in seeds)
+            ranges.append((first, last))
     except ValueError:
-        raise ConfigError(f"--seeds '{text}': expected e.g. 1-20 or 1,4,7-9") from None
+        raise ConfigError(f"--seeds '{text}': expected e.g. 1-20 or 1,4,7-9 "
+                          "(whole numbers from 0)") from None
+    count = sum(last - first + 1 for first, last in ranges)
+    if count > limit("seeds"):
+        raise _over_limit("seeds", count, f"--seeds {text}")
+    seen: set[int] = set()
+    seeds: list[int] = []
+    for first, last in ranges:
+        for s in range(first, last + 1):
+            if s not in seen:
+                seen.add(s)
+                seeds.append(s)
     if not seeds:
         raise ConfigError(f"--seeds '{text}': no seeds")
     return seeds
@@ -158,41 +207,84 @@ class SweepPlan:
     config_file: str | None = None
     base: dict = dataclasses.field(default_factory=dict)  # overrides, e.g. {"run": {"laps": 2}}
 
-    def specs(self) -> list[RunSpec]:
-        grids = itertools.product(*(p.values for p in self.params))
-        combos = [tuple(zip((p.name for p in self.params), vals)) for vals in grids]
-        return [RunSpec(values, seed, profile) for profile in self.profiles for values in combos
-                for seed in self.seeds]
+    def count(self) -> int:
+        """The number of runs (counted, nothing built)."""
+        return math.prod(len(p.values) for p in self.params) * len(self.seeds) * len(self.profiles)
+
+    def check_size(self) -> None:
+        """ConfigError if the grid has more runs than limit("runs")."""
+        if self.count() > limit("runs"):
+            raise _over_limit("runs", self.count(), "sweep: the grid")
+
+    def _combos(self) -> Iterator[tuple[tuple[str, Any], ...]]:
+        for vals in itertools.product(*(p.values for p in self.params)):
+            yield tuple(zip((p.name for p in self.params), vals))
+
+    def specs(self) -> Iterator[RunSpec]:
+        """Every run, in order, one at a time."""
+        for profile in self.profiles:
+            for values in self._combos():
+                for seed in self.seeds:
+                    yield RunSpec(values, seed, profile)
 
     def overrides(self, values: Iterable[tuple[str, Any]]) -> dict:
         by_name = {p.name: p for p in self.params}
         return overrides_at({key: value for name, value in values for key in by_name[name].keys},
                             into=self.base)
 
-    def configs(self) -> dict[RunSpec, Config]:
-        """The config of every run, each combination built (and validated) once: ConfigError
-        naming the parameter values and the key before any run starts."""
-        out: dict[RunSpec, Config] = {}
+    @functools.cached_property
+    def combo_configs(self) -> dict[tuple, Config]:
+        """The config of each parameter combination and profile, (values, profile) -> Config,
+        each built and validated once (the first call; the grid's size checked first):
+        ConfigError naming the parameter values and the key before any run starts."""
+        self.check_size()
         built: dict[tuple, Config] = {}
-        for spec in self.specs():
-            combo = (spec.values, spec.profile)
-            if combo not in built:
+        for profile in self.profiles:
+            for values in self._combos():
                 try:
-                    built[combo] = build_config(profile=spec.profile, config_file=self.config_file,
-                                                overrides=self.overrides(spec.values))
+                    built[values, profile] = build_config(
+                        profile=profile, config_file=self.config_file,
+                        overrides=self.overrides(values))
                 except ConfigError as exc:
-                    where = ", ".join(f"{n}={cell_text(v)}" for n, v in spec.values)
-                    raise ConfigError(f"{where or 'the base settings'} (profile {spec.profile}): "
+                    where = ", ".join(f"{n}={cell_text(v)}" for n, v in values)
+                    raise ConfigError(f"{where or 'the base settings'} (profile {profile}): "
                                       f"{exc}") from None
-            cfg = built[combo]
-            out[spec] = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=spec.seed))
-        return out
+        return built
+
+    def config(self, spec: RunSpec) -> Config:
+        """The config of one run: its combination's, with its seed."""
+        cfg = self.combo_configs[spec.values, spec.profile]
+        return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=spec.seed))
+
+    def configs(self) -> dict[RunSpec, Config]:
+        """The config of every run (see combo_configs)."""
+        return {spec: self.config(spec) for spec in self.specs()}
 
     def fingerprint(self) -> dict:
-        """What must match for a sweep folder to be resumed: the base settings and the file."""
-        digest = None
-        if self.config_file:
-            digest = hashlib.sha256(Path(self.config_file).read_bytes()).hexdigest()[:16]
-        return {"base": self.base, "config_file": self.config_file, "config_sha256": digest,
+        """What defines the runs, and must match for a sweep folder to be resumed: the base
+        settings (every run option), the parameters with their keys and values, the seeds and
+        profiles, and the content digests (sha256) of the config file and of every trajectory
+        file the runs read."""
+        trajectories = sorted({cfg.run.trajectory for cfg in self.combo_configs.values()})
+        return {"base": self.base, "config_file": self.config_file,
+                "config_sha256": file_digest(self.config_file),
                 "params": [p.name for p in self.params],
-                "keys": {p.name: list(p.keys) for p in self.params}}
+                "keys": {p.name: list(p.keys) for p in self.params},
+                "values": {p.name: [cell_text(v) for v in p.values] for p in self.params},
+                "seeds": list(self.seeds), "profiles": list(self.profiles),
+                "trajectory_sha256": {t: file_digest(t) for t in trajectories
+                                      if Path(t).is_file()}}
+
+
+def file_digest(path: str | None) -> str | None:
+    """The sha256 of a file's content (hex), None without one."""
+    if not path:
+        return None
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    return digest.hexdigest()

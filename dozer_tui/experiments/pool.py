@@ -5,10 +5,14 @@ warm-up that starts every worker before a timing.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
 import os
+import re
 import signal
+import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -20,10 +24,42 @@ from core.interfaces import ConfigError
 from .run import RunJob, run_job
 
 
-def _worker_init() -> None:
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this process when its parent (the forkserver, or the sweep
+    itself under spawn) dies, so a sweep killed by SIGKILL takes its workers with it."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+
+
+def _watch_sweep(sweep_pid: int) -> None:
+    """Leave as soon as the sweep process `sweep_pid` is gone (kill -9 included): checked twice
+    a second by a daemon thread, so no orphan finishes queued runs nobody records."""
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            try:
+                os.kill(sweep_pid, 0)
+            except ProcessLookupError:
+                os._exit(1)
+            except PermissionError:
+                pass
+            if os.getppid() == 1:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="sweep-watch", daemon=True).start()
+
+
+def _worker_init(sweep_pid: int) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the sweep, the workers finish
     # the run they are in
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    _watch_sweep(sweep_pid)
 
 
 class LocalPool:
@@ -33,8 +69,14 @@ class LocalPool:
     def __init__(self, jobs: int | None = None) -> None:
         self.jobs = jobs or os.cpu_count() or 1
         method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        context = multiprocessing.get_context(method)
+        if method == "forkserver":
+            # a worker forks with what a run needs already imported, so it is at once watching
+            # the sweep (_worker_init) rather than importing for seconds first
+            context.set_forkserver_preload(["dozer_tui.experiments.pool", "dozer_tui.assembly"])
         self._ex = concurrent.futures.ProcessPoolExecutor(
-            self.jobs, mp_context=multiprocessing.get_context(method), initializer=_worker_init)
+            self.jobs, mp_context=context, initializer=_worker_init,
+            initargs=(os.getpid(),))
 
     def describe(self) -> str:
         return f"{self.jobs} local worker{'s' if self.jobs != 1 else ''}"
@@ -64,6 +106,8 @@ class DaskPool:
         except ImportError:
             raise ConfigError("--scheduler needs the cluster extra: pip install "
                               "'dozer-tui[cluster]'") from None
+        if isinstance(address, str):
+            check_scheduler(address)
         try:
             self._client = Client(address, set_as_default=False, timeout="20s")
         except (OSError, TimeoutError) as exc:
@@ -125,10 +169,46 @@ def _outcome(fut) -> Any:
         return exc
 
 
+JOBS_PER_CORE = 4  # --jobs at most this many times the cores (DOZER_TUI_MAX_JOBS raises it)
+
+
+def max_jobs() -> int:
+    text = os.environ.get("DOZER_TUI_MAX_JOBS", "").strip()
+    if text:
+        try:
+            if int(text) >= 1:
+                return int(text)
+        except ValueError:
+            pass
+        raise ConfigError(f"DOZER_TUI_MAX_JOBS={text!r}: expected a whole number of at least 1")
+    return JOBS_PER_CORE * (os.cpu_count() or 1)
+
+
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+_ADDRESS = re.compile(r"(?P<scheme>[a-z]+)://(?P<host>\[[0-9a-fA-F:.]+\]|[A-Za-z0-9._-]+)"
+                      r":(?P<port>[0-9]{1,5})/?")
+
+
+def check_scheduler(address: str) -> None:
+    """ConfigError unless `address` is SCHEME://HOST:PORT (SCHEMES, port 1-65535)."""
+    m = _ADDRESS.fullmatch(address.strip())
+    if m is None or m["scheme"] not in SCHEMES or not 1 <= int(m["port"]) <= 65535:
+        raise ConfigError(f"--scheduler {address!r}: expected tcp://HOST:PORT (e.g. "
+                          f"tcp://10.0.0.5:8786; schemes {', '.join(SCHEMES)}, port 1-65535)")
+
+
+def check_pool_arguments(jobs: int | None = None, scheduler: str | None = None) -> None:
+    """ConfigError for a --jobs out of [1, max_jobs()] or a malformed --scheduler, at once."""
+    if jobs is not None and not 1 <= jobs <= max_jobs():
+        raise ConfigError(f"--jobs must be from 1 to {max_jobs()} ({JOBS_PER_CORE} x the cores; "
+                          f"set DOZER_TUI_MAX_JOBS to raise it), got {jobs}")
+    if isinstance(scheduler, str):
+        check_scheduler(scheduler)
+
+
 def open_pool(jobs: int | None = None, scheduler: str | None = None):
     """A LocalPool, or a DaskPool when `scheduler` is given."""
-    if jobs is not None and jobs < 1:
-        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
+    check_pool_arguments(jobs, scheduler)
     return DaskPool(scheduler) if scheduler else LocalPool(jobs)
 
 
