@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from core.calibration import load_calibration, resolve_calibration
+from core.calibration import CalibrationError, load_calibration, resolve_calibration
 from core.config import Bound, Config, build_config, overrides_at, value_at
 from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
@@ -151,12 +151,17 @@ def calibration_of(ref: str | None, sessions_dir: str | Path | None = None
                    ) -> tuple[Calibration | None, str]:
     """The calibration `--calibration` names and its path: a file as it is (it needs no sessions
     folder), else the entry of that name in the library of the sessions folder (`sessions_dir`,
-    as --sessions-dir gives it); (None, "") without one. CalibrationError says what is wrong."""
+    as --sessions-dir gives it); (None, "") without one. ConfigError (bad input: exit 2) says
+    what is wrong."""
     if not ref:
         return None, ""
     given = Path(ref)
-    path = given if given.is_file() else resolve_calibration(ref, resolve_sessions_dir(sessions_dir))
-    return load_calibration(path), str(path)
+    try:
+        path = given if given.is_file() else resolve_calibration(ref,
+                                                                 resolve_sessions_dir(sessions_dir))
+        return load_calibration(path), str(path)
+    except CalibrationError as exc:
+        raise ConfigError(f"--calibration: {exc}") from None
 
 
 @dataclass

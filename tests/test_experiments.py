@@ -349,9 +349,9 @@ def test_sweep_and_tune_run_through_a_calibration_as_batch_does(tmp_path, capsys
         "--sessions-dir", str(tmp_path / "batch")))
     assert rows["through"]["true_rms_total_mm"] != rows["without"]["true_rms_total_mm"]
     # a name that is neither a file nor in the library: refused before any run, named, with
-    # batch's exit code for it
+    # the exit code of bad input (2), as batch gives it
     assert main(["tune", "--controller", "stanley", "--calibration", "no-such-cal", "--budget", "2",
-                 "--train-seeds", "1", "--test-seeds", "2", "--out", str(tmp_path / "t.toml")]) == 1
+                 "--train-seeds", "1", "--test-seeds", "2", "--out", str(tmp_path / "t.toml")]) == 2
     assert "no-such-cal" in capsys.readouterr().err and not (tmp_path / "t.toml").exists()
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from core.calibration import CalibrationError
 from core.interfaces import ConfigError
 
 from ..experiments.aggregate import aggregate, format_aggregate, plot_sweep, write_aggregate
@@ -61,10 +60,7 @@ def handler(args) -> int:
     plan.check_size()  # counted before anything is built
     check_pool_arguments(args.jobs, args.scheduler)
     plan.combo_configs  # noqa: B018 - every key and value checked before the pool starts
-    try:  # a calibration that cannot be found or read is bad input (exit 2)
-        calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
-    except CalibrationError as exc:
-        raise ConfigError(f"--calibration: {exc}") from None
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out)
     with sweep_folder(out, sweep_fingerprint(plan, calibration_ref)):
         pool = open_pool(args.jobs, args.scheduler)

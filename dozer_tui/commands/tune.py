@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 from core.config import build_config
-from core.calibration import CalibrationError
 from core.interfaces import ConfigError
 
 from ..experiments.plan import parse_seeds
@@ -61,10 +60,7 @@ def handler(args) -> int:
     if not base.controller.precontrol and args.controller == "pid":
         raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
                           "is off in this configuration")
-    try:  # a calibration that cannot be found or read is bad input (exit 2)
-        calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
-    except CalibrationError as exc:
-        raise ConfigError(f"--calibration: {exc}") from None
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
     pool = open_pool(args.jobs, args.scheduler)
     bar = ProgressBar(args.budget + 2, f"tune {args.controller}")
