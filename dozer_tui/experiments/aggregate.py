@@ -5,12 +5,14 @@ profile, as a file, a text table and plots against each swept parameter.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from core.analysis import CELL_KEYS
+from core.files import atomic_write, atomic_write_text
 
 from .plan import SweepParam
 from .results import RESULT_FIGURES
@@ -53,14 +55,16 @@ def aggregate(rows: list[dict], param_names: Sequence[str],
 
 
 def write_aggregate(path: Path, table: list[dict]) -> None:
+    """aggregate.csv, replaced atomically (a full disk leaves the last one whole)."""
     if not table:
         return
-    with Path(path).open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(table[0]), lineterminator="\n")
-        writer.writeheader()
-        for row in table:
-            writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) and math.isfinite(v)
-                                 else "" if isinstance(v, float) else v) for k, v in row.items()})
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(table[0]), lineterminator="\n")
+    writer.writeheader()
+    for row in table:
+        writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) and math.isfinite(v)
+                             else "" if isinstance(v, float) else v) for k, v in row.items()})
+    atomic_write_text(path, out.getvalue())
 
 
 def format_aggregate(table: list[dict], param_names: Sequence[str]) -> str:
@@ -122,7 +126,7 @@ def plot_sweep(table: list[dict], params: Sequence[SweepParam], out_dir: Path) -
         axes[0][-1].legend(fontsize=7)
         fig.tight_layout()
         path = Path(out_dir) / f"rms_vs_{p.name.replace('+', '_')}.png"
-        fig.savefig(path, dpi=110)
+        atomic_write(path, lambda fh, fig=fig: fig.savefig(fh, format="png", dpi=110))
         plt.close(fig)
         written.append(path)
     return written
