@@ -12,7 +12,7 @@ import stat
 import threading
 from collections.abc import Callable
 from dataclasses import asdict, is_dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
@@ -98,13 +98,13 @@ def dumps_json(value: Any, indent: int | None = None) -> str:
 def utc_iso(when: datetime | None = None, timespec: str = "microseconds") -> str:
     """ISO 8601 UTC time ending in Z, e.g. 2026-12-15T20:30:00.123456Z; now unless `when`.
     `timespec` as for datetime.isoformat ("seconds" drops the fraction)."""
-    when = datetime.now(timezone.utc) if when is None else when.astimezone(timezone.utc)
+    when = datetime.now(UTC) if when is None else when.astimezone(UTC)
     return when.isoformat(timespec=timespec).replace("+00:00", "Z")
 
 
 def utc_stamp(when: datetime | None = None) -> str:
     """Compact UTC time for file and folder names, e.g. 20261215T203000Z; now unless `when`."""
-    when = datetime.now(timezone.utc) if when is None else when.astimezone(timezone.utc)
+    when = datetime.now(UTC) if when is None else when.astimezone(UTC)
     return when.strftime("%Y%m%dT%H%M%SZ")
 
 

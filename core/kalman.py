@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import bisect
 import math
-from math import cos as _cos, sin as _sin
+from math import cos as _cos
+from math import sin as _sin
 
 import numpy as np
 import scipy.linalg

@@ -2,13 +2,14 @@
 
 Per track: dead band and quantisation of the command, first-order actuator lag, multiplicative
 Ornstein-Uhlenbeck speed noise, longitudinal slip that grows with the turning rate (outer track
-slips more), saturation at the maximum track speed. Body: yaw rate from the speed difference over
-an expanded effective gauge (chi * B), lateral skid from the ICR shift, exact arc integration on a
+slips more), saturation at the maximum track speed. Body: yaw rate from the speed difference over an
+expanded effective gauge (chi * B), lateral skid from the ICR shift, exact arc integration on a
 fixed step grid (the vehicle model's `track_arc_increment`, written out in the step loop). Fault
-injection, to rehearse the runner's safety stops: from `track_fault_at_s` on, a stuck track stands still and ignores every
-command (a stalled drive: the other track alone cannot hold the path), a runaway sends both
-tracks to the maximum speed whatever they are told (stop included). The software side never reads this
-module's parameters; it only sees the simulated instruments built on top of it.
+injection, to rehearse the runner's safety stops: from `track_fault_at_s` on, a stuck track stands
+still and ignores every command (a stalled drive: the other track alone cannot hold the path), a
+runaway sends both tracks to the maximum speed whatever they are told (stop included). The software
+side never reads this module's parameters; it only sees the simulated instruments built on top of
+it.
 
 The plant advances lazily: whoever needs its state at time t (the simulated total station, the
 simulated interface box, the truth recorder) calls `advance_to(t)`. Steps between command changes

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from math import cos as _cos, sin as _sin
+from math import cos as _cos
+from math import sin as _sin
 
 import numpy as np
 

@@ -13,8 +13,7 @@ from typing import TYPE_CHECKING
 
 from core.calibration import Calibration, apply_calibration, save_calibration
 from core.config import Config, to_dict
-from core.controllers import (build_controller, guided_point_for, law_record, resolve_law,
-                              term_columns)
+from core.controllers import build_controller, guided_point_for, law_record, resolve_law, term_columns
 from core.interfaces import Clock, VirtualClock
 from core.session import SAMPLE_COLUMNS, SessionWriter, recover_crashed, software_version
 from core.trajectory import export_csv, load_for_run

@@ -18,9 +18,8 @@ from core.interfaces import ConfigError, DozerError
 from core.session import software_version
 from core.session.log import LEVELS, logging_shown, parse_level
 
-from .commands import batch, bench, calibration, emulate, instrument, sessions, trajectory
+from .commands import batch, bench, calibration, emulate, instrument, replay, sessions, sweep, trajectory, tune
 from .commands import filter as filter_fit
-from .commands import replay, sweep, tune
 from .options import RunOptions, add_run_arguments
 
 SUBCOMMANDS = (trajectory, calibration, instrument, emulate, sessions, replay, bench, sweep, tune,

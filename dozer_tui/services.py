@@ -13,8 +13,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from core.calibration import (Calibration, default_calibration_name, plot_calibration,
-                              save_calibration, save_to_library)
+from core.calibration import Calibration, default_calibration_name, plot_calibration, save_calibration, save_to_library
 from core.calibration.drives import trajectory_kappa_range
 from core.calibration.job import CalibrationJob, RepositionRequest, Rig
 from core.config import Config

@@ -13,9 +13,9 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from core.config import VoltageConfig, VoltageMap
 from core.interfaces import DozerError, Identity, InstrumentError, TrackCommand
@@ -324,7 +324,7 @@ class InterfaceBox(LineReader):
 
     # -- life cycle ------------------------------------------------------------------------------
 
-    def open(self) -> "InterfaceBox":
+    def open(self) -> InterfaceBox:
         """Open the port, identify the box, set its standstill voltages and watchdog time."""
         with self._lock:
             self._open_port()
@@ -389,7 +389,7 @@ class InterfaceBox(LineReader):
         if lines is not None:
             lines.close()
 
-    def __enter__(self) -> "InterfaceBox":
+    def __enter__(self) -> InterfaceBox:
         return self.open()
 
     def __exit__(self, *exc) -> None:

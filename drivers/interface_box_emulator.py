@@ -10,15 +10,30 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from core.config import VoltageConfig
 
 from .emulator_link import PtyServed
-from .interface_box import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG,
-                            MAX_LINE_BYTES, NAK_RANGE, NAK_SYNTAX, NAK_UNKNOWN, FrameError,
-                            build_frame, format_volts, parse_frame, parse_seq, parse_volts,
-                            quantise_volts, speed_for_volts, standstill_volts)
+from .interface_box import (
+    FLAG_CLAMP_L,
+    FLAG_CLAMP_R,
+    FLAG_STANDSTILL,
+    FLAG_WATCHDOG,
+    MAX_LINE_BYTES,
+    NAK_RANGE,
+    NAK_SYNTAX,
+    NAK_UNKNOWN,
+    FrameError,
+    build_frame,
+    format_volts,
+    parse_frame,
+    parse_seq,
+    parse_volts,
+    quantise_volts,
+    speed_for_volts,
+    standstill_volts,
+)
 from .serial_lines import LineSplitter
 
 ApplyFn = Callable[[float, float, float], None]

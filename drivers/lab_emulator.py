@@ -14,7 +14,8 @@ from dataclasses import replace
 from core.config import Config
 from core.plant import Plant
 
-from .geocom_emulator import EmulatorConfig, serve_on_pty as serve_geocom
+from .geocom_emulator import EmulatorConfig
+from .geocom_emulator import serve_on_pty as serve_geocom
 from .interface_box_emulator import serve_on_pty as serve_box
 
 

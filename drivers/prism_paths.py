@@ -7,7 +7,7 @@ keeps a path at its start until a total-station emulator first locks on.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 PrismPath = Callable[[float], tuple]
 

@@ -10,8 +10,9 @@ the TUI's Connect screen; neither restarts the program.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Callable, Iterable, TypeVar
+from typing import TypeVar
 
 from core.interfaces import InstrumentError
 

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from core.interfaces import InstrumentError
 
@@ -240,7 +240,7 @@ class ReaderThread:
         self.error: Exception | None = None
         self._thread = threading.Thread(target=self._run, name=f"{what}-reader {url}", daemon=True)
 
-    def start(self) -> "ReaderThread":
+    def start(self) -> ReaderThread:
         self._thread.start()
         return self
 

@@ -25,15 +25,14 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from core.interfaces import ConfigError, Identity, InstrumentError, LockState, Measurement
 
 from .reconnect import Backoff, ReconnectCancelled, retry_with_backoff
-from .serial_lines import (LineReader, LineSplitter, PortLost, RawLog, ReaderThread, open_serial,
-                           port_failure)
+from .serial_lines import LineReader, LineSplitter, PortLost, RawLog, ReaderThread, open_serial, port_failure
 
 log = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from .emulator_link import PtyServed
 from .sps930 import Sps930Settings, enh_to_polar, format_time_of_day

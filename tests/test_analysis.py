@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from core.analysis import (SEGMENT_TYPES, format_comparison, format_rms_table, histogram,
-                           max_abs_table, rms_table, summary_from_columns)
+from core.analysis import (
+    SEGMENT_TYPES,
+    format_comparison,
+    format_rms_table,
+    histogram,
+    max_abs_table,
+    rms_table,
+    summary_from_columns,
+)
 
 
 def columns(rows):

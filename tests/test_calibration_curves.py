@@ -13,11 +13,16 @@ from scipy.interpolate import PchipInterpolator
 
 from core.calibration.figure import plot_calibration
 from core.calibration.fitting import build_calibration, combine_repeats, process_drive
-from core.calibration.model import (Calibration, CalibrationError, CurvePoint, DriveResult,
-                                    SpeedCurve)
+from core.calibration.model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
 from core.calibration.report import format_calibration
-from core.calibration.store import (library_dir, list_library, load_calibration,
-                                    resolve_calibration, save_calibration, save_to_library)
+from core.calibration.store import (
+    library_dir,
+    list_library,
+    load_calibration,
+    resolve_calibration,
+    save_calibration,
+    save_to_library,
+)
 from core.interfaces import DozerError
 from core.vehicle import curvature_from_p
 

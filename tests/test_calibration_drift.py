@@ -12,8 +12,7 @@ import pytest
 
 from core.calibration import apply_calibration, format_calibration
 from core.calibration.drift import combine_lags, start_lag, windowed_curvature
-from core.calibration.drives import (drift_duration_s, plan_calibration,
-                                     true_curvature_response, trajectory_kappa_range)
+from core.calibration.drives import drift_duration_s, plan_calibration, trajectory_kappa_range, true_curvature_response
 from core.calibration.store import calibration_to_dict, load_calibration, save_calibration
 from core.config import build_config
 from core.trajectory import load_trajectory

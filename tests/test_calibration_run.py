@@ -8,13 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.calibration.drives import (FLOOR_MARGIN_M, PLANNING_GAUGE_FACTOR, inside_floor,
-                                     plan_calibration, true_curvature_response)
+from core.calibration.drives import (
+    FLOOR_MARGIN_M,
+    PLANNING_GAUGE_FACTOR,
+    inside_floor,
+    plan_calibration,
+    true_curvature_response,
+)
 from core.calibration.store import load_calibration, save_to_library
 from core.config import build_config
-from core.vehicle import curvature_from_p
 from core.interfaces import VirtualClock
 from core.session import load_session
+from core.vehicle import curvature_from_p
 from dozer_tui.services import CalibrationJob, calibrate_simulated, simulated_calibration_rig
 
 CLI = [sys.executable, "-m", "dozer_tui"]

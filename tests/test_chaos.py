@@ -2,11 +2,12 @@
 
 Virtual time, seeded (run k draws from `random.Random(SEED + k)`; a failure names k and what it
 drew, and `CHAOS_RUNS=k1,k2` replays only those). The faults: a track stuck or running away, the
-prism lost for good, the total station's port lost (its driver raises), bursts of lock loss or dropouts, frozen positions, a disk that fills up under
-the session writer (the writer's `Disk` hook) or a session folder made read-only, and a SIGTERM / SIGINT / SIGHUP delivered to this
-process at a random cycle, handled by batch mode's own signal handler (`SignalStop`), or an
-emergency stop. The runs are a few seconds of simulated time: a short open path (completes at its
-end) or a fraction of a lap of the oval (always stopped by a signal if nothing else ends it).
+prism lost for good, the total station's port lost (its driver raises), bursts of lock loss or
+dropouts, frozen positions, a disk that fills up under the session writer (the writer's `Disk` hook)
+or a session folder made read-only, and a SIGTERM / SIGINT / SIGHUP delivered to this process at a
+random cycle, handled by batch mode's own signal handler (`SignalStop`), or an emergency stop. The
+runs are a few seconds of simulated time: a short open path (completes at its end) or a fraction of
+a lap of the oval (always stopped by a signal if nothing else ends it).
 
 Every run must end with: a final status and a reason (the same in the result and the manifest),
 the tracks commanded to stop (the simulated box's last command), every row of samples.csv and
@@ -36,8 +37,8 @@ from core.session.reader import count_rows, read_csv_table, read_events, recompu
 from core.session.schema import FINAL_STATUSES, SessionError
 from core.session.writer import SPACE_RESERVE, SessionWriter
 from core.trajectory import load_trajectory
-from dozer_tui.commands.batch import SignalStop
 from dozer_tui.assembly import prepare_run
+from dozer_tui.commands.batch import SignalStop
 from dozer_tui.options import Setup
 from drivers.serial_lines import PortLost, port_failure
 from tests.faults import CallbackClock, FullDisk, RefusingDisk

@@ -32,8 +32,8 @@ from core.session.writer import WAKE_ROWS, SessionWriter
 from core.trajectory import load_trajectory
 from core.trajectory.export import export_csv
 from core.trajectory.geometry import TrajectoryError
-from dozer_tui.cli import main
 from dozer_tui.assembly import prepare_run
+from dozer_tui.cli import main
 from dozer_tui.options import Setup
 from tests.faults import FullDisk
 

@@ -29,7 +29,6 @@ from dozer_tui.experiments.results import read_results, result_columns
 from dozer_tui.experiments.sweep import run_sweep
 from tests.waits import wait_until
 
-
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -7,9 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from core.calibration.circlefit import (fit_arc_curvature, fit_circle_algebraic, fit_circle_geometric,
-                            fit_circle_robust, fit_line, heading_change_estimate,
-                            prism_to_cg_radius, ransac_circle, swept_angle)
+from core.calibration.circlefit import (
+    fit_arc_curvature,
+    fit_circle_algebraic,
+    fit_circle_geometric,
+    fit_circle_robust,
+    fit_line,
+    heading_change_estimate,
+    prism_to_cg_radius,
+    ransac_circle,
+    swept_angle,
+)
 
 XC, YC = 2.0, -1.0
 

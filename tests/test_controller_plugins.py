@@ -21,8 +21,8 @@ from core.controllers import BUILT_IN, CONTROLLERS, resolve_law
 from core.interfaces import ConfigError, VirtualClock
 from core.session import load_session
 from core.trajectory import load_trajectory
-from dozer_tui.cli import main
 from dozer_tui.assembly import prepare_run
+from dozer_tui.cli import main
 from dozer_tui.options import Setup
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,8 +13,8 @@ from core.controllers import CONTROLLERS, build_controller, guided_point_for
 from core.controllers.lqr import lqr_gains, path_model
 from core.session import load_session
 from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
-from dozer_tui.cli import main
 from dozer_tui.assembly import run_simulated
+from dozer_tui.cli import main
 
 
 def _run(tmp_path, profile="nominal", laps=2, **controller):

@@ -22,8 +22,8 @@ from core.interfaces import VirtualClock
 from core.numeric import wrap_pi
 from core.session import load_session
 from core.trajectory import load_trajectory
-from dozer_tui.cli import main
 from dozer_tui.assembly import prepare_run
+from dozer_tui.cli import main
 from dozer_tui.options import Setup
 
 WIDE = {"max_lateral_deviation_m": 10.0, "max_heading_error_rad": 4.0, "floor_margin_m": 100.0}

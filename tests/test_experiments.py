@@ -223,9 +223,8 @@ def test_tune_reports_training_and_held_out_and_writes_a_usable_snippet(tmp_path
 
 
 def test_every_controller_has_tunables_inside_the_config_bounds():
-    from core.config import BOUNDS
+    from core.config import BOUNDS, value_at
     from core.controllers import CONTROLLERS
-    from core.config import value_at
     from dozer_tui.experiments.tune import TUNABLES
 
     assert set(TUNABLES) == set(CONTROLLERS)

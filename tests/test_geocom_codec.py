@@ -7,12 +7,26 @@ import sys
 import pytest
 
 from drivers.geocom import (
-    InstrumentClockMap, Result, build_request, classify, decode_bool, decode_byte, decode_double,
-    decode_long, decode_string, default_timeout_s, encode_param, format_double, format_reply,
-    parse_reply, parse_request, return_code_name, split_values, wrap_delta_ms,
+    InstrumentClockMap,
+    Result,
+    build_request,
+    classify,
+    decode_bool,
+    decode_byte,
+    decode_double,
+    decode_long,
+    decode_string,
+    default_timeout_s,
+    encode_param,
+    format_double,
+    format_reply,
+    parse_reply,
+    parse_request,
+    return_code_name,
+    split_values,
+    wrap_delta_ms,
 )
 from drivers.geocom_emulator import EmulatorConfig, GeoComEmulator, static_point
-
 
 # ---- requests ---------------------------------------------------------------------------------
 

@@ -7,16 +7,22 @@ import time
 
 import pytest
 import serial
+from waits import collect_until, raised_within, wait_until
 
 from core.interfaces import InstrumentError, LockState
 from drivers.geocom import (
-    GRC_COM_TIMEDOUT, GeoComSetup, GeoComTotalStation, build_request, decode_double, decode_long,
-    decode_string, parse_reply,
+    GRC_COM_TIMEDOUT,
+    GeoComSetup,
+    GeoComTotalStation,
+    build_request,
+    decode_double,
+    decode_long,
+    decode_string,
+    parse_reply,
 )
 from drivers.geocom_emulator import EmulatorConfig, serve_on_pty, serve_on_socket
 from drivers.prism_paths import circle_path, static_point
 from drivers.serial_lines import read_raw_log
-from waits import collect_until, raised_within, wait_until
 
 BAUD = 115200
 FAST = EmulatorConfig(t_proc_s=0.001, t_proc_meas_s=0.002, t_fa_s=0.02, t_search_min_s=0.02,

@@ -8,11 +8,11 @@ if scripted requests or reply bytes are left over at the end.
 import time
 
 import pytest
+from scripted_port import ScriptedPort
 
 from core.interfaces import InstrumentError, LockState, PositionSource
 from drivers.geocom import GRC_COM_TIMEDOUT, GeoComSetup, GeoComTotalStation
 from drivers.serial_lines import read_raw_log
-from scripted_port import ScriptedPort
 
 
 def Q(text):

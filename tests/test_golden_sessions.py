@@ -17,9 +17,19 @@ import json
 
 import pytest
 
-from tests.golden import (FILES, SCENARIOS, compare_calibration, compare_csv, compare_rms,
-                          compare_session, golden_calibration, record, record_calibration, report,
-                          run_batch)
+from tests.golden import (
+    FILES,
+    SCENARIOS,
+    compare_calibration,
+    compare_csv,
+    compare_rms,
+    compare_session,
+    golden_calibration,
+    record,
+    record_calibration,
+    report,
+    run_batch,
+)
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS))

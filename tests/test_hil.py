@@ -12,10 +12,10 @@ from core.interfaces import RealClock
 from core.plant import Plant
 from core.session import load_session
 from core.trajectory import load_trajectory
-from drivers.lab_emulator import EmulatedLab
-from dozer_tui.latency import epoch_to_command_s
 from dozer_tui.assembly import prepare_run
+from dozer_tui.latency import epoch_to_command_s
 from dozer_tui.options import Setup
+from drivers.lab_emulator import EmulatedLab
 
 
 @pytest.fixture

@@ -8,16 +8,30 @@ import time
 
 import pytest
 import serial
+from scripted_port import ScriptedPort
 
 from core.config import VoltageConfig, VoltageMap
 from core.interfaces import InstrumentError, TrackCommand, TrackCommandSink
 from drivers import interface_box
-from drivers.interface_box import (FLAG_CLAMP_L, FLAG_CLAMP_R, FLAG_STANDSTILL, FLAG_WATCHDOG,
-                                   Ack, FrameError, IdReply, InterfaceBox, Nak, build_frame,
-                                   checksum, parse_frame, parse_reply, set_frame, speed_for_volts)
+from drivers.interface_box import (
+    FLAG_CLAMP_L,
+    FLAG_CLAMP_R,
+    FLAG_STANDSTILL,
+    FLAG_WATCHDOG,
+    Ack,
+    FrameError,
+    IdReply,
+    InterfaceBox,
+    Nak,
+    build_frame,
+    checksum,
+    parse_frame,
+    parse_reply,
+    set_frame,
+    speed_for_volts,
+)
 from drivers.interface_box_emulator import InterfaceBoxEmulator, serve_on_pty
 from drivers.serial_lines import read_raw_log
-from scripted_port import ScriptedPort
 
 LAB = VoltageConfig()
 # Over a pty the ACK wait is generous: a loaded test machine can stall a thread for tens of ms.
@@ -26,7 +40,6 @@ PTY_ACK_S = 0.5
 
 
 from waits import wait_until  # noqa: E402
-
 
 # -- codec ------------------------------------------------------------------------------------------
 

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from core.config import FilterConfig
-from core.vehicle import ideal_kappa_of_p
 from core.interfaces import Measurement
 from core.kalman import DozerFilter
-from core.vehicle import arc_step, prism_position, track_speeds_from_p
+from core.vehicle import arc_step, ideal_kappa_of_p, prism_position, track_speeds_from_p
 
 D = 0.07
 GAUGE = 0.16
@@ -150,7 +149,7 @@ def test_update_is_filterpys_update_to_the_bit():
         H = np.array([[1.0, 0.0, -D * math.sin(th)], [0.0, 1.0, D * math.cos(th)]])
         hx = np.array(prism_position(ekf.x[0], ekf.x[1], th, D))
         z = np.array([m.e_m, m.n_m])
-        ref.update(z, lambda _: H, lambda _: hx)
+        ref.update(z, lambda _, H=H: H, lambda _, hx=hx: hx)
         ekf.update_prism(z, H, z - hx)
         assert np.array_equal(ekf.x, ref.x) and np.array_equal(ekf.P, ref.P)
         assert np.array_equal(ekf.K, ref.K) and np.array_equal(ekf.S, ref.S)

@@ -32,7 +32,7 @@ def test_round_trip_is_exact(tmp_path, name, origin):
     got = read_landxml(path)
     assert got.name == name and got.metres_per_unit == 1.0 and got.direction_convention == "ccw-from-north"
     assert [s[0] for s in got.specs] == [s[0] for s in specs]
-    for (k, L, k0, k1), (kt, Lt, k0t, k1t) in zip(got.specs, specs):
+    for (_k, L, k0, k1), (_kt, Lt, k0t, k1t) in zip(got.specs, specs):
         assert L == Lt and abs(k0 - k0t) < 1e-12 and abs(k1 - k1t) < 1e-12
     assert got.alignment.closed
     # Every coordinate along the path, absolute, to 1e-9 m.

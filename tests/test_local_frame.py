@@ -11,12 +11,12 @@ import pytest
 
 from core.config import build_config
 from core.interfaces import Measurement
-from core.trajectory.landxml import write_landxml
 from core.report.data import read_report_session
 from core.session import load_session
 from core.session.reader import recompute_summary
 from core.trajectory import load_trajectory
 from core.trajectory.frame import LocalFrame
+from core.trajectory.landxml import write_landxml
 from tests.simrun import run_to_end
 
 ORIGIN = (500000.0, 5000000.0)

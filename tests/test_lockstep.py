@@ -20,11 +20,10 @@ from core.config import build_config
 from core.interfaces import PacedClock, VirtualClock
 from core.session import load_session, recompute_summary
 from core.trajectory import load_trajectory
-from dozer_tui.tui.app import DozerApp
-from dozer_tui.cli import main
-from dozer_tui.options import RunOptions
 from dozer_tui.assembly import prepare_run
-from dozer_tui.options import Setup
+from dozer_tui.cli import main
+from dozer_tui.options import RunOptions, Setup
+from dozer_tui.tui.app import DozerApp
 
 FILES = ("samples.csv", "measurements.csv")
 ARGS = ["--laps", "1", "--speed", "0.2", "--seed", "5"]  # 55 s simulated

@@ -11,16 +11,15 @@ import json
 import re
 from pathlib import Path
 
+from waits import wait_until_ui as wait_until  # noqa: E402
 
 from core.analysis import CELL_KEYS
-from core.trajectory.landxml import write_landxml
 from core.report import write_report
 from core.session import load_session, session_summary
+from core.trajectory.landxml import write_landxml
 from dozer_tui.cli import main
 from dozer_tui.options import RunOptions
 from dozer_tui.tui.app import DozerApp
-
-from waits import wait_until_ui as wait_until  # noqa: E402
 
 
 def batch(tmp_path: Path, *args: str) -> tuple[int, str, Path]:

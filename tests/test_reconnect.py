@@ -13,21 +13,21 @@ import os
 import threading
 
 import pytest
+from waits import wait_until, wait_until_ui
 
 from core.config import build_config
 from core.interfaces import InstrumentError, RealClock
 from core.plant import Plant
 from core.session import load_session
 from core.trajectory import load_trajectory
+from dozer_tui.assembly import prepare_run
+from dozer_tui.commands import instrument
+from dozer_tui.options import Setup
 from drivers.geocom_emulator import EmulatorConfig, serve_on_pty
 from drivers.lab_emulator import EmulatedLab
 from drivers.prism_paths import static_point
 from drivers.reconnect import Backoff, ReconnectCancelled, retry_with_backoff
 from drivers.serial_lines import open_serial
-from dozer_tui.commands import instrument
-from dozer_tui.assembly import prepare_run
-from dozer_tui.options import Setup
-from waits import wait_until, wait_until_ui
 
 BAUD = 115200
 FAST = EmulatorConfig(t_proc_s=0.001, t_proc_meas_s=0.002, t_fa_s=0.02, t_search_min_s=0.02,
@@ -248,8 +248,8 @@ def test_a_vanished_station_port_aborts_the_run_and_a_new_run_needs_no_restart(l
 
 
 async def test_connect_screen_waits_for_a_gone_port_and_shows_it(linked_lab, monkeypatch):
-    from dozer_tui.tui.app import DozerApp
     from dozer_tui.options import RunOptions
+    from dozer_tui.tui.app import DozerApp
     from dozer_tui.tui.screens.connect import ConnectScreen
 
     lab, setup, ts_link, box_link = linked_lab

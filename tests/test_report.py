@@ -131,8 +131,8 @@ def test_the_cli_leaves_matplotlib_and_textual_unloaded_until_a_report_is_asked(
 
 
 async def test_the_summary_key_writes_the_report(sessions):
-    from dozer_tui.tui.app import DozerApp
     from dozer_tui.options import RunOptions
+    from dozer_tui.tui.app import DozerApp
 
     path = sessions[1]
     app = DozerApp(RunOptions(sessions_dir=path.parent), install_signals=False)

@@ -6,8 +6,7 @@ import threading
 
 import serial
 
-from drivers.serial_lines import (RAW_LOG_HEADER, LineReader, LineSplitter, RawLog, ReaderThread,
-                                  read_raw_log)
+from drivers.serial_lines import RAW_LOG_HEADER, LineReader, LineSplitter, RawLog, ReaderThread, read_raw_log
 
 
 def test_lines_of_one_burst_are_stamped_apart_by_their_wire_time():

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from waits import wait_until
 
 from core.analysis import SEGMENT_TYPES, summary_from_columns
 from core.interfaces import DozerError, Measurement
@@ -29,7 +30,6 @@ from core.session.recovery import recover_crashed
 from core.session.schema import MEASUREMENT_COLUMNS, SAMPLE_COLUMNS, SessionError, format_value
 from core.session.writer import SessionWriter
 from dozer_tui.commands import sessions as sessions_command
-from waits import wait_until
 
 
 def make_rows(n, seed=3):

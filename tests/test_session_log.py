@@ -10,17 +10,16 @@ import logging
 import threading
 
 from faults import CallbackClock
+from test_interface_box import LAB, PTY_ACK_S
 from waits import wait_until, wait_until_ui
 
 from core.interfaces import VirtualClock
 from core.session import SessionWriter, read_events
 from core.session.log import LogTap, logging_shown
 from core.session.writer import Disk
+from dozer_tui.cli import main
 from drivers.interface_box import InterfaceBox
 from drivers.interface_box_emulator import serve_on_pty
-from dozer_tui.cli import main
-
-from test_interface_box import LAB, PTY_ACK_S
 
 
 def log_events(session_path) -> list[dict]:
@@ -185,8 +184,8 @@ def test_log_level_is_accepted_in_any_case_by_batch(tmp_path):
 
 
 async def test_the_tui_status_line_shows_the_newest_driver_warning(tmp_path):
-    from dozer_tui.tui.app import DozerApp
     from dozer_tui.options import RunOptions
+    from dozer_tui.tui.app import DozerApp
 
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(100, 30)) as pilot:

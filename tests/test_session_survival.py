@@ -17,8 +17,8 @@ from core.interfaces import VirtualClock
 from core.session import list_sessions, load_session, recover_crashed
 from core.session.reader import recompute_summary
 from core.trajectory import load_trajectory
-from dozer_tui.cli import main
 from dozer_tui.assembly import prepare_run
+from dozer_tui.cli import main
 from dozer_tui.options import Setup
 
 CLI = [sys.executable, "-m", "dozer_tui"]

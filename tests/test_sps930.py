@@ -8,11 +8,20 @@ import time
 import pytest
 
 from core.interfaces import ConfigError, InstrumentError, LockState, PositionSource
-from drivers.sps930 import (InstrumentClock, RecordParser, Sps930Settings, Sps930Stream,
-                            enh_to_polar, format_time_of_day, parse_line, parse_time_of_day_s,
-                            polar_to_enh, record_position)
 from drivers.prism_paths import circle_path
 from drivers.serial_lines import read_raw_log
+from drivers.sps930 import (
+    InstrumentClock,
+    RecordParser,
+    Sps930Settings,
+    Sps930Stream,
+    enh_to_polar,
+    format_time_of_day,
+    parse_line,
+    parse_time_of_day_s,
+    polar_to_enh,
+    record_position,
+)
 from drivers.sps930_emulator import format_record, serve_on_pty
 
 XYZ = Sps930Settings()

@@ -12,8 +12,16 @@ import pytest
 from scipy.special import fresnel
 
 from core.interfaces import DozerError
-from core.trajectory import (EXPORT_HEADER, SEGMENT_TYPES, Projection, Projector, TrajectoryError,
-                             builtin_names, export_csv, load_trajectory)
+from core.trajectory import (
+    EXPORT_HEADER,
+    SEGMENT_TYPES,
+    Projection,
+    Projector,
+    TrajectoryError,
+    builtin_names,
+    export_csv,
+    load_trajectory,
+)
 
 R_OVAL, LC_OVAL = 0.75, 0.50
 LS_OVAL = 5.5 - math.pi * R_OVAL - LC_OVAL  # 2.6438 m
@@ -240,7 +248,8 @@ def test_projector_does_not_jump_branches_at_the_eight_crossing():
     for s in s_true:
         e, n = _normal_offset(t, s, rng.normal(0.0, 0.002))
         foot = pj.update(e, n)
-        assert abs(foot.station_m - s % t.length_m) < 1e-3 or abs(abs(foot.station_m - s % t.length_m) - t.length_m) < 1e-3
+        gap = abs(foot.station_m - s % t.length_m)
+        assert gap < 1e-3 or abs(gap - t.length_m) < 1e-3
         glob = t.project(e, n)
         jumps += abs(glob.station_m - foot.station_m) > 1.0
     assert pj.laps_completed == 1

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from core.config import build_config
+from core.trajectory import TrajectoryError, load_for_run, load_trajectory, pointfile
 from core.trajectory.landxml import write_landxml
-from core.trajectory import TrajectoryError, load_for_run, load_trajectory
-from core.trajectory import pointfile
 from dozer_tui.cli import main
 
 ANGLE_RAD = 0.7  # an arbitrary rotation of the survey frame

@@ -16,7 +16,7 @@ import pytest
 
 from core.config import build_config
 from core.session import recover_session
-from core.session.reader import recompute_summary, read_events
+from core.session.reader import read_events, recompute_summary
 from core.session.writer import SPACE_RESERVE, SessionWriter
 from tests.faults import CallbackClock, FullDisk, RefusingDisk
 from tests.simrun import simulated_run

@@ -1,6 +1,7 @@
 """A small scripted grid search of one controller's gains on the simulator's training seeds.
 
-    python -m tools.tune_controllers CONTROLLER PROFILE '{"key": [v1, v2], ...}' [--seeds 1,2,3] [--laps 3] [--calibrated]
+    python -m tools.tune_controllers CONTROLLER PROFILE '{"key": [v1, v2], ...}' \
+        [--seeds 1,2,3] [--laps 3] [--calibrated]
         [--extra '{...}'] [--override '{"table": {...}}']
 
 Keys are those of the `[controller.TABLE]` table (for `pid`: `gains_precontrol.kp` and the like,

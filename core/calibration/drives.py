@@ -15,7 +15,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-
 from ..interfaces import DozerError
 from ..plant import steady_state_curvature
 from ..vehicle import curvature_from_p, p_from_curvature, track_speeds_from_p

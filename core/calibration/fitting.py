@@ -26,10 +26,17 @@ import numpy as np
 
 from ..files import utc_iso
 from .circlefit import decimated_path, heading_change_estimate
-from .drift import (combine_lags, prism_to_cg_curvature, start_lag, window_count,
-                    windowed_curvature)
-from .model import (KIND_CIRCLE, KIND_DEAD_ZONE, KIND_LINE, Calibration, CalibrationError,
-                    CurvePoint, DriveResult, SpeedCurve)
+from .drift import combine_lags, prism_to_cg_curvature, start_lag, window_count, windowed_curvature
+from .model import (
+    KIND_CIRCLE,
+    KIND_DEAD_ZONE,
+    KIND_LINE,
+    Calibration,
+    CalibrationError,
+    CurvePoint,
+    DriveResult,
+    SpeedCurve,
+)
 
 DEFAULT_WINDOWS = 12  # windows per drive ([calibration] windows)
 

@@ -327,7 +327,8 @@ class Calibration:
             if b - a < 1e-15:
                 res[n] = a
                 continue
-            f = lambda k: float(self.p_of_kappa(k, speed_mps)) - y  # noqa: E731
+            def f(k, y=y):
+                return float(self.p_of_kappa(k, speed_mps)) - y
             fa, fb = f(a), f(b)
             if fa == 0.0 or fb == 0.0 or fa * fb > 0:  # flat (clipped) ends: take the nearer root
                 res[n] = a if abs(fa) <= abs(fb) else b

@@ -32,10 +32,17 @@ from ..interfaces import DozerError
 from ..runner.guards import FloorRectangle, FrozenStation, OverSpeed, StandingStill
 from ..runner.loop import ControlLoop
 from ..runner.records import Stop
-from ..session import (MEASUREMENT_COLUMN_INFO, MEASUREMENT_COLUMNS, MEASUREMENTS, SAMPLES,
-                       SUMMARY, SessionWriter, describe_columns, software_version)
-from ..session.schema import (CALIBRATION_SAMPLE_COLUMN_INFO, CALIBRATION_SAMPLE_COLUMNS,
-                              KIND_CALIBRATION)
+from ..session import (
+    MEASUREMENT_COLUMN_INFO,
+    MEASUREMENT_COLUMNS,
+    MEASUREMENTS,
+    SAMPLES,
+    SUMMARY,
+    SessionWriter,
+    describe_columns,
+    software_version,
+)
+from ..session.schema import CALIBRATION_SAMPLE_COLUMN_INFO, CALIBRATION_SAMPLE_COLUMNS, KIND_CALIBRATION
 from ..trajectory.frame import LocalFrame
 from ..vehicle import track_speeds_from_p
 from .drives import FLOOR_MARGIN_M, REST_S, SETTLE_S, TargetCheck, inside_floor

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from .base import (ControlInput, ControlLawError, Controller, ControlOutput, LawSetup,
-                   output_for_kappa)
+from .base import ControlInput, ControlLawError, Controller, ControlOutput, LawSetup, output_for_kappa
 from .registry import BUILT_IN, CONTROLLERS, Law, resolve_law
 
 if TYPE_CHECKING:

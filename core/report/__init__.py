@@ -14,9 +14,9 @@ Rooms: `data` (a session as the report reads it), `figures`, `markdown`.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 from ..files import atomic_write_text
 from ..interfaces import ConfigError

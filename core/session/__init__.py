@@ -16,18 +16,43 @@ version and source revision in the manifest), `log` (the project's log records i
 session, the status line and stderr). The names below are re-exported from them.
 """
 
-from .catalog import (ENV_SESSIONS_DIR, export_session, list_sessions, resolve_sessions_dir,
-                      session_info)
+from .catalog import ENV_SESSIONS_DIR, export_session, list_sessions, resolve_sessions_dir, session_info
 from .provenance import software_version
-from .reader import (Session, current_names, load_session, manifest_excluded_laps, read_csv_columns, read_events,
-                     describe_left_out, guided_point_name, manifest_run_in_m,
-                     mixed_points_note, session_summary,
-                     read_manifest, recompute_summary)
+from .reader import (
+                      Session,
+                      current_names,
+                      describe_left_out,
+                      guided_point_name,
+                      load_session,
+                      manifest_excluded_laps,
+                      manifest_run_in_m,
+                      mixed_points_note,
+                      read_csv_columns,
+                      read_events,
+                      read_manifest,
+                      recompute_summary,
+                      session_summary,
+)
 from .recovery import recover_crashed, recover_session
-from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMN_INFO, MEASUREMENT_COLUMNS,
-                     MEASUREMENTS, SAMPLE_COLUMN_INFO, SAMPLE_COLUMNS, SAMPLES, SCHEMA_VERSION,
-                     STATUSES, SUMMARY, TEXT_COLUMNS, SessionError, column_unit, describe_columns,
-                     format_value)
+from .schema import (
+                      EVENTS,
+                      FINAL_STATUSES,
+                      MANIFEST,
+                      MEASUREMENT_COLUMN_INFO,
+                      MEASUREMENT_COLUMNS,
+                      MEASUREMENTS,
+                      SAMPLE_COLUMN_INFO,
+                      SAMPLE_COLUMNS,
+                      SAMPLES,
+                      SCHEMA_VERSION,
+                      STATUSES,
+                      SUMMARY,
+                      TEXT_COLUMNS,
+                      SessionError,
+                      column_unit,
+                      describe_columns,
+                      format_value,
+)
 from .writer import SessionWriter
 
 __all__ = [

@@ -14,8 +14,7 @@ from typing import Any
 from ..files import atomic_write
 from .liveness import writer_alive
 from .reader import read_json, read_manifest, samples_cut_short, summary_total
-from .schema import (EVENTS, FINAL_STATUSES, KIND_CALIBRATION, MANIFEST, SAMPLES, SUMMARY,
-                     SessionError, session_kind)
+from .schema import EVENTS, FINAL_STATUSES, KIND_CALIBRATION, MANIFEST, SAMPLES, SUMMARY, SessionError, session_kind
 from .unclosed import with_stop_record
 
 ENV_SESSIONS_DIR = "DOZER_TUI_SESSIONS"

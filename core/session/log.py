@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 from ..interfaces import ConfigError
 
-
 PROJECT_LOGGERS = ("core", "drivers")
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
           "error": logging.ERROR}

@@ -14,8 +14,19 @@ from typing import Any
 import numpy as np
 
 from ..analysis import summary_from_columns
-from .schema import (EVENTS, KIND_CALIBRATION, MANIFEST, MEASUREMENTS, RENAMED_COLUMNS, SAMPLES,
-                     SCHEMA_VERSION, SUMMARY, TEXT_COLUMNS, SessionError, session_kind)
+from .schema import (
+    EVENTS,
+    KIND_CALIBRATION,
+    MANIFEST,
+    MEASUREMENTS,
+    RENAMED_COLUMNS,
+    SAMPLES,
+    SCHEMA_VERSION,
+    SUMMARY,
+    TEXT_COLUMNS,
+    SessionError,
+    session_kind,
+)
 from .unclosed import with_stop_record
 
 

@@ -6,15 +6,14 @@ raised, so that it never blocks another run."""
 from __future__ import annotations
 
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from ..files import atomic_write_text, dumps_json, utc_iso
 from .catalog import session_folders
 from .liveness import writer_alive
 from .reader import read_events, read_manifest, recompute_summary, summary_total
-from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY,
-                     SessionError)
+from .schema import EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENTS, SAMPLES, SUMMARY, SessionError
 from .unclosed import forget_stop_record, stop_record
 from .writer import SPACE_RESERVE
 
@@ -71,7 +70,7 @@ def recover_session(path: str | os.PathLike) -> dict:
     try:
         last_write = max((path / n).stat().st_mtime for n in (SAMPLES, MEASUREMENTS, EVENTS)
                          if (path / n).exists())
-        last_write_utc = utc_iso(datetime.fromtimestamp(last_write, timezone.utc))
+        last_write_utc = utc_iso(datetime.fromtimestamp(last_write, UTC))
     except ValueError:
         last_write_utc = None
     status = "crashed"

@@ -19,8 +19,8 @@ import sys
 import threading
 import time
 import uuid
-from datetime import datetime, timezone
 from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
@@ -30,9 +30,21 @@ from .liveness import process_identity
 from .log import session_tap
 from .provenance import git_revision, software_version
 from .reader import count_rows, recompute_summary, summary_total
-from .schema import (EVENTS, FINAL_STATUSES, MANIFEST, MEASUREMENT_COLUMNS, MEASUREMENTS,
-                     RESERVED_FILES, SAMPLE_COLUMNS, SAMPLES, SCHEMA_VERSION, SUMMARY, SessionError,
-                     describe_columns, format_value)
+from .schema import (
+    EVENTS,
+    FINAL_STATUSES,
+    MANIFEST,
+    MEASUREMENT_COLUMNS,
+    MEASUREMENTS,
+    RESERVED_FILES,
+    SAMPLE_COLUMNS,
+    SAMPLES,
+    SCHEMA_VERSION,
+    SUMMARY,
+    SessionError,
+    describe_columns,
+    format_value,
+)
 from .unclosed import keep_stop_record
 
 if TYPE_CHECKING:
@@ -255,7 +267,7 @@ class SessionWriter:
         self.per_cycle_files = per_cycle_files
         self._disk = disk
         sessions_dir = Path(sessions_dir)
-        created = datetime.now(timezone.utc)
+        created = datetime.now(UTC)
         self.session_id = str(uuid.uuid4())
         self.path = self._make_folder(sessions_dir, created, label)
         proc = process_identity()

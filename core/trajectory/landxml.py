@@ -329,7 +329,7 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
 
     elements = [(child, _element(rd, child)) for child in geom.children]
     candidates = list(DIRECTION_CONVENTIONS)  # the readings of the declared directions still possible
-    for child, (kind, length, k0, k1, a, heading, declared, _) in elements:
+    for child, (_kind, _length, _k0, _k1, _a, heading, declared, _) in elements:
         if declared is None or heading is None:
             continue
         ok = [c for c in candidates
@@ -355,7 +355,7 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
     starts = result.element_starts_m()
     x, y, th, _ = result.evaluate(starts)
     s_total = 0.0
-    for i, (child, (kind, length, _k0, _k1, a, heading, _d, b)) in enumerate(elements):
+    for i, (child, (_kind, length, _k0, _k1, a, heading, _d, b)) in enumerate(elements):
         for label, p, j in (("Start", a, i), ("End", b, i + 1)):
             off = math.hypot(p[0] - origin[0] - x[j], p[1] - origin[1] - y[j])
             if off > _POS_TOL_M:

@@ -28,13 +28,14 @@ def load_trajectory(name_or_path: str, alignment: str = "",
     (`.xml`; `alignment` names one when it holds several) or a point file.
 
     Point files: one point per line, at least E N, separated by whitespace or commas, or by
-    semicolons or tabs (then a comma in a value is a decimal comma); `#` starts a comment; a
-    UTF-8 byte-order mark and Windows line ends are fine. An optional first line of column names (e.g. `e_m,n_m`, `N E`, or the
-    export header) lets the columns come in any order; other columns are ignored. The path is
-    closed when the last point is within 1.5 median spacings of the first (a repeated first point
-    is dropped). With s_m, heading_rad and curvature_1pm columns (our export) the values are taken
-    as given at the points, labels from a `segment` column; otherwise the points are fitted with
-    lines, clothoids and arcs, refused when a point lies more than max_residual_m [m] from them."""
+    semicolons or tabs (then a comma in a value is a decimal comma); `#` starts a comment; a UTF-8
+    byte-order mark and Windows line ends are fine. An optional first line of column names (e.g.
+    `e_m,n_m`, `N E`, or the export header) lets the columns come in any order; other columns are
+    ignored. The path is closed when the last point is within 1.5 median spacings of the first (a
+    repeated first point is dropped). With s_m, heading_rad and curvature_1pm columns (our export)
+    the values are taken as given at the points, labels from a `segment` column; otherwise the
+    points are fitted with lines, clothoids and arcs, refused when a point lies more than
+    max_residual_m [m] from them."""
     name = str(name_or_path).strip()
     key = name[len("builtin:"):] if name.startswith("builtin:") else name
     names = builtin_names()

@@ -1,7 +1,8 @@
 """Point files: the reader (the separator and decimal mark, columns, labels, errors naming the
-file, line and column, size limits checked while streaming) and the loader: our export columns become a `NodeGeometry` trajectory as they
-are; plain E N points are fitted with lines, clothoids and arcs (`fitting`), or, when
-they are too few for that (a handful of vertices written by hand), joined by a cubic spline.
+file, line and column, size limits checked while streaming) and the loader: our export columns
+become a `NodeGeometry` trajectory as they are; plain E N points are fitted with lines, clothoids
+and arcs (`fitting`), or, when they are too few for that (a handful of vertices written by hand),
+joined by a cubic spline.
 """
 
 from __future__ import annotations
@@ -13,10 +14,10 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from ..files import open_bounded
 from .alignment import AlignmentError, Design
 from .design import from_design
 from .fitting import MIN_POINTS, fit_alignment
-from ..files import open_bounded
 from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError
 from .nodes import NodeGeometry
 from .path import Trajectory

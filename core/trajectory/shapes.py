@@ -6,7 +6,7 @@ Each is closed, starts at the origin heading east (+x), and is continuous in cur
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 from scipy.optimize import least_squares
 
@@ -87,7 +87,7 @@ def builtin_names() -> list[str]:
     return list(_BUILTINS)
 
 
-@lru_cache(maxsize=None)
+@cache
 def builtin(name: str) -> Trajectory:
     """The built-in `name` (one of builtin_names()), built once per process."""
     return Trajectory(name, PieceGeometry(_BUILTINS[name]()), closed=True, source=f"builtin:{name}")

@@ -11,7 +11,6 @@ import time
 
 from core.numeric import percentile_ms
 
-
 SEEDS = (11, 12)
 
 

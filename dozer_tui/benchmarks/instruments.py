@@ -17,9 +17,9 @@ from core.plant import Plant
 from core.trajectory import load_trajectory
 from drivers.lab_emulator import EmulatedLab
 
+from ..assembly import prepare_run, run_simulated
 from ..latency import epoch_to_command_s
 from ..options import Setup
-from ..assembly import prepare_run, run_simulated
 from .common import SEEDS, _cells, _ms, _progress
 
 

@@ -17,8 +17,8 @@ from core.numeric import percentile_ms
 from core.session import resolve_sessions_dir
 from core.trajectory import load_trajectory
 
-from ..options import RunOptions, setup_for_screens
 from ..assembly import prepare_run
+from ..options import RunOptions, setup_for_screens
 from .common import _ms
 
 if TYPE_CHECKING:

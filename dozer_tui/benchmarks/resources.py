@@ -18,7 +18,6 @@ from core.trajectory import load_trajectory
 from ..assembly import run_simulated
 from .common import SEEDS, _progress
 
-
 # ---- pointfile: loading a long surveyed path ----------------------------------------------------
 
 

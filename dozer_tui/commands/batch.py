@@ -14,8 +14,8 @@ import sys
 from typing import TYPE_CHECKING
 
 from core.analysis import format_rms_table
-from core.session import describe_left_out
 from core.interfaces import ConfigError, PacedClock, RealClock, VirtualClock
+from core.session import describe_left_out
 
 from ..assembly import prepare_run
 from ..options import RunOptions, setup_for

@@ -8,17 +8,27 @@ as a calibration session in the sessions folder beside the library file.
 
 from __future__ import annotations
 
-from core.calibration import (CalibrationError, default_calibration_name, format_calibration,
-                              load_calibration, resolve_calibration)
-from core.calibration.store import _check_name as check_name  # the library's one name rule
+from core.calibration import (
+    CalibrationError,
+    default_calibration_name,
+    format_calibration,
+    load_calibration,
+    resolve_calibration,
+)
 from core.calibration.drives import trajectory_kappa_range
+from core.calibration.store import _check_name as check_name  # the library's one name rule
 from core.config import build_config
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 from core.trajectory import builtin_names, load_trajectory
 
-from ..services import (calibrate_simulated, calibration_progress_lines, calibration_session_path,
-                        save_with_figure, stderr_line)
+from ..services import (
+    calibrate_simulated,
+    calibration_progress_lines,
+    calibration_session_path,
+    save_with_figure,
+    stderr_line,
+)
 
 
 def register(subparsers) -> None:

@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from core.config import Config, TotalStationConfig, build_config
 from core.interfaces import ConfigError
@@ -59,7 +59,8 @@ def register(subparsers) -> None:
     p.add_argument("--rate", type=bounded("--rate"), default=10.0, metavar="HZ", help="records per second (10)")
     p.add_argument("--format", choices=("xyz", "havasd"), default="xyz", help="record format")
     p.add_argument("--angle-unit", choices=("deg", "gon"), default="deg", help="HAVASD angle unit")
-    p.add_argument("--time-label", type=bounded("--time-label", int), metavar="N", help="also send the time under label N")
+    p.add_argument("--time-label", type=bounded("--time-label", int), metavar="N",
+                   help="also send the time under label N")
     p.add_argument("--seconds", type=bounded("--seconds"), metavar="S", help="stop after S seconds")
     p.set_defaults(func=_sps930)
 

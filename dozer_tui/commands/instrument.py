@@ -11,7 +11,7 @@ import csv
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from core.interfaces import DozerError, InstrumentError
 from drivers.geocom import GeoComSetup, GeoComTotalStation

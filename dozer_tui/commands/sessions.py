@@ -9,9 +9,18 @@ from pathlib import Path
 from core.analysis import format_cell as _fmt
 from core.analysis import format_rms_table
 from core.interfaces import ConfigError
-from core.session import (SessionError, describe_left_out, export_session, guided_point_name,
-                          list_sessions, load_session,
-                          read_manifest, recompute_summary, recover_crashed, resolve_sessions_dir)
+from core.session import (
+    SessionError,
+    describe_left_out,
+    export_session,
+    guided_point_name,
+    list_sessions,
+    load_session,
+    read_manifest,
+    recompute_summary,
+    recover_crashed,
+    resolve_sessions_dir,
+)
 from core.session.reader import samples_cut_short
 from core.session.schema import KIND_CALIBRATION, session_kind
 

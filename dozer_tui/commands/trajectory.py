@@ -6,10 +6,10 @@ import math
 from pathlib import Path
 
 from core.config import build_config
-from core.trajectory.landxml import write_landxml
 from core.trajectory import Trajectory, TrajectoryError, builtin_names, check_drivable, export_csv, load_trajectory
 from core.trajectory.design import element_size
 from core.trajectory.drivability import curvature_limit_1pm, describe_closure
+from core.trajectory.landxml import write_landxml
 from core.trajectory.pointfile import DEFAULT_MAX_RESIDUAL_M
 
 from ..options import bounded

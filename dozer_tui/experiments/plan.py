@@ -18,7 +18,6 @@ from typing import Any
 from core.config import Config, build_config, overrides_at, value_at
 from core.interfaces import ConfigError
 
-
 # Names that stand for several config keys set to one value. The anticipation distance is the
 # prism offset the software assumes (vehicle) and the one the simulated dozer carries (plant).
 ALIASES: dict[str, tuple[str, ...]] = {

@@ -17,7 +17,6 @@ from core.interfaces import ConfigError
 
 from .plan import SweepPlan, cell_text
 
-
 MEASURES = ("rms", "true_rms")  # results.csv: rms_<cell>_mm, true_rms_<cell>_mm
 
 

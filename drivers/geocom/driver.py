@@ -13,18 +13,38 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
 
 from core.interfaces import Identity, InstrumentError, LockState, Measurement
 
 from ..serial_lines import LineReader, PortLost, RawLog, ReaderThread, open_serial
 from .clock_map import InstrumentClockMap
 from .protocol import (
-    EDM_CONT_FAST, EDM_SINGLE_STANDARD, GRC_AUT_NOT_ENABLED, GRC_COM_TIMEDOUT, GRC_NA,
-    GRC_TMC_BUSY, MOT_LOCKED_IN, MOT_LOCKED_OUT, MOT_PREDICTION, PRISM_360, RPC, TERM, TMC_AUTO_INC,
-    TMC_CLEAR, TMC_DEF_DIST, Reply, Result, classify, decode_double, decode_long, decode_string,
-    parse_reply, return_code_name, build_request,
+    EDM_CONT_FAST,
+    EDM_SINGLE_STANDARD,
+    GRC_AUT_NOT_ENABLED,
+    GRC_COM_TIMEDOUT,
+    GRC_NA,
+    GRC_TMC_BUSY,
+    MOT_LOCKED_IN,
+    MOT_LOCKED_OUT,
+    MOT_PREDICTION,
+    PRISM_360,
+    RPC,
+    TERM,
+    TMC_AUTO_INC,
+    TMC_CLEAR,
+    TMC_DEF_DIST,
+    Reply,
+    Result,
+    build_request,
+    classify,
+    decode_double,
+    decode_long,
+    decode_string,
+    parse_reply,
+    return_code_name,
 )
 
 log = logging.getLogger(__name__)

@@ -10,8 +10,8 @@ from __future__ import annotations
 import enum
 import math
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 # --------------------------------------------------------------------------------------------------
 # RPC numbers and enumerations

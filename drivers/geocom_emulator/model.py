@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 from core.numeric import TWO_PI, wrap_pi
 
@@ -93,7 +93,7 @@ class EmulatorConfig:
     initial_pointing_error_rad: float = 0.003
     seed: int = 1
 
-    def scaled(self, factor: float) -> "EmulatorConfig":
+    def scaled(self, factor: float) -> EmulatorConfig:
         """Long actions (FineAdjust, Search, inclination, single distance) `factor` times faster."""
         return replace(self, t_fa_s=self.t_fa_s * factor, t_search_min_s=self.t_search_min_s * factor,
                        t_search_per_rad_s=self.t_search_per_rad_s * factor,
@@ -151,7 +151,7 @@ class InstrumentModel:
             try:
                 profile = PROFILES[profile.lower()]
             except KeyError:
-                raise ValueError(f"unknown GeoCOM profile {profile!r}; use one of {sorted(PROFILES)}")
+                raise ValueError(f"unknown GeoCOM profile {profile!r}; use one of {sorted(PROFILES)}") from None
         self.profile = profile
         self.config = cfg = config or EmulatorConfig()
         self.prism_at = prism_at or circle_path()

@@ -15,14 +15,29 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from ..emulator_link import FdLink, PtyLink
 from ..geocom.protocol import (
-    GRC_ABORT, GRC_ATA_NO_TARGETS, GRC_AUT_NO_TARGET, GRC_AUT_NOT_ENABLED, GRC_COM_PROC_UNAVAIL,
-    GRC_IVPARAM, GRC_NA, GRC_TMC_ACCURACY_GUARANTEE, GRC_TMC_ANGLE_OK, GRC_TMC_BUSY,
-    GRC_TMC_DIST_ERROR, RPC, TERM, GeoByte, Request, decode_double, decode_long, format_reply,
+    GRC_ABORT,
+    GRC_ATA_NO_TARGETS,
+    GRC_AUT_NO_TARGET,
+    GRC_AUT_NOT_ENABLED,
+    GRC_COM_PROC_UNAVAIL,
+    GRC_IVPARAM,
+    GRC_NA,
+    GRC_TMC_ACCURACY_GUARANTEE,
+    GRC_TMC_ANGLE_OK,
+    GRC_TMC_BUSY,
+    GRC_TMC_DIST_ERROR,
+    RPC,
+    TERM,
+    GeoByte,
+    Request,
+    decode_double,
+    decode_long,
+    format_reply,
     parse_request,
 )
 from ..prism_paths import PrismPath
@@ -83,7 +98,7 @@ class GeoComEmulator(InstrumentModel):
         self.link = link
         link.on_data = self._on_data
 
-    def start(self) -> "GeoComEmulator":
+    def start(self) -> GeoComEmulator:
         if self._worker is None:
             self._worker = threading.Thread(target=self._work, name="geocom-emulator", daemon=True)
             self._worker.start()

@@ -105,7 +105,7 @@ class Fitter:
     def _moves(self, specs):
         n = len(specs)
         closed = self.closed
-        for i, (kind, length, k0, k1) in enumerate(specs):  # drop a vanished element first
+        for i, (_kind, length, _k0, _k1) in enumerate(specs):  # drop a vanished element first
             if length <= 2.0 * self.min_len and n > 1:
                 out = [list(sp) for sp in specs]
                 j = i - 1 if i > 0 else 1

@@ -44,7 +44,9 @@ def make_nodes(x: np.ndarray, y: np.ndarray, closed: bool, spacing_m: float | No
     edges = np.arange(m + 1) * b
     edges[-1] = len(x)
     counts = np.diff(edges)
-    sums = lambda a: np.add.reduceat(a, edges[:-1])
+    def sums(a):
+        return np.add.reduceat(a, edges[:-1])
+
     nx, ny = sums(x) / counts, sums(y) / counts
     idx = sums(np.arange(len(x), dtype=float)) / counts
     cx, cy = np.diff(nx), np.diff(ny)
