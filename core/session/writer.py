@@ -3,6 +3,8 @@ I/O) and the append-only CSV file it writes rows to.
 
 Rows are flushed to the OS as written (a killed process keeps them) and fsynced at least once a
 second and at lap ends (a power cut keeps them). The control thread never waits on the disk.
+
+Longer than 600 lines: the writer thread, its queue and every way its files can fail read best in one place.
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@ acquisition and recovery, the coordinate polling loop, and the shutdown sequence
 requests (one outstanding at a time); the port's `ReaderThread` (drivers.serial_lines) hands it
 the replies and writes the raw log. What it sends and why: docs/geocom.md. One idea at some
 length: the tracking sequence and its failure handling, which read best in one place.
+
+Longer than 600 lines: that one sequence, with every failure it recovers from.
 """
 
 from __future__ import annotations

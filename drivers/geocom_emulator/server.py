@@ -7,6 +7,8 @@ measurement RPCs follow the instrument's return-code rules. Wire time (10 bits p
 configured baud) is simulated even on a pty; 8 requests wait in a FIFO, more are lost; a line
 `c` aborts a running FineAdjust / Search. `serve_on_pty` / `serve_on_fds` / `serve_on_socket`
 put it on a byte link (drivers.emulator_link).
+
+Longer than 600 lines: one handler per RPC the driver sends, each short, kept in one table.
 """
 
 from __future__ import annotations
