@@ -243,3 +243,33 @@ def test_the_app_check_sees_a_way_in():
            "dozer_tui.tui.messages": set()}
     assert _ways_into_the_app(bad) == ["dozer_tui.assembly: dozer_tui.options -> dozer_tui.tui.messages",
                                        "dozer_tui.options: dozer_tui.options -> dozer_tui.tui.messages"]
+
+
+MAX_MODULE_LINES = 600
+
+
+def long_modules_without_a_reason(root: Path) -> list[str]:
+    """Project modules over MAX_MODULE_LINES lines whose docstring does not say why."""
+    import ast
+
+    out = []
+    for pkg in ("core", "drivers", "dozer_tui"):
+        for path in sorted((root / pkg).rglob("*.py")):
+            text = path.read_text()
+            if text.count("\n") <= MAX_MODULE_LINES:
+                continue
+            doc = ast.get_docstring(ast.parse(text)) or ""
+            if f"Longer than {MAX_MODULE_LINES} lines:" not in doc:
+                out.append(f"{path.relative_to(root)} ({text.count(chr(10))} lines)")
+    return out
+
+
+def test_a_module_over_600_lines_says_why(tmp_path):
+    assert long_modules_without_a_reason(ROOT) == []
+    # the check sees one: a long module without the line, then with it
+    (tmp_path / "core").mkdir()
+    long = tmp_path / "core" / "long.py"
+    long.write_text('"""A long module."""\n' + "x = 1\n" * MAX_MODULE_LINES)
+    assert long_modules_without_a_reason(tmp_path) == ["core/long.py (601 lines)"]
+    long.write_text('"""A long module.\n\nLonger than 600 lines: a test.\n"""\n' + "x = 1\n" * 600)
+    assert long_modules_without_a_reason(tmp_path) == []
