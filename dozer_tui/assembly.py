@@ -11,11 +11,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from core.calibration import Calibration, apply_calibration, save_calibration
+from core.calibration import Calibration, save_calibration
 from core.config import Config, to_dict
-from core.controllers import build_controller, guided_point_for, law_record, resolve_law, term_columns
+from core.controllers import build_controller, law_record, resolve_law
 from core.interfaces import Clock, VirtualClock
-from core.session import SAMPLE_COLUMNS, SessionWriter, recover_crashed, software_version
+from core.session import SessionWriter, recover_crashed, software_version
 from core.trajectory import export_csv, load_for_run
 from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
 
@@ -28,15 +28,12 @@ if TYPE_CHECKING:
 Progress = Callable[[str], None]
 
 
-def precontrol_maps(setup: Setup):
-    """(p_of_kappa, kappa_of_p, description) from the calibration, or None for the ideal map."""
+def calibration_description(setup: Setup) -> str:
+    """The manifest's `calibration`: the calibration's file or name, or the ideal map's gauge."""
     cal = setup.calibration
     if cal is None:
-        return None, None, (f"none: ideal eq. (9) with effective gauge "
-                            f"{setup.cfg.controller.effective_gauge_m} m")
-    pts = setup.trajectory.points(0.05)["curvature_1pm"]
-    cal.check_covers(float(pts.min()), float(pts.max()), setup.cfg.run.speed_mps)
-    return cal.p_of_kappa, cal.kappa_of_p, setup.calibration_ref or cal.name
+        return f"none: ideal eq. (9) with effective gauge {setup.cfg.controller.effective_gauge_m} m"
+    return setup.calibration_ref or cal.name
 
 
 def manifest_for(setup: Setup, calibration_desc: str) -> dict:
@@ -101,22 +98,18 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
     """
     # the runner's Kalman filter (filterpy) takes over a second to import: only a run pays it,
     # not every `dozer-tui` command
-    from core.runner import Runner
+    from core.runner import Runner, plan_lap_run
 
     if recover:
         damaged: list[tuple[Path, str]] = []
         recover_crashed(setup.sessions_dir, damaged=damaged)
         for path, why in damaged if progress is not None else ():
             progress(f"warning: session {path.name} is damaged and was left as it is: {why}")
-    guided = guided_point_for(setup.cfg, setup.trajectory.guided_point)
-    if guided != setup.trajectory.guided_point:
-        setup = dataclasses.replace(setup, trajectory=setup.trajectory.with_guided_point(guided))
-    if setup.calibration is not None:  # its lag and gauge replace the configured defaults
-        setup = dataclasses.replace(setup, cfg=apply_calibration(setup.cfg, setup.calibration))
-    p_of_kappa, kappa_of_p, cal_desc = precontrol_maps(setup)
-    columns = SAMPLE_COLUMNS + [c for c in term_columns(setup.cfg) if c not in SAMPLE_COLUMNS]
-    writer = writer_class(setup.sessions_dir, session_label(setup), manifest_for(setup, cal_desc),
-                          per_cycle_files=per_cycle_files, sample_columns=columns,
+    plan = plan_lap_run(setup.cfg, setup.trajectory, setup.calibration)
+    setup = dataclasses.replace(setup, cfg=plan.cfg, trajectory=plan.trajectory)
+    writer = writer_class(setup.sessions_dir, session_label(setup),
+                          manifest_for(setup, calibration_description(setup)),
+                          per_cycle_files=per_cycle_files, sample_columns=plan.sample_columns,
                           clock=clock.now)
     inst = None
     try:
@@ -129,7 +122,7 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
         if setup.calibration is not None:
             save_calibration(setup.calibration, writer.path / "calibration.json")
         runner = Runner(setup.cfg, setup.trajectory, inst.source, inst.sink, clock, writer=writer,
-                        truth=inst.truth, p_of_kappa=p_of_kappa, kappa_of_p=kappa_of_p,
+                        truth=inst.truth, p_of_kappa=plan.p_of_kappa, kappa_of_p=plan.kappa_of_p,
                         progress=progress, instruments_local=inst.local)
     except BaseException as exc:  # a MemoryError or ctrl+c too: the folder exists, close it
         if inst is not None:

@@ -10,12 +10,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from core.calibration import Calibration, apply_calibration
+from core.calibration import Calibration
 from core.config import Config, to_dict
-from core.controllers import guided_point_for, term_columns
 from core.interfaces import Clock, PositionSource, VirtualClock
 from core.plant import Plant
-from core.session import SAMPLE_COLUMNS, SessionWriter
+from core.session import SessionWriter
 from core.trajectory import Trajectory, export_csv, load_for_run
 from drivers.simulated import simulated_rig
 
@@ -31,30 +30,24 @@ def simulated_run(cfg: Config, sessions_dir: Path, *, trajectory: Trajectory | N
     `trajectory`: instead of the one `cfg` names. `wrap_source`: the simulated station as
     another instrument reports it (in the file's frame, say): the run then takes it as a real
     one, not in the local frame and without the plant's truth."""
-    from core.runner import Runner
+    from core.runner import Runner, plan_lap_run
 
-    traj = trajectory if trajectory is not None else load_for_run(cfg)
-    guided = guided_point_for(cfg, traj.guided_point)
-    if guided != traj.guided_point:
-        traj = traj.with_guided_point(guided)
-    maps: tuple = (None, None)
-    if calibration is not None:
-        cfg = apply_calibration(cfg, calibration)
-        maps = (calibration.p_of_kappa, calibration.kappa_of_p)
+    plan = plan_lap_run(cfg, trajectory if trajectory is not None else load_for_run(cfg),
+                        calibration)
+    cfg, traj = plan.cfg, plan.trajectory
     clock = clock if clock is not None else VirtualClock()
     e, n, heading = traj.to_local().start_pose()
     offset = cfg.plant.prism_offset_m if traj.guided_point == "prism" else 0.0
     plant, source, sink = simulated_rig(cfg, Plant.start_pose_for_prism(e, n, heading, offset),
                                         cfg.run.seed, t0_s=clock.now())
-    columns = SAMPLE_COLUMNS + [c for c in term_columns(cfg) if c not in SAMPLE_COLUMNS]
     manifest = {"label": label, "seed": cfg.run.seed, "excluded_laps": list(cfg.run.excluded_laps),
                 "config": to_dict(cfg)}
-    writer = writer_class(Path(sessions_dir), label, manifest, sample_columns=columns)
+    writer = writer_class(Path(sessions_dir), label, manifest, sample_columns=plan.sample_columns)
     export_csv(traj, writer.path / "trajectory.csv")
     real = wrap_source is not None
     runner = Runner(cfg, traj, wrap_source(source) if real else source, sink, clock,
-                    writer=writer, truth=None if real else plant, p_of_kappa=maps[0],
-                    kappa_of_p=maps[1], instruments_local=not real)
+                    writer=writer, truth=None if real else plant, p_of_kappa=plan.p_of_kappa,
+                    kappa_of_p=plan.kappa_of_p, instruments_local=not real)
     return runner, writer, sink
 
 

@@ -8,7 +8,7 @@ import pytest
 import core.config
 from core.config import Config, build_config, overrides_at, value_at
 from core.interfaces import ConfigError
-from dozer_tui import assembly, options
+from dozer_tui import options
 from dozer_tui.cli import build_parser, main
 from dozer_tui.options import RunOptions, config_overrides
 
@@ -53,8 +53,9 @@ def test_the_batch_path_resolves_the_config_and_the_guided_point_once(tmp_path, 
         return wrapper
 
     monkeypatch.setattr(options, "build_config", counted("build_config", core.config.build_config))
-    monkeypatch.setattr(assembly, "guided_point_for",
-                        counted("guided_point_for", assembly.guided_point_for))
+    import core.runner.plan as plan
+
+    monkeypatch.setattr(plan, "guided_point_for", counted("guided_point_for", plan.guided_point_for))
     assert main(["--batch", "--laps", "1", "--no-precontrol", "--sessions-dir", str(tmp_path)]) == 0
     assert calls == {"build_config": 1, "guided_point_for": 1}
     assert "True CG path" in capsys.readouterr().out  # the title from the run's own guided point
