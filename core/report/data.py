@@ -11,9 +11,6 @@ import numpy as np
 from ..session import Session, SessionError, load_session, recompute_summary
 from ..trajectory import Trajectory, load_trajectory
 
-# the paper's Figure 8: straight red, circle arc blue, clothoid green
-SEGMENT_COLOURS = {"straight": "tab:red", "clothoid": "tab:green", "circle": "tab:blue"}
-
 
 @dataclass
 class ReportSession:

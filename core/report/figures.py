@@ -11,7 +11,8 @@ import numpy as np
 
 from ..analysis import SEGMENT_TYPES
 from ..files import atomic_write
-from .data import SEGMENT_COLOURS, ReportSession, lap_mask, measurement_laps
+from ..palette import segment_colour
+from .data import ReportSession, lap_mask, measurement_laps
 
 FIG9_HALF_WINDOW_M = 0.5  # the zoomed stretch: +-0.5 m of track around a curve entry
 
@@ -88,7 +89,7 @@ def figure_8(sessions: list[ReportSession], path: Path) -> Path:
                 continue
             drawn = set()
             for kind, s, d in _segment_runs(station[m], np.clip(dev[m], -lim, lim), seg[m]):
-                ax.plot(s, d, "-", lw=0.9, color=SEGMENT_COLOURS.get(kind, "grey"),
+                ax.plot(s, d, "-", lw=0.9, color=segment_colour(kind),
                         label=kind if kind not in drawn else None)
                 drawn.add(kind)
             clipped = int(np.count_nonzero(np.abs(dev[m]) > lim))
@@ -242,7 +243,7 @@ def histograms(sessions: list[ReportSession], path: Path) -> Path:
                 _no_data(ax, "no samples")
                 continue
             keep = np.isin(laps, rs.counted_laps()) & np.isfinite(dev) & (seg == kind)
-            ax.hist(dev[keep], bins=edges, color=SEGMENT_COLOURS[kind], alpha=0.85)
+            ax.hist(dev[keep], bins=edges, color=segment_colour(kind), alpha=0.85)
             rms = cells.get(kind)
             rms_text = f"RMS {rms:.2f} mm" if rms is not None else "RMS -"
             beyond = int(np.sum(np.abs(dev[keep]) > lim))  # outside the bins: left out

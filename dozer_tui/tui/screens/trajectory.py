@@ -16,24 +16,25 @@ from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, Select, Static
 
+from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
 
 from ..widgets.plot import PlotView, Series
 from ..widgets.panels import StateCheckbox, StatusBar
 
-SEGMENT_COLOURS = {"straight": "blue", "clothoid": "green", "circle": "red"}
 FILE = "__file__"
 
 
 def segment_series(points: dict) -> list[Series]:
-    """One scatter series per segment type from Trajectory.points() columns."""
+    """One scatter series per segment type from Trajectory.points() columns, labelled with its
+    type: the plot's legend is drawn from the series, in the colours they are drawn in."""
     seg = [str(s) for s in points["segment"]]
     out = []
     for kind, colour in SEGMENT_COLOURS.items():
         idx = [i for i, s in enumerate(seg) if s == kind]
         if idx:
             out.append(Series([float(points["e_m"][i]) for i in idx],
-                              [float(points["n_m"][i]) for i in idx], "", colour, "scatter"))
+                              [float(points["n_m"][i]) for i in idx], kind, colour, "scatter"))
     return out
 
 
@@ -162,7 +163,7 @@ class TrajectoryScreen(Screen):
         ch.trajectory_obj = traj
         pts = traj.points(0.05)
         self.query_one("#preview", PlotView).set_series(
-            segment_series(pts), title="straight blue, clothoid green, circle red")
+            segment_series(pts), title="preview (E, N) [m]")
         e0, n0, h0 = traj.start_pose()
         bb = traj.bounding_box()
         # short lines, each whole in the 44 columns beside the settings at 80x24

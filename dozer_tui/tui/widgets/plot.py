@@ -18,6 +18,8 @@ import plotext as plt
 from rich.text import Text
 from textual.widget import Widget
 
+from core.palette import rgb
+
 # --ascii: one glyph per series, in order, so that reference and driven never look alike
 ASCII_GLYPHS = (".", "+", "o", "x", "*", "%", "=")
 ASCII_MARKER = "@"  # kind "marker": the dozer, a drive's start
@@ -25,15 +27,22 @@ ASCII_MARKER = "@"  # kind "marker": the dozer, a drive's start
 MAX_ASPECT_STRETCH = 2.0
 
 
+def plotext_colour(colour: str):
+    """A Series colour as plotext takes it: a name as it is, "#RRGGBB" as (r, g, b)."""
+    return rgb(colour) if colour.startswith("#") else colour
+
+
 @dataclass(frozen=True)
 class Series:
-    """One thing to draw. kind: line, scatter, marker (a few big points) or bar."""
+    """One thing to draw. kind: line, scatter, marker (a few big points) or bar; color: a
+    plotext colour name or "#RRGGBB" (core.palette's)."""
 
     x: Sequence[float]
     y: Sequence[float]
     label: str = ""
     color: str = "blue"
     kind: str = "line"
+    marker: str = ""  # a plotext marker instead of the kind's (not with --ascii: one glyph each)
 
 
 def nice_step(span: float, target_ticks: int = 5) -> float:
@@ -205,7 +214,7 @@ class PlotView(Widget):
             for s in series:
                 y, n = self.y_range.clip(s.y)
                 self.clipped += n
-                clipped.append(Series(s.x, y, s.label, s.color, s.kind))
+                clipped.append(Series(s.x, y, s.label, s.color, s.kind, s.marker))
             series = clipped
         if self._extent is not None:
             series = self._clip_to_extent(series)
@@ -214,7 +223,8 @@ class PlotView(Widget):
         for s in series:
             if len(s.x):
                 marker = ("#" if self.ascii else "sd") if s.kind == "bar" else (
-                    (next(glyphs) if self.ascii else "braille") if s.kind in ("line", "scatter")
+                    (next(glyphs) if self.ascii else (s.marker or "braille"))
+                    if s.kind in ("line", "scatter")
                     else (ASCII_MARKER if self.ascii else "X"))
                 drawn.append((s, marker))
         entries = [(m, s.color, s.label) for s, m in drawn if s.label]
@@ -229,12 +239,12 @@ class PlotView(Widget):
         for s, marker in drawn:
             label = (s.label or None) if inside else None
             if s.kind == "bar":
-                plt.bar(list(s.x), list(s.y), color=s.color, label=label, marker=marker,
+                plt.bar(list(s.x), list(s.y), color=plotext_colour(s.color), label=label, marker=marker,
                         width=0.9)
                 continue
             x, y = thin(s.x, s.y, max_points)
             draw = plt.plot if s.kind == "line" else plt.scatter
-            draw(x, y, color=s.color, label=label, marker=marker)
+            draw(x, y, color=plotext_colour(s.color), label=label, marker=marker)
         if self.clipped and inside:  # a legend entry of its own: an invisible point
             plt.scatter([drawn[0][0].x[0]], [ylim[0]] if ylim else [0.0], color="gray",
                         marker=" ", label=f"{self.clipped} clipped")
@@ -279,7 +289,7 @@ class PlotView(Widget):
             x, y = np.asarray(s.x, dtype=float), np.asarray(s.y, dtype=float)
             self.clipped += int(np.count_nonzero((x < e0) | (x > e1) | (y < n0) | (y > n1)))
             out.append(Series(np.clip(x, e0, e1).tolist(), np.clip(y, n0, n1).tolist(),
-                              s.label, s.color, s.kind))
+                              s.label, s.color, s.kind, s.marker))
         return out
 
     def fitted_title(self, w: int) -> str:
@@ -302,7 +312,7 @@ class PlotView(Widget):
             return [Text(title.center(w - 2).rstrip(), style="bold")], bool(entries)
         legend = Text(no_wrap=True, overflow="ellipsis")
         for i, (marker, colour, label) in enumerate(entries):
-            glyph = {"braille": "━", "sd": "█"}.get(marker, marker)
+            glyph = {"braille": "━", "sd": "█", "dot": "•"}.get(marker, marker)
             if i:
                 legend.append("  ")
             if glyph.strip():

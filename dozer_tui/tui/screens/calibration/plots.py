@@ -14,17 +14,20 @@ COLOURS = ("red", "blue", "green", "magenta", "cyan")
 
 
 def curve_series(cal: Calibration, samples: int = 120) -> list[Series]:
-    """Points, PCHIP and spline of every speed table (values from core.calibration)."""
+    """Points, PCHIP and spline of every speed table (values from core.calibration): one colour
+    per speed; the PCHIP a line, the spline dots, the points crosses, so that the two curves of
+    one speed never look alike. Labels are short (the speed in cm/s), so that the legend of two
+    speeds fits beside the plot at 80 columns."""
     out = []
     for i, c in enumerate(cal.curves):
         col = COLOURS[i % len(COLOURS)]
         k0, k1 = c.kappa_range
         grid = [k0 + (k1 - k0) * j / (samples - 1) for j in range(samples)]
-        v = f"{c.speed_mps * 100:.0f}cm/s"
-        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} PCHIP", col, "line"))
+        v = f"{c.speed_mps * 100:.0f}"
+        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} pchip", col, "line"))
         spline = [float(p) for p in c.spline_p_of_kappa(grid)]
-        out.append(Series(grid[::3], spline[::3], f"{v} spline", col, "scatter"))
-        out.append(Series([float(k) for k in c.kappas], [float(p) for p in c.ps], f"{v} points",
+        out.append(Series(grid[::3], spline[::3], f"{v} spline", col, "scatter", marker="dot"))
+        out.append(Series([float(k) for k in c.kappas], [float(p) for p in c.ps], f"{v} pts",
                           col, "marker"))
     return out
 

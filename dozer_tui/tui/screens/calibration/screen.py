@@ -417,7 +417,7 @@ class CalibrationScreen(Screen):
 
     def _show_calibration(self, cal: Calibration) -> None:
         self.query_one("#plot", PlotView).set_series(
-            curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m]",
+            curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m], speeds in cm/s",
             short_title=CURVES_SHORT_TITLE)
         self.query_one("#report", TextPanel).show(format_calibration(cal))
 
