@@ -121,6 +121,9 @@ class DozerApp(App):
         self.status_text = ""
         self.status_severity = "information"
         self.status_serial = 0
+        # the fields whose typed value fails its range ("Connect (F2): seed" -> why; see
+        # widgets.fields): a run does not start while one fails
+        self.field_errors: dict[str, str] = {}
         self.signals_received: list[str] = []
         self._signals: list[int] = []
         self._starting = threading.Event()
@@ -337,6 +340,11 @@ class DozerApp(App):
             return False
         if self.run_active or self._starting.is_set():
             self.notify("a run is already active", severity="warning")
+            return False
+        if self.field_errors:
+            where, why = next(iter(self.field_errors.items()))
+            self.last_status = f"cannot start: {why} (on {where.split(':')[0]})"
+            self.notify(self.last_status, severity="error", timeout=10)
             return False
         try:
             setup = setup_for_screens(self.options)

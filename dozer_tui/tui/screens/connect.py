@@ -30,6 +30,7 @@ from dozer_tui.options import SPEED_FACTORS, RunOptions
 from dozer_tui.instruments import check_connection
 
 from ..messages import ConnectionTested
+from ..widgets.fields import FieldErrors, bounded_input
 from ..widgets.panels import StatusBar
 from ..widgets.footer import KeysFooter
 
@@ -57,9 +58,10 @@ def list_serial_ports() -> list[tuple[str, str]]:
     return out
 
 
-class ConnectScreen(Screen):
+class ConnectScreen(FieldErrors, Screen):
     LISTEN_S = 2.0  # how long the test collects positions to measure the rate
     BACKOFF = Backoff()  # waiting for a missing port: 8 tries, 0.5 s doubling to 8 s apart
+    FIELDS_OF = "Connect (F2)"
 
     BINDINGS = [Binding("t", "test", "Test"), Binding("n", "next", "Next: trajectory")]
 
@@ -72,6 +74,7 @@ class ConnectScreen(Screen):
     ConnectScreen RadioSet { width: auto; }
     ConnectScreen #result { height: auto; min-height: 3; padding: 0 1; border: round $primary; }
     ConnectScreen #buttons { height: auto; margin: 1 0; }
+    ConnectScreen #field-error { height: auto; color: $error; margin: 1 0 0 0; }
     ConnectScreen Button { margin: 0 2 0 0; }
     ConnectScreen #sim-box, ConnectScreen #real-box { height: auto; margin: 1 0 0 0; }
     """
@@ -100,7 +103,8 @@ class ConnectScreen(Screen):
                                  compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Seed")
-                    yield Input(str(ch.seed), type="integer", id="seed", compact=True)
+                    yield bounded_input(str(ch.seed), "run.seed", "seed", id="seed",
+                                        compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Speed factor")
                     factors = sorted(set(SPEED_FACTORS) | {ch.speed_factor})
@@ -118,8 +122,9 @@ class ConnectScreen(Screen):
                                 placeholder="/dev/ttyUSB0, socket://h:p", id="ts-url", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Baud")
-                    yield Input(str(ch.baud or ""), placeholder="19200", type="integer",
-                                id="baud", compact=True)
+                    yield bounded_input(str(ch.baud or ""), "sps930.baud", "baud",
+                                        valid_empty=True, placeholder="19200", id="baud",
+                                        compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Box port")
                     yield Select(port_opts, value=ch.box_port if ch.box_port in known else OTHER_PORT,
@@ -128,6 +133,7 @@ class ConnectScreen(Screen):
                     yield Label("  or path/URL")
                     yield Input(ch.box_port if ch.box_port not in known else "",
                                 placeholder="/dev/ttyACM0", id="box-url", compact=True)
+            yield Static("", id="field-error")
             with Horizontal(id="buttons"):
                 yield Button("Test connection (t)", id="test", variant="primary", compact=True)
                 yield Button("Next: trajectory (n)", id="next", compact=True)
@@ -148,6 +154,7 @@ class ConnectScreen(Screen):
         self.query_one("#source", RadioSet).focus()
         self._show_source()
         self._show_result()
+        self.show_field_errors()
 
     def _show_source(self) -> None:
         sim = self.app.options.simulated
@@ -168,6 +175,10 @@ class ConnectScreen(Screen):
         note = self.app.options.real_time_note()
         if note:  # the factor's field is hidden with the simulator's: say what becomes of it
             self.app.notify(note, severity="warning")
+        else:  # every change of source is said, so that no note of another source stays
+            ch = self.app.options
+            self.app.notify(f"source: simulator, speed factor {ch.speed_factor:g}x"
+                            if ch.simulated else f"source: {ch.source}, real time")
 
     @on(Select.Changed)
     def _select(self, event: Select.Changed) -> None:
@@ -183,12 +194,11 @@ class ConnectScreen(Screen):
     def _input(self, event: Input.Changed) -> None:
         ch = self.app.options
         if event.input.id == "seed":
-            try:
+            if self.field_checked(event):  # a failing value is marked, never kept
                 ch.seed = int(event.value)
-            except ValueError:
-                pass
         elif event.input.id == "baud":
-            ch.baud = int(event.value) if event.value.strip().isdigit() else None
+            if self.field_checked(event):
+                ch.baud = int(event.value) if event.value.strip() else None
         else:
             self._ports()
 
@@ -203,6 +213,10 @@ class ConnectScreen(Screen):
     @on(Button.Pressed, "#test")
     def action_test(self) -> None:
         ch = self.app.options
+        errors = self.field_errors_here()
+        if errors:
+            self._show_result(["NOT READY", *errors])
+            return
         if ch.simulated:
             self._show_result([f"simulator ready: profile {ch.sim_profile}, seed {ch.seed}, "
                                f"speed factor {ch.speed_factor:g}x"])
@@ -262,4 +276,5 @@ class ConnectScreen(Screen):
 
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:
-        self.app.goto("trajectory")
+        if not self.refuse_with_field_errors("going on"):
+            self.app.goto("trajectory")

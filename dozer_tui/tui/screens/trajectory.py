@@ -19,6 +19,7 @@ from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, S
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
 
+from ..widgets.fields import AtMost, FieldErrors, bounded_input
 from ..widgets.plot import PlotView, Series
 from ..widgets.panels import StateCheckbox, StatusBar
 
@@ -53,13 +54,15 @@ def design_lines(traj) -> list[str]:
     return lines
 
 
-class TrajectoryScreen(Screen):
+class TrajectoryScreen(FieldErrors, Screen):
     BINDINGS = [Binding("l", "file_field", "File"), Binding("n", "next", "Next: live"),
                 Binding("escape", "leave_field", "Leave field", show=False)]
 
     # the fields a run must not change under it (locked while a run is active)
     SETTINGS = ("#shape", "#path", "#alignment", "#load", "#laps", "#speed", "#precontrol", "#filter")
     locked = False
+    load_failed = False  # the info box shows a load's error (cleared by a load that works)
+    FIELDS_OF = "Trajectory (F4)"
 
     DEFAULT_CSS = """
     TrajectoryScreen #left { width: 34; }
@@ -73,6 +76,7 @@ class TrajectoryScreen(Screen):
     TrajectoryScreen Checkbox { border: none; height: 1; padding: 0; }
     TrajectoryScreen Button { margin: 1 0 0 0; }
     TrajectoryScreen #locked { height: auto; color: $warning; display: none; }
+    TrajectoryScreen #field-error { height: auto; color: $error; }
     TrajectoryScreen #locked.-shown { display: block; }
     """
 
@@ -99,10 +103,14 @@ class TrajectoryScreen(Screen):
                 yield Button("Load file (enter)", id="load", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Laps")
-                    yield Input(str(ch.laps), type="integer", id="laps", compact=True)
+                    yield bounded_input(str(ch.laps), "run.laps", "laps", id="laps",
+                                        compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Speed m/s")
-                    yield Input(f"{ch.speed_mps:g}", type="number", id="speed", compact=True)
+                    yield bounded_input(f"{ch.speed_mps:g}", "run.speed_mps", "speed",
+                                        parse=float, unit="m/s", id="speed", compact=True,
+                                        also=[AtMost(self._top_speed_mps, "speed", "m/s")])
+                yield Static("", id="field-error")
                 yield Static("", id="locked")
                 yield StateCheckbox("Pre-control (feed-forward)", ch.precontrol,
                                id="precontrol")
@@ -116,7 +124,15 @@ class TrajectoryScreen(Screen):
         yield StatusBar(id="status-bar")
         yield Footer()
 
+    def _top_speed_mps(self) -> float:
+        """The vehicle's top track speed (a run's speed may not exceed it)."""
+        try:
+            return self.app.options.to_config().vehicle.max_track_speed_mps
+        except Exception:
+            return float("inf")  # a bad configuration is said where it is loaded
+
     def on_mount(self) -> None:
+        self.show_field_errors()
         table = self.query_one("#segments", DataTable)
         # short headers, so that all six columns fit beside the settings at 80 columns: where
         # the segment starts [m], its length [m], its curvature at start and end [1/m]
@@ -127,6 +143,9 @@ class TrajectoryScreen(Screen):
 
     def on_screen_resume(self) -> None:
         self._sync_lock()
+        if self.load_failed and not self.locked:
+            # what failed may have been fixed elsewhere (a choice on Connect): no stale red text
+            self._load(self.app.options.trajectory)
 
     def _sync_lock(self) -> None:
         """Settings are read when a run starts: while one is active they cannot be changed."""
@@ -140,9 +159,11 @@ class TrajectoryScreen(Screen):
         note.update("locked: a run is active (F5, x stops it)" if locked else "")
         note.set_class(locked, "-shown")
 
-    def _load(self, name_or_path: str, alignment: str | None = None) -> None:
+    def _load(self, name_or_path: str, alignment: str | None = None, typed: bool = False) -> None:
         """Load a built-in or file as a run would; `alignment`: of a LandXML file (None: the
-        chosen one), ignored for other files."""
+        chosen one), ignored for other files; `typed`: the path and alignment fields hold what
+        the operator typed, which a failed load leaves there to be corrected (a LandXML file of
+        two alignments needs the name added, not the path typed again)."""
         info = self.query_one("#info", Static)
         if not name_or_path:
             info.update("choose a shape or press l, type a point-file path and enter")
@@ -155,12 +176,15 @@ class TrajectoryScreen(Screen):
             traj = load_trajectory(name_or_path, alignment, max_residual_m)
         except Exception as exc:
             # the active shape stays: the fields show it again, the error says what failed
-            self._show_active()
+            if not typed:
+                self._show_active()
+            self.load_failed = True
             info.update(Text(f"cannot load {name_or_path}: {exc}\n"
                              f"still active: {self.app.options.trajectory}", style="red"))
             return
         ch.trajectory, ch.alignment = name_or_path, alignment
         ch.trajectory_obj = traj
+        self.load_failed = False
         pts = traj.points(0.05)
         self.query_one("#preview", PlotView).set_series(
             segment_series(pts), title="preview (E, N) [m]")
@@ -210,7 +234,7 @@ class TrajectoryScreen(Screen):
         shape = self.query_one("#shape", Select)
         with shape.prevent(Select.Changed):
             shape.value = FILE
-        self._load(path, self.query_one("#alignment", Input).value)
+        self._load(path, self.query_one("#alignment", Input).value, typed=True)
 
     def action_file_field(self) -> None:
         """`l`: to the point-file field; enter loads the file typed there."""
@@ -228,14 +252,13 @@ class TrajectoryScreen(Screen):
     def _settings(self, event: Input.Changed) -> None:
         if self.locked:
             return
+        if event.input.id not in ("laps", "speed") or not self.field_checked(event):
+            return  # a failing value is marked and said, never kept nor replaced
         ch = self.app.options
-        try:
-            if event.input.id == "laps":
-                ch.laps = max(1, int(event.value))
-            elif event.input.id == "speed":
-                ch.speed_mps = float(event.value)
-        except ValueError:
-            pass
+        if event.input.id == "laps":
+            ch.laps = int(event.value)
+        else:
+            ch.speed_mps = float(event.value)
 
     @on(Checkbox.Changed)
     def _switch(self, event: Checkbox.Changed) -> None:
@@ -245,4 +268,5 @@ class TrajectoryScreen(Screen):
 
     @on(Button.Pressed, "#next")
     def action_next(self) -> None:
-        self.app.goto("live")
+        if not self.refuse_with_field_errors("going on"):
+            self.app.goto("live")

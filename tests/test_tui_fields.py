@@ -1,0 +1,92 @@
+"""Fields checked where they are typed (issue 20, item 7), the colours of the segment types, and
+the legend true to the drawing (item 8): pilots at 80x24 on the virtual clock."""
+
+from __future__ import annotations
+
+from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
+
+from waits import wait_until_ui as wait_until  # noqa: E402
+
+
+def text(app, selector: str) -> str:
+    return str(app.screen.query_one(selector).render())
+
+
+async def test_seed_out_of_range_is_marked_on_connect_and_never_reaches_trajectory(tmp_path):
+    app = DozerApp(RunOptions(sessions_dir=tmp_path, seed=7), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
+        seed = app.screen.query_one("#seed")
+        seed.value = "-3"
+        await wait_until(pilot, lambda: "seed -3 is out of range [0, " in text(app, "#field-error"))
+        assert seed.has_class("-invalid")
+        assert app.options.seed == 7  # not kept
+        await pilot.press("t")
+        assert "NOT READY" in text(app, "#result") and "simulator ready" not in text(app, "#result")
+        await pilot.press("n")  # refused: the error stays on its own screen
+        assert type(app.screen).__name__ == "ConnectScreen"
+        assert "seed -3" in app.status_text
+        assert not app.start_run()  # nor can a run start with it
+        assert "seed -3" in app.status_text and "Connect" in app.status_text
+        seed.value = ""  # emptied: marked, the old seed is not silently kept
+        await wait_until(pilot, lambda: "seed: empty" in text(app, "#field-error"))
+        seed.value = "12"
+        await wait_until(pilot, lambda: app.options.seed == 12)
+        assert not seed.has_class("-invalid")
+        assert not app.screen.query_one("#field-error").display
+        assert app.field_errors == {}
+        await pilot.press("n")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
+        await wait_until(pilot, lambda: "length" in text(app, "#info"))
+        assert "command line" not in text(app, "#info")
+
+
+async def test_laps_zero_is_marked_not_replaced(tmp_path):
+    app = DozerApp(RunOptions(sessions_dir=tmp_path, laps=3), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("f4")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
+        laps = app.screen.query_one("#laps")
+        laps.value = "0"
+        await wait_until(pilot, lambda: "laps 0 is out of range [1, 10000]" in text(app, "#field-error"))
+        assert laps.has_class("-invalid")
+        assert app.options.laps == 3  # not silently 1
+        speed = app.screen.query_one("#speed")
+        speed.value = "0.9"
+        await wait_until(pilot, lambda: "above the most, 0.25 m/s" in text(app, "#field-error"))
+        laps.value = "2"
+        speed.value = "0.12"
+        await wait_until(pilot, lambda: app.options.laps == 2 and app.options.speed_mps == 0.12)
+        assert app.field_errors == {}
+
+
+def test_one_palette_for_the_plots_and_the_report():
+    from core.palette import SEGMENT_COLOURS
+    from core.report import figures
+    from dozer_tui.tui.screens.trajectory import segment_series
+    from core.trajectory import load_trajectory
+
+    series = segment_series(load_trajectory("oval").points(0.05))
+    assert {s.label: s.color for s in series} == SEGMENT_COLOURS
+    assert figures.segment_colour("straight") == SEGMENT_COLOURS["straight"] == "#0072B2"
+    assert len(set(SEGMENT_COLOURS.values())) == 3
+
+
+async def test_trajectory_legend_names_what_it_draws(tmp_path):
+    from dozer_tui.tui.widgets.plot import PlotView
+
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("f4")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
+        plot = app.screen.query_one("#preview", PlotView)
+        await wait_until(pilot, lambda: plot.builds >= 1)
+        shown = plot.render()
+        assert "blue" not in str(shown) and "green" not in str(shown)
+        for kind, colour in (("straight", "#0072B2"), ("circle", "#CC79A7")):
+            assert kind in shown.plain
+            at = shown.plain.index(kind)
+            # the glyph before the label is drawn in the segment type's colour
+            styles = [str(span.style) for span in shown.spans if span.start < at <= span.end + 2]
+            assert any(colour.lower() in st.lower() for st in styles), styles
