@@ -84,6 +84,29 @@ class DozerApp(App):
     SUB_TITLE = "lateral control of a tracked model dozer"
     ENABLE_COMMAND_PALETTE = False  # every action has a key; the footer needs the room
 
+    # Keyboard focus, one look on every widget: the accent behind it and bold underlined text,
+    # so that it reads without colour too (Textual's own marks of a compact field are a 5 %
+    # lighter background). A button looks focused only when it is: the primary one is marked
+    # by its bold label, not by a colour that looks like focus.
+    CSS = """
+    Input.-textual-compact:focus { background: $accent 45%; text-style: bold underline; }
+    Input.-textual-compact.-invalid { background: $error 35%; }
+    Input.-textual-compact.-invalid:focus { background: $error 60%; text-style: bold underline; }
+    Select:focus > SelectCurrent { background: $accent 45%; text-style: bold underline; }
+    ToggleButton:focus > .toggle--label { background: $accent 45%; color: $text;
+                                          text-style: bold underline; }
+    RadioSet:focus > RadioButton.-selected > .toggle--label { background: $accent 45%;
+                                                               text-style: bold underline; }
+    Button.-textual-compact, Button.-textual-compact.-primary,
+    Button.-textual-compact.-success { background: $panel; color: $text; }
+    Button.-textual-compact.-primary, Button.-textual-compact.-success { text-style: bold; }
+    Button.-textual-compact:focus { background: $accent; color: $text;
+                                    text-style: bold underline reverse; }
+    DataTable:focus, OptionList:focus, ScrollableContainer:focus { background-tint: $accent 15%; }
+    DataTable:focus > .datatable--cursor { text-style: bold underline; }
+    Tabs:focus .-active { text-style: bold underline reverse; }
+    """
+
     SCREENS = {"connect": ConnectScreen, "calibration": CalibrationScreen,
                "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
                "sessions": SessionsScreen}

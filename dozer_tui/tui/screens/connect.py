@@ -84,7 +84,7 @@ class ConnectScreen(FieldErrors, Screen):
         ports = list_serial_ports()
         port_opts = ports + [("other (type below)", OTHER_PORT)]
         known = {d for _, d in ports}
-        with VerticalScroll(id="form"):
+        with VerticalScroll(id="form", can_focus=False):
             yield Static("[b]Connect[/b]: where positions come from and where commands go",
                          markup=True)
             with Horizontal(classes="row"):

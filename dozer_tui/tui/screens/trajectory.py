@@ -14,11 +14,12 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.screen import Screen
-from textual.widgets import Button, Checkbox, DataTable, Footer, Input, Label, Select, Static
+from textual.widgets import Button, Checkbox, DataTable, Input, Label, Select, Static
 
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
 
+from ..widgets.footer import KeysFooter
 from ..widgets.fields import AtMost, FieldErrors, bounded_input
 from ..widgets.plot import PlotView, Series
 from ..widgets.panels import StateCheckbox, StatusBar
@@ -73,7 +74,6 @@ class TrajectoryScreen(FieldErrors, Screen):
     TrajectoryScreen #info { height: auto; padding: 0 1; }
     TrajectoryScreen #segments { height: 8; }
     TrajectoryScreen #preview { min-height: 7; }
-    TrajectoryScreen Checkbox { border: none; height: 1; padding: 0; }
     TrajectoryScreen Button { margin: 1 0 0 0; }
     TrajectoryScreen #locked { height: auto; color: $warning; display: none; }
     TrajectoryScreen #field-error { height: auto; color: $error; }
@@ -86,7 +86,7 @@ class TrajectoryScreen(FieldErrors, Screen):
         opts = [(n, n) for n in names] + [("point file ...", FILE)]
         is_builtin = ch.trajectory in names
         with Horizontal():
-            with VerticalScroll(id="left"):
+            with VerticalScroll(id="left", can_focus=False):
                 yield Static("[b]Trajectory[/b] and run settings", markup=True)
                 with Horizontal(classes="row"):
                     yield Label("Shape")
@@ -112,9 +112,10 @@ class TrajectoryScreen(FieldErrors, Screen):
                                         also=[AtMost(self._top_speed_mps, "speed", "m/s")])
                 yield Static("", id="field-error")
                 yield Static("", id="locked")
+                # compact: Textual's focus border on a one-row checkbox hid its label and state
                 yield StateCheckbox("Pre-control (feed-forward)", ch.precontrol,
-                               id="precontrol")
-                yield StateCheckbox("Kalman filter", ch.filter, id="filter")
+                                    id="precontrol", compact=True)
+                yield StateCheckbox("Kalman filter", ch.filter, id="filter", compact=True)
                 yield Button("Next: live (n)", id="next", variant="primary", compact=True)
             with Vertical():
                 yield PlotView(ascii=ch.ascii, title="preview (E, N) [m]", equal_aspect=True,
@@ -122,7 +123,7 @@ class TrajectoryScreen(FieldErrors, Screen):
                 yield Static("", id="info")
                 yield DataTable(id="segments", cursor_type="row", zebra_stripes=True)
         yield StatusBar(id="status-bar")
-        yield Footer()
+        yield KeysFooter()
 
     def _top_speed_mps(self) -> float:
         """The vehicle's top track speed (a run's speed may not exceed it)."""

@@ -13,8 +13,10 @@ import asyncio
 from textual.app import ComposeResult
 from textual.containers import HorizontalGroup
 from textual.widgets import Footer
+from textual.widgets._footer import FooterKey
 
 PINNED_ACTIONS = ("estop", "quit")  # the app's actions (binding.action, without a namespace)
+QUIT_ANYWHERE = "ctrl+q"  # the app's priority binding of quit: no widget takes it as text
 COMPACT_BELOW_COLUMNS = 100  # narrower: keys without padding, so that more of them fit
 
 
@@ -45,6 +47,13 @@ class KeysFooter(Footer):
                 pinned.append(widget)
             else:
                 yield widget
+        if not any(w.action.rsplit(".", 1)[-1] == "quit" for w in pinned):
+            found = self.screen.active_bindings.get(QUIT_ANYWHERE)
+            if found is not None:
+                _node, binding, enabled, _tooltip = found
+                pinned.append(FooterKey(binding.key, self.app.get_key_display(binding),
+                                        binding.description, binding.action,
+                                        disabled=not enabled).data_bind(compact=Footer.compact))
         if pinned:
             with HorizontalGroup(classes="pinned"):
                 yield from pinned

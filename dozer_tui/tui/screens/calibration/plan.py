@@ -8,41 +8,61 @@ import math
 
 from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
-from core.config import CalibrationConfig, Config
+from core.config import BOUNDS, CalibrationConfig, Config
 from core.trajectory import builtin_names, load_trajectory
 
 from dozer_tui.options import RunOptions
+
+from ...widgets.fields import range_text
 
 # the fit first (p, speed, curvature, radius), so that a 40-column table shows it whole
 FIT_COLUMNS = ("p", "cm/s", "kappa", "R m", "rms mm", "s_r mm", "outl", "rep", "kind")
 
 
-def parse_numbers(text: str, what: str) -> tuple[float, ...]:
-    """'6, 10' -> (6.0, 10.0); ValueError with a message for the operator."""
+class PlanFieldError(ValueError):
+    """A plan field's value fails: `field` is the id of the field to mark."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+def parse_numbers(text: str, what: str, field: str, key: str, scale: float = 1.0,
+                  unit: str = "") -> tuple[float, ...]:
+    """'6, 10' -> (6.0, 10.0), each in BOUNDS[key]'s range (typed value times `scale`);
+    PlanFieldError with a message for the operator."""
+    span = range_text(key, scale, unit)
     parts = [t for t in text.replace(";", ",").replace(" ", ",").split(",") if t]
     try:
         values = tuple(float(t) for t in parts)
     except ValueError:
-        raise ValueError(f"{what}: numbers separated by commas, got '{text}'") from None
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ValueError(f"{what}: at least one positive number, got '{text}'")
+        raise PlanFieldError(field, f"{what}: numbers separated by commas, got '{text}'") from None
+    if not values:
+        raise PlanFieldError(field, f"{what}: empty; type numbers in {span}")
+    bad = [v for v in values if not (math.isfinite(v) and BOUNDS[key].admits(v * scale))]
+    if bad:
+        raise PlanFieldError(field, f"{what} {bad[0]:g} is out of range {span}")
     return values
 
 
 def edited_config(cfg: Config, speeds_cm_s: str, p_values: str, repeats: str) -> Config:
-    """The config with the operator's plan edits (speeds in cm/s); ValueError if one is bad."""
-    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(speeds_cm_s, "speeds")}))
-    ps = parse_numbers(p_values, "p values")
+    """The config with the operator's plan edits (speeds in cm/s); PlanFieldError if one is
+    bad (the ranges of core.config.BOUNDS, and what a table needs)."""
+    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(
+        speeds_cm_s, "speeds", "speeds", "calibration.speeds_mps", 0.01, "cm/s")}))
+    ps = parse_numbers(p_values, "p values", "ps", "calibration.p_values")
     if any(p >= 200 for p in ps):
-        raise ValueError("p values: below 200 (p = 100 drives straight)")
+        raise PlanFieldError("ps", "p values: below 200 (p = 100 drives straight)")
     if len({p for p in ps if p != 100}) < 2:  # a table needs two curvatures per speed
-        raise ValueError("p values: at least two other than 100")
+        raise PlanFieldError("ps", "p values: at least two other than 100")
+    span = range_text("calibration.repeats")
     try:
         n = int(repeats)
     except ValueError:
-        raise ValueError(f"repeats: a whole number, got '{repeats}'") from None
-    if not 1 <= n <= 10:
-        raise ValueError("repeats: 1 to 10")
+        raise PlanFieldError("repeats", f"repeats: '{repeats}' is not a whole number; "
+                                        f"type one in {span}") from None
+    if not BOUNDS["calibration.repeats"].admits(n):
+        raise PlanFieldError("repeats", f"repeats {n} is out of range {span}")
     cal = dataclasses.replace(cfg.calibration, speeds_mps=speeds, p_values=ps, repeats=n)
     return dataclasses.replace(cfg, calibration=cal)
 

@@ -125,7 +125,7 @@ class CalibrationScreen(Screen):
     def compose(self) -> ComposeResult:
         ascii = self.app.options.ascii
         with Horizontal():
-            with VerticalScroll(id="left"):
+            with VerticalScroll(id="left", can_focus=False):
                 yield Static("", id="plan", markup=True)
                 with Horizontal(classes="row"):
                     yield Label("speeds cm/s")
@@ -243,7 +243,9 @@ class CalibrationScreen(Screen):
             self._cfg = None
             error.update(str(exc))
             error.add_class("-shown")
+            self._mark_plan_field(getattr(exc, "field", ""))
             return
+        self._mark_plan_field("")
         self._cfg, self._plan_kr = cfg, kr
         error.update("")
         error.remove_class("-shown")
@@ -252,6 +254,11 @@ class CalibrationScreen(Screen):
         if not self.running and not self.live_xy:
             self.query_one("#live", PlotView).set_series([floor],
                                                          extent=floor_extent(cfg.calibration))
+
+    def _mark_plan_field(self, failing: str) -> None:
+        """The plan field whose value fails marked as Textual marks a failed validation."""
+        for field in ("speeds", "ps", "repeats"):
+            self.query_one(f"#{field}", Input).set_class(field == failing, "-invalid")
 
     @on(Input.Changed, "#speeds, #ps, #repeats")
     @on(Checkbox.Changed, "#extend")
