@@ -179,7 +179,8 @@ async def test_a_tui_run_writes_the_batch_run_bytes_and_shows_its_factor(tmp_pat
 
         def factor_shown() -> bool:
             seen.append(str(app.screen.query_one("#warn").render()))
-            return "x of 100x" in seen[-1] or "below the chosen 100x" in seen[-1]
+            return ("x of 100x" in seen[-1] or "| sim 100x" in seen[-1]
+                    or "below the chosen 100x" in seen[-1])
 
         await wait_until_ui(pilot, lambda: factor_shown() or app.runner.wait(0), timeout=20)
         await wait_until_ui(pilot, lambda: app.runner.wait(0), timeout=30)
@@ -187,7 +188,8 @@ async def test_a_tui_run_writes_the_batch_run_bytes_and_shows_its_factor(tmp_pat
                             timeout=10)
         await pilot.pause()
     assert app.runner.result.status == "completed", app.runner.result.reason
-    assert any("x of 100x" in text or "below the chosen 100x" in text for text in seen), seen[-3:]
+    assert any("x of 100x" in text or "| sim 100x" in text or "below the chosen 100x" in text
+               for text in seen), seen[-3:]
     assert app.runner.clock.effective_factor > 0
     assert_same_bytes(virtual, app.run_ctx.session_path)
 

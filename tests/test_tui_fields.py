@@ -90,3 +90,44 @@ async def test_trajectory_legend_names_what_it_draws(tmp_path):
             # the glyph before the label is drawn in the segment type's colour
             styles = [str(span.style) for span in shown.spans if span.start < at <= span.end + 2]
             assert any(colour.lower() in st.lower() for st in styles), styles
+
+
+# ---- messages that survive 80 columns (item 5) ---------------------------------------------------
+
+async def test_a_long_path_keeps_its_end_on_the_status_bar_and_the_log_holds_it_whole(tmp_path):
+    from dozer_tui.tui.screens.message_log import MessageLogScreen
+
+    path = "/home/lab/projects/dozer/sessions/2026-12-24T07-00-00Z-sim-nominal-oval/report.md"
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
+        app.notify("a warning first", severity="warning")
+        app.notify(f"report written: {path}")
+        await wait_until(pilot, lambda: "report.md" in text(app, "#status-bar"))
+        shown = text(app, "#status-bar")
+        assert shown.startswith("report written: /") and shown.endswith("oval/report.md")
+        assert len(shown) <= 78
+        await pilot.press("f8")
+        await wait_until(pilot, lambda: isinstance(app.screen, MessageLogScreen))
+        log = " ".join(text(app, "#log").split())
+        assert path in log.replace(" ", "") or path in log
+        assert log.index("a warning first") < log.index("report written")  # newest last
+        await pilot.press("escape")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
+
+
+def test_the_live_header_keeps_the_status_and_keys_before_a_long_note():
+    from types import SimpleNamespace
+
+    from dozer_tui.tui.screens.live import LiveScreen
+
+    snap = SimpleNamespace(phase="running", lap=1, laps_total=2, effective_factor=50.4,
+                           speed_factor=50.0)
+    note = "warning: sessions/2026-x is damaged (manifest.json unreadable); left as it is " * 2
+    head = LiveScreen.header_text(snap, [note])
+    assert head == "running: lap 1 of 2 | sim 50x  x stop, ^e e-stop"  # never above 50x
+    snap.effective_factor = 31.26
+    assert "sim 31.3x of 50x" in LiveScreen.header_text(snap, [])
+    snap.phase = "settling"
+    head = LiveScreen.header_text(snap, [note])
+    assert head.startswith("settling: lap 1 of 2 | sim 31.3x of 50x  x stop, ^e e-stop | ")

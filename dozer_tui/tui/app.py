@@ -38,6 +38,7 @@ from .screens.calibration import CalibrationScreen
 from .screens.connect import ConnectScreen
 from .screens.help import HelpScreen
 from .screens.live import LiveScreen
+from .screens.message_log import MessageLogScreen
 from .screens.quit_dialog import QuitDialog
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
@@ -118,6 +119,7 @@ class DozerApp(App):
         Binding("q", "quit", "Quit"),
         Binding("f1", "help", "Help"),
         Binding("question_mark", "help", "Help", show=False),
+        Binding("f8", "message_log", "Log"),
         Binding("f2", "goto('connect')", "screens", key_display="F2-F7"),
         Binding("f3", "goto('calibration')", "Calibration", show=False),
         Binding("f4", "goto('trajectory')", "Trajectory", show=False),
@@ -144,6 +146,8 @@ class DozerApp(App):
         self.status_text = ""
         self.status_severity = "information"
         self.status_serial = 0
+        # every message in full, newest last ((time, severity, text)): the log screen (F8)
+        self.message_log: deque[tuple[str, str, str]] = deque(maxlen=1000)
         # the fields whose typed value fails its range ("Connect (F2): seed" -> why; see
         # widgets.fields): a run does not start while one fails
         self.field_errors: dict[str, str] = {}
@@ -283,6 +287,7 @@ class DozerApp(App):
         self.status_text = str(message)
         self.status_severity = severity
         self.status_serial += 1
+        self.message_log.append((time.strftime("%H:%M:%S"), severity, self.status_text))
         if severity == "error":
             super().notify(message, title=title, severity=severity, timeout=timeout,
                            markup=markup)
@@ -290,7 +295,7 @@ class DozerApp(App):
     # ---- actions ------------------------------------------------------------------------------
 
     def goto(self, name: str) -> None:
-        if isinstance(self.screen, HelpScreen):
+        if isinstance(self.screen, (HelpScreen, MessageLogScreen)):
             self.pop_screen()
         if self.screen is not self.get_screen(name):
             self.switch_screen(name)
@@ -299,8 +304,17 @@ class DozerApp(App):
         self.goto(name)
 
     def action_help(self) -> None:
+        if isinstance(self.screen, MessageLogScreen):
+            self.pop_screen()
         if not isinstance(self.screen, HelpScreen):
             self.push_screen(HelpScreen())
+
+    def action_message_log(self) -> None:
+        """F8: every message in full (the status bar shows the newest in one line)."""
+        if isinstance(self.screen, HelpScreen):
+            self.pop_screen()
+        if not isinstance(self.screen, MessageLogScreen):
+            self.push_screen(MessageLogScreen())
 
     def calibration_running(self) -> CalibrationJob | None:
         """The calibration job if its drives are running, else None."""
@@ -415,6 +429,8 @@ class DozerApp(App):
         self.notify("stopping at the next control cycle ...")
 
     def on_run_started(self, message: RunStarted) -> None:
+        for line in list(self.progress_lines):  # what opening said, kept whole in the log
+            self.message_log.append((time.strftime("%H:%M:%S"), "information", line))
         self.last_status = f"running: session {message.session_path.name}"
         ctx = self.run_ctx
         note = "" if ctx is None or ctx.setup.simulated else self.options.real_time_note()

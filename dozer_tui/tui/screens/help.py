@@ -17,6 +17,7 @@ HELP_LEFT = [
     ("ctrl+e", "EMERGENCY STOP (any screen)"),
     ("q", "quit (asks first in a run)"),
     ("F1 ?", "this help"),
+    ("F8", "message log (each in full)"),
     ("F2 F3 F4", "connect, calibration, traj."),
     ("F5 F6 F7", "live, summary, sessions"),
     ("tab", "next field (shift+tab back)"),

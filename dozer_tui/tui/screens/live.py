@@ -138,16 +138,28 @@ class LiveScreen(Screen):
         elif snap.phase in ("completed", "stopped", "aborted"):
             warn.show(f"{snap.phase}: {snap.reason}", alarm=snap.phase == "aborted")
         else:
-            line = (app.progress_lines[-1] if app.progress_lines
-                    else f"lap {max(snap.lap, 1)} of {snap.laps_total}")
-            warn.show(f"{snap.phase}: {line}{self._factor_text(snap)}   (x stop, ctrl+e e-stop)",
-                      alarm=False)
+            warn.show(self.header_text(snap, list(app.progress_lines)), alarm=False)
+
+    @classmethod
+    def header_text(cls, snap, progress: list[str]) -> str:
+        """The run's status first (phase, lap, the simulation's pace), the keys next, and only
+        then, before the lap has begun, the newest note of opening the run: a long note (a
+        damaged session folder's) is cut at the end, never the status (in full: F8)."""
+        head = (f"{snap.phase}: lap {max(snap.lap, 1)} of {snap.laps_total}"
+                f"{cls._factor_text(snap)}  x stop, ^e e-stop")
+        if progress and snap.phase != "running":
+            head += f" | {progress[-1]}"
+        return head
 
     @staticmethod
     def _factor_text(snap) -> str:
-        """The paced simulation's effective factor against its maximum ("" on real time)."""
+        """The paced simulation's effective factor against its maximum ("" on real time); a
+        measured pace at or above the maximum (the pacing holds it there: what is above is
+        the measurement's jitter) reads as the maximum."""
         if snap.effective_factor is None or snap.speed_factor is None:
             return ""
+        if round(snap.effective_factor, 1) >= snap.speed_factor:
+            return f" | sim {snap.speed_factor:g}x"
         return f" | sim {snap.effective_factor:.1f}x of {snap.speed_factor:g}x"
 
     @staticmethod

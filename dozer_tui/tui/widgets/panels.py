@@ -137,8 +137,20 @@ class TextPanel(Static):
         self.update(Text(text))
 
 
+def fit_line(text: str, width: int) -> str:
+    """`text` in `width` cells: whole if it fits, else its start and its end with "…" between,
+    so that a path's file name (a message's end) survives with the message's head."""
+    if len(text) <= width:
+        return text
+    if width < 8:
+        return text[:max(width - 1, 0)] + "…"
+    tail = max((width - 1) * 2 // 5, 1)
+    return text[:width - 1 - tail] + "…" + text[-tail:]
+
+
 class StatusBar(Static):
-    """The app's newest status message (`DozerApp.status_text`), one line above the footer.
+    """The app's newest status message (`DozerApp.status_text`), one line above the footer;
+    a message too long is cut in its middle (`fit_line`), whole in the log (F8).
 
     It polls the app (a counter, four times a second) instead of being pushed to, so that a
     message set from any thread or while another screen is current shows when this one is."""
@@ -163,7 +175,15 @@ class StatusBar(Static):
         severity = getattr(app, "status_severity", "information")
         self.set_class(severity == "warning", "-warning")
         self.set_class(severity == "error", "-error")
-        self.update(Text(getattr(app, "status_text", ""), no_wrap=True, overflow="ellipsis"))
+        self._fit()
+
+    def on_resize(self) -> None:
+        self._fit()
+
+    def _fit(self) -> None:
+        width = self.content_size.width or self.app.size.width - 2
+        text = fit_line(getattr(self.app, "status_text", ""), width)
+        self.update(Text(text, no_wrap=True, overflow="ellipsis"))
 
 
 class StateCheckbox(Checkbox):

@@ -467,9 +467,10 @@ class CalibrationScreen(Screen):
         self._use(message.calibration, str(message.path))
         self.action_reload()
         path = message.path
-        saved = f"saved as {message.calibration.name} in {Path(path).parent}"
-        self.query_one("#status", Static).update(f"{saved}; the next lap session uses it")
-        self.notify(f"{saved} (and a .png); the next lap session uses it")
+        # the name and what follows first, the folder last: a cut line keeps the folder's end
+        saved = f"saved as {message.calibration.name}, the next lap session uses it"
+        self.query_one("#status", Static).update(f"{saved}; in {Path(path).parent}")
+        self.notify(f"{saved}; json and png in {Path(path).parent}")
 
     def action_discard(self) -> None:
         if self.result is None or self.running:

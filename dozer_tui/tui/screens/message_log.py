@@ -1,0 +1,47 @@
+"""The message log: every status message of this app's life in full (the status bar shows the
+newest in one line), newest last, with its time and severity. F8 opens and closes it."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import VerticalScroll
+from textual.screen import ModalScreen
+from textual.widgets import Static
+
+SEVERITY_STYLE = {"information": "", "warning": "yellow", "error": "bold red"}
+
+
+def log_text(entries) -> Text:
+    """(time "HH:MM:SS", severity, message) entries as lines, each message whole (wrapped)."""
+    out = Text()
+    out.append("Escape closes the log", style="bold reverse")
+    out.append("   newest last\n")
+    if not entries:
+        out.append("no messages yet", style="dim")
+    for stamp, severity, message in entries:
+        out.append(f"{stamp} ", style="dim")
+        mark = {"warning": "warning: ", "error": "ERROR: "}.get(severity, "")
+        out.append(mark + message, style=SEVERITY_STYLE.get(severity, ""))
+        out.append("\n")
+    out.rstrip()
+    return out
+
+
+class MessageLogScreen(ModalScreen):
+    BINDINGS = [Binding("escape", "dismiss", "Close"), Binding("q", "dismiss", "Close", show=False),
+                Binding("f8", "dismiss", "Close", show=False)]
+
+    DEFAULT_CSS = """
+    MessageLogScreen { align: center middle; }
+    MessageLogScreen VerticalScroll { width: 100%; height: 100%; border: round $primary;
+                                      background: $surface; padding: 0 1; }
+    """
+
+    def compose(self) -> ComposeResult:
+        with VerticalScroll(id="log-box"):
+            yield Static(log_text(self.app.message_log), id="log")
+
+    def on_mount(self) -> None:
+        self.query_one("#log-box", VerticalScroll).scroll_end(animate=False)
