@@ -85,7 +85,8 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         await wait_until(pilot, lambda: app.options.calibration is not None, timeout=15)
         assert (lib / "lab-short.json").is_file() and (lib / "lab-short.png").is_file()
         # the confirmation, in the status bar (not a toast over the plots)
-        assert app.status_text.startswith(f"saved as lab-short in {lib}")
+        assert app.status_text.startswith("saved as lab-short, the next lap session uses it")
+        assert app.status_text.endswith(f"in {lib}")
         assert not app._notifications
         await wait_until(pilot, lambda: "saved as lab-short" in str(
             screen.query_one("#status-bar").render()))

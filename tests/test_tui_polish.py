@@ -223,7 +223,9 @@ async def test_trajectory_file_field_keys_escape_and_a_failed_load(tmp_path):
         await wait_until(pilot, lambda: "cannot load nq.csv" in text_of(app, "#info"))
         assert "still active: oval" in text_of(app, "#info")
         assert app.options.trajectory == "oval"
-        assert field.value == "" and app.screen.query_one("#shape").value == "oval"
+        # the typed path stays to be corrected (issue 20: a LandXML file of two alignments
+        # needs the name added, not the path typed again); the info names the active shape
+        assert field.value == "nq.csv"
         await pilot.press("escape")
         assert not isinstance(app.focused, Input)
         await pilot.press("n")  # the screen's keys work again
