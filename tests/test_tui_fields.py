@@ -131,3 +131,27 @@ def test_the_live_header_keeps_the_status_and_keys_before_a_long_note():
     snap.phase = "settling"
     head = LiveScreen.header_text(snap, [note])
     assert head.startswith("settling: lap 1 of 2 | sim 31.3x of 50x  x stop, ^e e-stop | ")
+
+
+async def test_a_two_alignment_landxml_keeps_the_typed_path_for_the_name(tmp_path):
+    from test_landxml import _other_tool_file
+
+    one = _other_tool_file()
+    body = one[one.index("<Alignment name"):one.index("</Alignments>")]
+    path = tmp_path / "two.xml"
+    path.write_text(one.replace("</Alignments>", body.replace('name="Haul road"', 'name="Ramp"')
+                                + "</Alignments>"))
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("f4")
+        await wait_until(pilot, lambda: "length" in text(app, "#info"))
+        field = app.screen.query_one("#path")
+        field.value = str(path)
+        await pilot.press("l", "enter")
+        await wait_until(pilot, lambda: "2 alignments" in text(app, "#info"))
+        assert field.value == str(path)  # kept: only the alignment's name is missing
+        app.screen.query_one("#alignment").value = "Ramp"
+        app.screen.query_one("#alignment").focus()
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: app.options.trajectory == str(path))
+        assert app.options.alignment == "Ramp"
