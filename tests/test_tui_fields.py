@@ -155,3 +155,23 @@ async def test_a_two_alignment_landxml_keeps_the_typed_path_for_the_name(tmp_pat
         await pilot.press("enter")
         await wait_until(pilot, lambda: app.options.trajectory == str(path))
         assert app.options.alignment == "Ramp"
+
+
+async def test_the_drive_table_keeps_rms_mm_whole_at_80_columns(tmp_path):
+    from dozer_tui.tui.screens.calibration.plan import FIT_COLUMNS, radius_text
+
+    assert [radius_text(r) for r in (0.8123, 12.345, 123.45, 4567.8)] == [
+        "0.812", "12.35", "123.5", "4568"]
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("f3")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "CalibrationScreen")
+        app.screen.query_one("#views").active = "tab-run"
+        table = app.screen.query_one("#fits")
+        for i in range(12):  # more rows than the table's height: its scroll bar shows
+            table.add_row("57.5", "10", "+0.0123", radius_text(123.456), "12.34", "1.23", "0",
+                          "1", "circle")
+        await pilot.pause(0.3)
+        header = table.render_lines(table.region.reset_offset)[0].text
+        assert "rms mm" in header, header
+        assert FIT_COLUMNS.index("rms mm") < FIT_COLUMNS.index("s_r mm")

@@ -112,11 +112,21 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
     return "\n".join(lines)
 
 
+def radius_text(radius_m: float) -> str:
+    """A radius in at most 5 characters (mm resolution where it fits): a wide radius (a drive
+    near straight) widening its column pushed `rms mm` out of the table at 80 columns."""
+    for decimals in (3, 2, 1):
+        text = f"{radius_m:.{decimals}f}"
+        if len(text) <= 5:
+            return text
+    return f"{radius_m:.0f}"
+
+
 def fit_row(r: DriveResult) -> tuple[str, ...]:
     """A fitted drive as a row of FIT_COLUMNS."""
     def mm(x):
         return "-" if x is None or not math.isfinite(x) else f"{x * 1e3:.2f}"
 
     return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", f"{r.kappa_1pm:+.4f}",
-            "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
+            "-" if r.radius_prism_m is None else radius_text(r.radius_prism_m),
             mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers), str(r.repeat), r.kind)

@@ -80,7 +80,7 @@ class CalibrationScreen(Screen):
     AUTO_FOCUS = "#run"
 
     DEFAULT_CSS = """
-    CalibrationScreen #left { width: 44; scrollbar-size-vertical: 1; }
+    CalibrationScreen #left { width: 44; }
     CalibrationScreen .above { padding: 0; }
     CalibrationScreen Input.wide { width: 1fr; margin: 0 0 0 1; }
     CalibrationScreen .row.short Label { width: 6; }
@@ -100,7 +100,7 @@ class CalibrationScreen(Screen):
     CalibrationScreen .bar Label { width: 8; padding: 0 1; }
     CalibrationScreen #views { width: 1fr; height: 1fr; }
     CalibrationScreen #live { width: 1fr; height: 1fr; min-height: 6; }
-    CalibrationScreen #fits { width: 1fr; height: 8; }
+    CalibrationScreen #fits { width: 1fr; height: 8; scrollbar-size-vertical: 1; }
     CalibrationScreen TabPane { padding: 0; }
     CalibrationScreen #report-box { height: 1fr; }
     """
