@@ -175,3 +175,16 @@ async def test_the_drive_table_keeps_rms_mm_whole_at_80_columns(tmp_path):
         header = table.render_lines(table.region.reset_offset)[0].text
         assert "rms mm" in header, header
         assert FIT_COLUMNS.index("rms mm") < FIT_COLUMNS.index("s_r mm")
+
+
+def test_calibration_progress_by_drives_done_and_expected_durations():
+    from core.calibration.drives import plan_calibration
+    from dozer_tui.tui.screens.calibration.plan import edited_config, plan_text, total_fraction
+
+    # the core's fraction of planned maxima said 92 % after the first of two drives
+    assert total_fraction({"drive": 2, "drives": 2, "drive_fraction": 0.0,
+                           "total_fraction": 0.92}) == 0.5
+    assert total_fraction({"drive": 1, "drives": 2, "drive_fraction": 0.5}) == 0.25
+    cfg = edited_config(RunOptions().to_config(), "10", "70,130", "1")
+    head = plan_text(cfg.calibration, plan_calibration(cfg, None)).splitlines()[0]
+    assert "2 drives, about 4 min of driving (at most 28 min)" in head

@@ -83,6 +83,27 @@ def duration_text(seconds: float) -> str:
     return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
 
 
+def driving_time_s(cal_cfg: CalibrationConfig,
+                   drives: list[PlannedDrive]) -> tuple[float, float]:
+    """(expected, at most) seconds of driving: with `stop_at_target` a drive ends once its
+    heading change is driven and its curvature's target met, expected at `check_after_s`; its
+    planned `duration_s` is the bound for the noisiest dozer, not what a drive takes."""
+    most = sum(d.duration_s + SETTLE_S for d in drives)
+    if not cal_cfg.stop_at_target:
+        return most, most
+    return sum(d.check_after_s + SETTLE_S for d in drives), most
+
+
+def total_fraction(info: dict) -> float:
+    """The calibration's progress by drives done (the one under way by its own fraction),
+    not by planned maxima: after the first of two drives it reads 50 %."""
+    drives = int(info.get("drives") or 0)
+    if drives <= 0:
+        return float(info.get("total_fraction", 0.0))
+    done = max(int(info.get("drive") or 1) - 1, 0)
+    return min((done + float(info.get("drive_fraction", 0.0))) / drives, 1.0)
+
+
 def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = None,
               kappa_range: tuple[float, float] | None = None) -> str:
     """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
@@ -95,8 +116,9 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
     else:
         planned = sorted({d.p for d in drives})
         n = len(drives)
-        driving_s = sum(d.duration_s + SETTLE_S for d in drives)
-        head = f"[b]Plan[/b]  {n} drives, about {duration_text(driving_s)} of driving"
+        expected_s, most_s = driving_time_s(cal_cfg, drives)
+        head = (f"[b]Plan[/b]  {n} drives, about {duration_text(expected_s)} of driving"
+                + (f" (at most {duration_text(most_s)})" if most_s > expected_s + 30 else ""))
     repeats = f"{cal_cfg.repeats} repeat{'s' if cal_cfg.repeats != 1 else ''}"
     lines = [head, f" speeds {speeds} cm/s, {repeats}",
              f" p {', '.join(f'{p:g}' for p in planned)}"]

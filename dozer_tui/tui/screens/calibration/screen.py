@@ -38,7 +38,8 @@ from ...widgets.plot import PlotView, Series
 from ...widgets.footer import KeysFooter
 from .dialog import RepositionDialog
 from .library import NONE_ID, coverage_warning, library_options, load_entry
-from .plan import FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text
+from .plan import (FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text,
+                   total_fraction)
 from .plots import curve_series, fitted_circle, floor_extent, floor_series
 
 PROGRESS_PERIOD_S = 0.2  # at most ~5 progress messages a second of wall time
@@ -364,8 +365,7 @@ class CalibrationScreen(Screen):
         self.progress_messages += 1
         drive_pct = 100.0 * float(info.get("drive_fraction", 0.0))
         self.query_one("#drive-bar", ProgressBar).update(progress=drive_pct)
-        self.query_one("#total-bar", ProgressBar).update(
-            progress=100.0 * float(info.get("total_fraction", 0.0)))
+        self.query_one("#total-bar", ProgressBar).update(progress=100.0 * total_fraction(info))
         self.query_one("#status", Static).update(info.get("message", ""))
         if info.get("drive") != self._live_drive:
             self._live_drive, self.live_xy, self._live_result = info.get("drive"), [], None
