@@ -3,10 +3,10 @@ the legend true to the drawing (item 8): pilots at 80x24 on the virtual clock.""
 
 from __future__ import annotations
 
+from waits import wait_until_ui as wait_until  # noqa: E402
+
 from dozer_tui.options import RunOptions
 from dozer_tui.tui.app import DozerApp
-
-from waits import wait_until_ui as wait_until  # noqa: E402
 
 
 def text(app, selector: str) -> str:
@@ -64,8 +64,8 @@ async def test_laps_zero_is_marked_not_replaced(tmp_path):
 def test_one_palette_for_the_plots_and_the_report():
     from core.palette import SEGMENT_COLOURS
     from core.report import figures
-    from dozer_tui.tui.screens.trajectory import segment_series
     from core.trajectory import load_trajectory
+    from dozer_tui.tui.screens.trajectory import segment_series
 
     series = segment_series(load_trajectory("oval").points(0.05))
     assert {s.label: s.color for s in series} == SEGMENT_COLOURS
@@ -168,7 +168,7 @@ async def test_the_drive_table_keeps_rms_mm_whole_at_80_columns(tmp_path):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "CalibrationScreen")
         app.screen.query_one("#views").active = "tab-run"
         table = app.screen.query_one("#fits")
-        for i in range(12):  # more rows than the table's height: its scroll bar shows
+        for _ in range(12):  # more rows than the table's height: its scroll bar shows
             table.add_row("57.5", "10", "+0.0123", radius_text(123.456), "12.34", "1.23", "0",
                           "1", "circle")
         await pilot.pause(0.3)

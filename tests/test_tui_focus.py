@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from waits import wait_until_ui as wait_until  # noqa: E402
+
 from dozer_tui.options import RunOptions
 from dozer_tui.tui.app import DozerApp
-
-from waits import wait_until_ui as wait_until  # noqa: E402
 
 
 def footer_keys(app) -> list[str]:

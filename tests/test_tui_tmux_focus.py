@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from test_tui_tmux import Tmux, _footer
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
