@@ -112,6 +112,8 @@ async def test_a_long_path_keeps_its_end_on_the_status_bar_and_the_log_holds_it_
         log = " ".join(text(app, "#log").split())
         assert path in log.replace(" ", "") or path in log
         assert log.index("a warning first") < log.index("report written")  # newest last
+        app.notify("while the log is open")
+        await wait_until(pilot, lambda: "while the log is open" in text(app, "#log"))
         await pilot.press("escape")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")
 

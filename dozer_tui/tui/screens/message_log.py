@@ -44,4 +44,13 @@ class MessageLogScreen(ModalScreen):
             yield Static(log_text(self.app.message_log), id="log")
 
     def on_mount(self) -> None:
+        self._shown = self.app.status_serial
         self.query_one("#log-box", VerticalScroll).scroll_end(animate=False)
+        self.set_interval(0.5, self._sync)
+
+    def _sync(self) -> None:
+        """Messages that come while the log is open are added (newest last)."""
+        if self.app.status_serial != self._shown:
+            self._shown = self.app.status_serial
+            self.query_one("#log", Static).update(log_text(self.app.message_log))
+            self.query_one("#log-box", VerticalScroll).scroll_end(animate=False)
