@@ -190,3 +190,24 @@ def test_calibration_progress_by_drives_done_and_expected_durations():
     cfg = edited_config(RunOptions().to_config(), "10", "70,130", "1")
     head = plan_text(cfg.calibration, plan_calibration(cfg, None)).splitlines()[0]
     assert "2 drives, about 4 min of driving (at most 28 min)" in head
+
+
+async def test_a_damaged_session_folder_warns_on_the_status_bar_not_in_the_live_header(tmp_path):
+    bad = tmp_path / "20260101T000000Z_bad"
+    bad.mkdir()
+    (bad / "manifest.json").write_text("{not json")
+    app = DozerApp(RunOptions(sessions_dir=tmp_path, laps=1, speed_mps=0.2, speed_factor=5.0),
+                   install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        app.goto("live")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "LiveScreen")
+        await pilot.press("s")
+        await wait_until(pilot, lambda: app.runner is not None
+                         and app.runner.snapshot().phase == "running", timeout=20)
+        await wait_until(pilot, lambda: "running: lap" in text(app, "#warn"))
+        assert "damaged" not in text(app, "#warn")
+        assert any("damaged" in line for _, severity, line in app.message_log
+                   if severity == "warning")
+        app.stop_run()
+        await wait_until(pilot, lambda: app.runner.wait(0), timeout=20)
+        await wait_until(pilot, lambda: app.run_ctx.closed, timeout=10)

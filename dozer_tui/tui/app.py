@@ -429,8 +429,10 @@ class DozerApp(App):
         self.notify("stopping at the next control cycle ...")
 
     def on_run_started(self, message: RunStarted) -> None:
-        for line in list(self.progress_lines):  # what opening said, kept whole in the log
-            self.message_log.append((time.strftime("%H:%M:%S"), "information", line))
+        opening = list(self.progress_lines)  # what opening said, kept whole in the log
+        for line in opening:
+            if not line.startswith("warning:"):
+                self.message_log.append((time.strftime("%H:%M:%S"), "information", line))
         self.last_status = f"running: session {message.session_path.name}"
         ctx = self.run_ctx
         note = "" if ctx is None or ctx.setup.simulated else self.options.real_time_note()
@@ -438,6 +440,9 @@ class DozerApp(App):
             self.notify(f"run started: {message.session_path.name}; {note}", severity="warning")
         else:
             self.notify(f"run started: {message.session_path.name}")
+        for line in opening:  # a damaged session folder's: on the status bar, not the header
+            if line.startswith("warning:"):
+                self.notify(line.removeprefix("warning: "), severity="warning")
 
     def on_run_failed_to_start(self, message: RunFailedToStart) -> None:
         self.last_status = f"could not start: {message.reason}"
