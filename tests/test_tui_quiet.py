@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 from types import SimpleNamespace
 
-from dozer_tui import quiet
+from dozer_tui.tui import quiet
 from dozer_tui.tui.quiet import QuietCollector, due_generation
 
 
