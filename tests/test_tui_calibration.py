@@ -42,7 +42,8 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert "speeds 10 cm/s, 1 repeat\n" in plan and "p 70, 130\n" in plan
         # the planned length is the upper bound for 3 % track-speed noise; stop_at_target ends
         # each drive once its standard error is reached (here after its two circles, ~4 min)
-        assert "2 drives, about 28 min of driving" in plan and "floor E -2..5 m" in plan
+        assert "2 drives, about 4 min of driving (at most 28 min)" in plan
+        assert "floor E -2..5 m" in plan
         t0 = time.monotonic()
         await pilot.press("r")
         await wait_until(pilot, lambda: not screen.running, timeout=20)
@@ -85,7 +86,8 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         await wait_until(pilot, lambda: app.options.calibration is not None, timeout=15)
         assert (lib / "lab-short.json").is_file() and (lib / "lab-short.png").is_file()
         # the confirmation, in the status bar (not a toast over the plots)
-        assert app.status_text.startswith(f"saved as lab-short in {lib}")
+        assert app.status_text.startswith("saved as lab-short, the next lap session uses it")
+        assert app.status_text.endswith(f"in {lib}")
         assert not app._notifications
         await wait_until(pilot, lambda: "saved as lab-short" in str(
             screen.query_one("#status-bar").render()))

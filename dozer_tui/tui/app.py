@@ -40,6 +40,7 @@ from .screens.calibration import CalibrationScreen
 from .screens.connect import ConnectScreen
 from .screens.help import HelpScreen
 from .screens.live import LiveScreen
+from .screens.message_log import MessageLogScreen
 from .screens.quit_dialog import QuitDialog
 from .screens.sessions import SessionsScreen
 from .screens.summary import SummaryScreen
@@ -86,6 +87,29 @@ class DozerApp(App):
     SUB_TITLE = "lateral control of a tracked model dozer"
     ENABLE_COMMAND_PALETTE = False  # every action has a key; the footer needs the room
 
+    # Keyboard focus, one look on every widget: the accent behind it and bold underlined text,
+    # so that it reads without colour too (Textual's own marks of a compact field are a 5 %
+    # lighter background). A button looks focused only when it is: the primary one is marked
+    # by its bold label, not by a colour that looks like focus.
+    CSS = """
+    Input.-textual-compact:focus { background: $accent 45%; text-style: bold underline; }
+    Input.-textual-compact.-invalid { background: $error 35%; }
+    Input.-textual-compact.-invalid:focus { background: $error 60%; text-style: bold underline; }
+    Select:focus > SelectCurrent { background: $accent 45%; text-style: bold underline; }
+    ToggleButton:focus > .toggle--label { background: $accent 45%; color: $text;
+                                          text-style: bold underline; }
+    RadioSet:focus > RadioButton.-selected > .toggle--label { background: $accent 45%;
+                                                               text-style: bold underline; }
+    Button.-textual-compact, Button.-textual-compact.-primary,
+    Button.-textual-compact.-success { background: $panel; color: $text; }
+    Button.-textual-compact.-primary, Button.-textual-compact.-success { text-style: bold; }
+    Button.-textual-compact:focus { background: $accent; color: $text;
+                                    text-style: bold underline reverse; }
+    DataTable:focus, OptionList:focus, ScrollableContainer:focus { background-tint: $accent 15%; }
+    DataTable:focus > .datatable--cursor { text-style: bold underline; }
+    Tabs:focus .-active { text-style: bold underline reverse; }
+    """
+
     SCREENS = {"connect": ConnectScreen, "calibration": CalibrationScreen,
                "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
                "sessions": SessionsScreen}
@@ -97,6 +121,7 @@ class DozerApp(App):
         Binding("q", "quit", "Quit"),
         Binding("f1", "help", "Help"),
         Binding("question_mark", "help", "Help", show=False),
+        Binding("f8", "message_log", "Log"),
         Binding("f2", "goto('connect')", "screens", key_display="F2-F7"),
         Binding("f3", "goto('calibration')", "Calibration", show=False),
         Binding("f4", "goto('trajectory')", "Trajectory", show=False),
@@ -124,6 +149,11 @@ class DozerApp(App):
         self.status_text = ""
         self.status_severity = "information"
         self.status_serial = 0
+        # every message in full, newest last ((time, severity, text)): the log screen (F8)
+        self.message_log: deque[tuple[str, str, str]] = deque(maxlen=1000)
+        # the fields whose typed value fails its range ("Connect (F2): seed" -> why; see
+        # widgets.fields): a run does not start while one fails
+        self.field_errors: dict[str, str] = {}
         self.signals_received: list[str] = []
         self._signals: list[int] = []
         self._starting = threading.Event()
@@ -263,6 +293,7 @@ class DozerApp(App):
         self.status_text = str(message)
         self.status_severity = severity
         self.status_serial += 1
+        self.message_log.append((time.strftime("%H:%M:%S"), severity, self.status_text))
         if severity == "error":
             super().notify(message, title=title, severity=severity, timeout=timeout,
                            markup=markup)
@@ -278,7 +309,7 @@ class DozerApp(App):
     # ---- actions ------------------------------------------------------------------------------
 
     def goto(self, name: str) -> None:
-        if isinstance(self.screen, HelpScreen):
+        if isinstance(self.screen, (HelpScreen, MessageLogScreen)):
             self.pop_screen()
         if self.screen is not self.get_screen(name):
             self.switch_screen(name)
@@ -287,8 +318,17 @@ class DozerApp(App):
         self.goto(name)
 
     def action_help(self) -> None:
+        if isinstance(self.screen, MessageLogScreen):
+            self.pop_screen()
         if not isinstance(self.screen, HelpScreen):
             self.push_screen(HelpScreen())
+
+    def action_message_log(self) -> None:
+        """F8: every message in full (the status bar shows the newest in one line)."""
+        if isinstance(self.screen, HelpScreen):
+            self.pop_screen()
+        if not isinstance(self.screen, MessageLogScreen):
+            self.push_screen(MessageLogScreen())
 
     def calibration_running(self) -> CalibrationJob | None:
         """The calibration job if its drives are running, else None."""
@@ -352,6 +392,11 @@ class DozerApp(App):
         if self.run_active or self._starting.is_set():
             self.notify("a run is already active", severity="warning")
             return False
+        if self.field_errors:
+            where, why = next(iter(self.field_errors.items()))
+            self.last_status = f"cannot start: {why} (on {where.split(':')[0]})"
+            self.notify(self.last_status, severity="error", timeout=10)
+            return False
         try:
             setup = setup_for_screens(self.options)
         except Exception as exc:
@@ -398,6 +443,10 @@ class DozerApp(App):
         self.notify("stopping at the next control cycle ...")
 
     def on_run_started(self, message: RunStarted) -> None:
+        opening = list(self.progress_lines)  # what opening said, kept whole in the log
+        for line in opening:
+            if not line.startswith("warning:"):
+                self.message_log.append((time.strftime("%H:%M:%S"), "information", line))
         self.last_status = f"running: session {message.session_path.name}"
         ctx = self.run_ctx
         note = "" if ctx is None or ctx.setup.simulated else self.options.real_time_note()
@@ -405,6 +454,9 @@ class DozerApp(App):
             self.notify(f"run started: {message.session_path.name}; {note}", severity="warning")
         else:
             self.notify(f"run started: {message.session_path.name}")
+        for line in opening:  # a damaged session folder's: on the status bar, not the header
+            if line.startswith("warning:"):
+                self.notify(line.removeprefix("warning: "), severity="warning")
 
     def on_run_failed_to_start(self, message: RunFailedToStart) -> None:
         self.last_status = f"could not start: {message.reason}"

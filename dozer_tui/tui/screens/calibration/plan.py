@@ -8,41 +8,61 @@ import math
 
 from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
-from core.config import CalibrationConfig, Config
+from core.config import BOUNDS, CalibrationConfig, Config
 from core.trajectory import builtin_names, load_trajectory
 
 from dozer_tui.options import RunOptions
+
+from ...widgets.fields import range_text
 
 # the fit first (p, speed, curvature, radius), so that a 40-column table shows it whole
 FIT_COLUMNS = ("p", "cm/s", "kappa", "R m", "rms mm", "s_r mm", "outl", "rep", "kind")
 
 
-def parse_numbers(text: str, what: str) -> tuple[float, ...]:
-    """'6, 10' -> (6.0, 10.0); ValueError with a message for the operator."""
+class PlanFieldError(ValueError):
+    """A plan field's value fails: `field` is the id of the field to mark."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+def parse_numbers(text: str, what: str, field: str, key: str, scale: float = 1.0,
+                  unit: str = "") -> tuple[float, ...]:
+    """'6, 10' -> (6.0, 10.0), each in BOUNDS[key]'s range (typed value times `scale`);
+    PlanFieldError with a message for the operator."""
+    span = range_text(key, scale, unit)
     parts = [t for t in text.replace(";", ",").replace(" ", ",").split(",") if t]
     try:
         values = tuple(float(t) for t in parts)
     except ValueError:
-        raise ValueError(f"{what}: numbers separated by commas, got '{text}'") from None
-    if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise ValueError(f"{what}: at least one positive number, got '{text}'")
+        raise PlanFieldError(field, f"{what}: numbers separated by commas, got '{text}'") from None
+    if not values:
+        raise PlanFieldError(field, f"{what}: empty; type numbers in {span}")
+    bad = [v for v in values if not (math.isfinite(v) and BOUNDS[key].admits(v * scale))]
+    if bad:
+        raise PlanFieldError(field, f"{what} {bad[0]:g} is out of range {span}")
     return values
 
 
 def edited_config(cfg: Config, speeds_cm_s: str, p_values: str, repeats: str) -> Config:
-    """The config with the operator's plan edits (speeds in cm/s); ValueError if one is bad."""
-    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(speeds_cm_s, "speeds")}))
-    ps = parse_numbers(p_values, "p values")
+    """The config with the operator's plan edits (speeds in cm/s); PlanFieldError if one is
+    bad (the ranges of core.config.BOUNDS, and what a table needs)."""
+    speeds = tuple(sorted({v / 100.0 for v in parse_numbers(
+        speeds_cm_s, "speeds", "speeds", "calibration.speeds_mps", 0.01, "cm/s")}))
+    ps = parse_numbers(p_values, "p values", "ps", "calibration.p_values")
     if any(p >= 200 for p in ps):
-        raise ValueError("p values: below 200 (p = 100 drives straight)")
+        raise PlanFieldError("ps", "p values: below 200 (p = 100 drives straight)")
     if len({p for p in ps if p != 100}) < 2:  # a table needs two curvatures per speed
-        raise ValueError("p values: at least two other than 100")
+        raise PlanFieldError("ps", "p values: at least two other than 100")
+    span = range_text("calibration.repeats")
     try:
         n = int(repeats)
     except ValueError:
-        raise ValueError(f"repeats: a whole number, got '{repeats}'") from None
-    if not 1 <= n <= 10:
-        raise ValueError("repeats: 1 to 10")
+        raise PlanFieldError("repeats", f"repeats: '{repeats}' is not a whole number; "
+                                        f"type one in {span}") from None
+    if not BOUNDS["calibration.repeats"].admits(n):
+        raise PlanFieldError("repeats", f"repeats {n} is out of range {span}")
     cal = dataclasses.replace(cfg.calibration, speeds_mps=speeds, p_values=ps, repeats=n)
     return dataclasses.replace(cfg, calibration=cal)
 
@@ -63,6 +83,27 @@ def duration_text(seconds: float) -> str:
     return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
 
 
+def driving_time_s(cal_cfg: CalibrationConfig,
+                   drives: list[PlannedDrive]) -> tuple[float, float]:
+    """(expected, at most) seconds of driving: with `stop_at_target` a drive ends once its
+    heading change is driven and its curvature's target met, expected at `check_after_s`; its
+    planned `duration_s` is the bound for the noisiest dozer, not what a drive takes."""
+    most = sum(d.duration_s + SETTLE_S for d in drives)
+    if not cal_cfg.stop_at_target:
+        return most, most
+    return sum(d.check_after_s + SETTLE_S for d in drives), most
+
+
+def total_fraction(info: dict) -> float:
+    """The calibration's progress by drives done (the one under way by its own fraction),
+    not by planned maxima: after the first of two drives it reads 50 %."""
+    drives = int(info.get("drives") or 0)
+    if drives <= 0:
+        return float(info.get("total_fraction", 0.0))
+    done = max(int(info.get("drive") or 1) - 1, 0)
+    return min((done + float(info.get("drive_fraction", 0.0))) / drives, 1.0)
+
+
 def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = None,
               kappa_range: tuple[float, float] | None = None) -> str:
     """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
@@ -75,8 +116,9 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
     else:
         planned = sorted({d.p for d in drives})
         n = len(drives)
-        driving_s = sum(d.duration_s + SETTLE_S for d in drives)
-        head = f"[b]Plan[/b]  {n} drives, about {duration_text(driving_s)} of driving"
+        expected_s, most_s = driving_time_s(cal_cfg, drives)
+        head = (f"[b]Plan[/b]  {n} drives, about {duration_text(expected_s)} of driving"
+                + (f" (at most {duration_text(most_s)})" if most_s > expected_s + 30 else ""))
     repeats = f"{cal_cfg.repeats} repeat{'s' if cal_cfg.repeats != 1 else ''}"
     lines = [head, f" speeds {speeds} cm/s, {repeats}",
              f" p {', '.join(f'{p:g}' for p in planned)}"]
@@ -92,11 +134,21 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
     return "\n".join(lines)
 
 
+def radius_text(radius_m: float) -> str:
+    """A radius in at most 5 characters (mm resolution where it fits): a wide radius (a drive
+    near straight) widening its column pushed `rms mm` out of the table at 80 columns."""
+    for decimals in (3, 2, 1):
+        text = f"{radius_m:.{decimals}f}"
+        if len(text) <= 5:
+            return text
+    return f"{radius_m:.0f}"
+
+
 def fit_row(r: DriveResult) -> tuple[str, ...]:
     """A fitted drive as a row of FIT_COLUMNS."""
     def mm(x):
         return "-" if x is None or not math.isfinite(x) else f"{x * 1e3:.2f}"
 
     return (f"{r.p:g}", f"{r.speed_mps * 100:.0f}", f"{r.kappa_1pm:+.4f}",
-            "-" if r.radius_prism_m is None else f"{r.radius_prism_m:.3f}",
+            "-" if r.radius_prism_m is None else radius_text(r.radius_prism_m),
             mm(r.residual_rms_m), mm(r.sigma_r_m), str(r.outliers), str(r.repeat), r.kind)

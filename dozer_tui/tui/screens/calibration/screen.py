@@ -38,7 +38,8 @@ from ...widgets.plot import PlotView, Series
 from ...widgets.footer import KeysFooter
 from .dialog import RepositionDialog
 from .library import NONE_ID, coverage_warning, library_options, load_entry
-from .plan import FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text
+from .plan import (FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text,
+                   total_fraction)
 from .plots import curve_series, fitted_circle, floor_extent, floor_series
 
 PROGRESS_PERIOD_S = 0.2  # at most ~5 progress messages a second of wall time
@@ -80,7 +81,7 @@ class CalibrationScreen(Screen):
     AUTO_FOCUS = "#run"
 
     DEFAULT_CSS = """
-    CalibrationScreen #left { width: 44; scrollbar-size-vertical: 1; }
+    CalibrationScreen #left { width: 44; }
     CalibrationScreen .above { padding: 0; }
     CalibrationScreen Input.wide { width: 1fr; margin: 0 0 0 1; }
     CalibrationScreen .row.short Label { width: 6; }
@@ -100,7 +101,7 @@ class CalibrationScreen(Screen):
     CalibrationScreen .bar Label { width: 8; padding: 0 1; }
     CalibrationScreen #views { width: 1fr; height: 1fr; }
     CalibrationScreen #live { width: 1fr; height: 1fr; min-height: 6; }
-    CalibrationScreen #fits { width: 1fr; height: 8; }
+    CalibrationScreen #fits { width: 1fr; height: 8; scrollbar-size-vertical: 1; }
     CalibrationScreen TabPane { padding: 0; }
     CalibrationScreen #report-box { height: 1fr; }
     """
@@ -125,7 +126,7 @@ class CalibrationScreen(Screen):
     def compose(self) -> ComposeResult:
         ascii = self.app.options.ascii
         with Horizontal():
-            with VerticalScroll(id="left"):
+            with VerticalScroll(id="left", can_focus=False):
                 yield Static("", id="plan", markup=True)
                 with Horizontal(classes="row"):
                     yield Label("speeds cm/s")
@@ -243,7 +244,9 @@ class CalibrationScreen(Screen):
             self._cfg = None
             error.update(str(exc))
             error.add_class("-shown")
+            self._mark_plan_field(getattr(exc, "field", ""))
             return
+        self._mark_plan_field("")
         self._cfg, self._plan_kr = cfg, kr
         error.update("")
         error.remove_class("-shown")
@@ -252,6 +255,11 @@ class CalibrationScreen(Screen):
         if not self.running and not self.live_xy:
             self.query_one("#live", PlotView).set_series([floor],
                                                          extent=floor_extent(cfg.calibration))
+
+    def _mark_plan_field(self, failing: str) -> None:
+        """The plan field whose value fails marked as Textual marks a failed validation."""
+        for field in ("speeds", "ps", "repeats"):
+            self.query_one(f"#{field}", Input).set_class(field == failing, "-invalid")
 
     @on(Input.Changed, "#speeds, #ps, #repeats")
     @on(Checkbox.Changed, "#extend")
@@ -357,8 +365,7 @@ class CalibrationScreen(Screen):
         self.progress_messages += 1
         drive_pct = 100.0 * float(info.get("drive_fraction", 0.0))
         self.query_one("#drive-bar", ProgressBar).update(progress=drive_pct)
-        self.query_one("#total-bar", ProgressBar).update(
-            progress=100.0 * float(info.get("total_fraction", 0.0)))
+        self.query_one("#total-bar", ProgressBar).update(progress=100.0 * total_fraction(info))
         self.query_one("#status", Static).update(info.get("message", ""))
         if info.get("drive") != self._live_drive:
             self._live_drive, self.live_xy, self._live_result = info.get("drive"), [], None
@@ -417,7 +424,7 @@ class CalibrationScreen(Screen):
 
     def _show_calibration(self, cal: Calibration) -> None:
         self.query_one("#plot", PlotView).set_series(
-            curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m]",
+            curve_series(cal), title=f"'{cal.name}': p [%] over curvature [1/m], speeds in cm/s",
             short_title=CURVES_SHORT_TITLE)
         self.query_one("#report", TextPanel).show(format_calibration(cal))
 
@@ -460,9 +467,10 @@ class CalibrationScreen(Screen):
         self._use(message.calibration, str(message.path))
         self.action_reload()
         path = message.path
-        saved = f"saved as {message.calibration.name} in {Path(path).parent}"
-        self.query_one("#status", Static).update(f"{saved}; the next lap session uses it")
-        self.notify(f"{saved} (and a .png); the next lap session uses it")
+        # the name and what follows first, the folder last: a cut line keeps the folder's end
+        saved = f"saved as {message.calibration.name}, the next lap session uses it"
+        self.query_one("#status", Static).update(f"{saved}; in {Path(path).parent}")
+        self.notify(f"{saved}; json and png in {Path(path).parent}")
 
     def action_discard(self) -> None:
         if self.result is None or self.running:
