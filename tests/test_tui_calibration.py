@@ -6,17 +6,15 @@ from __future__ import annotations
 import time
 
 from textual.widgets import DataTable, ProgressBar
+from waits import wait_until_ui as wait_until
 
+from dozer_tui.options import RunOptions, setup_for_screens
 from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.messages import CalibrationFinished, CalibrationProgress
 from dozer_tui.tui.screens.calibration import RepositionDialog
 from dozer_tui.tui.screens.calibration.plan import FIT_COLUMNS
 from dozer_tui.tui.screens.calibration.plots import floor_extent
-from dozer_tui.options import RunOptions
-from dozer_tui.options import setup_for_screens
 from dozer_tui.tui.widgets.plot import PlotView
-
-from waits import wait_until_ui as wait_until
 
 
 async def open_calibration(app, pilot, speeds="10", ps="70, 130", repeats="1", extend=False,

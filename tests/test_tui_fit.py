@@ -14,8 +14,8 @@ from test_tui_screens import _fake_session
 from textual.widgets import DataTable, Static
 from waits import wait_until_ui
 
-from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.widgets.histogram import HistogramView
 from dozer_tui.tui.widgets.plot import PlotView, Series
 

@@ -15,9 +15,9 @@ from textual.widgets import Static
 from waits import wait_until_ui
 
 from core.runner import RunnerSnapshot
+from dozer_tui.options import RunOptions
 from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.messages import RunStarted
-from dozer_tui.options import RunOptions
 from dozer_tui.tui.widgets.panels import LiveNumbers
 from dozer_tui.tui.widgets.plot import PlotView, Series
 
@@ -30,13 +30,13 @@ async def test_footer_keeps_estop_and_quit_at_60_columns(tmp_path):
         for key, name in (("f3", "CalibrationScreen"), ("f7", "SessionsScreen"),
                           ("f5", "LiveScreen"), ("f6", "SummaryScreen")):
             await pilot.press(key)
-            await wait_until(pilot, lambda: type(app.screen).__name__ == name)
+            await wait_until(pilot, lambda name=name: type(app.screen).__name__ == name)
             keys = {}
-            await wait_until(pilot, lambda: keys.update(
+            await wait_until(pilot, lambda keys=keys: keys.update(
                 {fk.key: fk for fk in app.screen.query("FooterKey")}) or "q" in keys)
             group = app.screen.query_one("KeysFooter .pinned")
             assert len(app.screen.query("KeysFooter .pinned")) == 1, name  # one set of keys
-            await wait_until(pilot, lambda: group.region.width > 0)
+            await wait_until(pilot, lambda group=group: group.region.width > 0)
             assert group.region.right == 60 and group.region.y == 19, name  # docked right
             assert app.screen.query_one("KeysFooter").query("FooterKey").first().key != "q"
             for pinned in ("q", "ctrl+e"):  # whole, in the docked group: never cut

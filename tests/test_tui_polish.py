@@ -10,18 +10,18 @@ import math
 from pathlib import Path
 
 import pytest
+from test_tui_screens import _fake_session
 from textual.widgets import Input
 from textual.widgets._footer import FooterKey
 from waits import wait_until_ui
 
-from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.screens.calibration.plots import floor_extent
 from dozer_tui.tui.screens.help import HelpScreen
 from dozer_tui.tui.screens.sessions import short_calibration
 from dozer_tui.tui.widgets.histogram import HistogramView, bar, histogram_rows
 from dozer_tui.tui.widgets.plot import PlotView, Series, StickyRange, nice_step, nice_ticks
-from test_tui_screens import _fake_session
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 
@@ -119,10 +119,10 @@ async def test_footer_shows_the_screens_keys_first_and_quit_at_80_columns(tmp_pa
     async with app.run_test(size=(80, 24)) as pilot:
         for key, (name, first) in SCREENS.items():
             await pilot.press(key)
-            await wait_until(pilot, lambda: type(app.screen).__name__ == name)
+            await wait_until(pilot, lambda name=name: type(app.screen).__name__ == name)
             await pilot.pause()
             keys = [fk for fk in app.screen.query(FooterKey)]
-            await wait_until(pilot, lambda: all(fk.region.width for fk in keys))
+            await wait_until(pilot, lambda keys=keys: all(fk.region.width for fk in keys))
             assert keys[0].key == first, (name, [k.key for k in keys])
             quit_key = next(fk for fk in keys if fk.key == "q")
             assert quit_key.region.right <= 80, name

@@ -13,9 +13,9 @@ import pytest
 from waits import wait_until_ui
 
 from core.session import load_session
+from dozer_tui.options import RunOptions
 from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.bench import measure_live_jitter
-from dozer_tui.options import RunOptions
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)  # whole runs: longer waits
 

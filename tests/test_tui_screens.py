@@ -4,13 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dozer_tui.tui.app import DozerApp
+from waits import wait_until_ui as wait_until  # noqa: E402
+
 from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
 from dozer_tui.tui.widgets.histogram import HistogramView
 from dozer_tui.tui.widgets.plot import PlotView
-
-
-from waits import wait_until_ui as wait_until  # noqa: E402
 
 
 def static_text(app, selector: str) -> str:
@@ -62,7 +61,7 @@ async def test_trajectory_screen(tmp_path):
 
 
 async def test_calibration_screen(tmp_path):
-    from core.calibration import CurvePoint, SpeedCurve, Calibration, save_to_library
+    from core.calibration import Calibration, CurvePoint, SpeedCurve, save_to_library
 
     curve = SpeedCurve(0.1, tuple(CurvePoint(k, p, 0.01, 2, 0.0)
                                   for k, p in ((-1.0, 60.0), (0.0, 100.0), (1.2, 150.0))))
@@ -191,9 +190,10 @@ async def test_live_screen_idle_and_help(tmp_path):
 
 async def test_connect_screen_tests_emulated_instruments(tmp_path, monkeypatch):
     """Real drivers against the wire-protocol emulators on pseudo-terminals, via the Connect test."""
-    from drivers.geocom_emulator import serve_on_pty as geocom_on_pty, static_point
-    from drivers.interface_box_emulator import serve_on_pty as box_on_pty
     from dozer_tui.tui.screens.connect import ConnectScreen
+    from drivers.geocom_emulator import serve_on_pty as geocom_on_pty
+    from drivers.geocom_emulator import static_point
+    from drivers.interface_box_emulator import serve_on_pty as box_on_pty
 
     monkeypatch.setattr(ConnectScreen, "LISTEN_S", 0.5)
     ts_emu, ts_path = geocom_on_pty(prism_at=static_point())

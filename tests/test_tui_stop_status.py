@@ -7,8 +7,8 @@ from test_tui_run import _start_slow_run, screen_name, wait_for_summary
 from waits import wait_until_ui as wait_until
 
 from core.session import load_session
-from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
 
 
 async def test_x_on_the_live_screen_is_a_stop_not_an_abort(tmp_path):

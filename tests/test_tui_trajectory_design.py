@@ -9,8 +9,8 @@ from test_trajectory_design import _surveyed, two_alignments
 from textual.widgets import DataTable, Input, Static
 from waits import wait_until_ui
 
-from dozer_tui.tui.app import DozerApp
 from dozer_tui.options import RunOptions
+from dozer_tui.tui.app import DozerApp
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 

@@ -28,7 +28,6 @@ from textual.binding import Binding
 from core.interfaces import Clock, PacedClock, RealClock
 from core.session import SessionWriter
 from core.session.log import LogEntry, LogTap
-
 from dozer_tui.assembly import prepare_run
 from dozer_tui.instruments import Instruments
 from dozer_tui.options import RunOptions, Setup, setup_for_screens

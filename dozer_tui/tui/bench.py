@@ -13,10 +13,15 @@ import time
 from pathlib import Path
 
 from core.interfaces import RealClock
-
 from dozer_tui.benchmarks.common import _ms, _progress
-from dozer_tui.benchmarks.loop import (_jitter_options, _jitter_result, _sleep_baseline, _stop_when_done,
-                               measure_loop_jitter)
+from dozer_tui.benchmarks.loop import (
+    _jitter_options,
+    _jitter_result,
+    _sleep_baseline,
+    _stop_when_done,
+    measure_loop_jitter,
+)
+
 from .app import SAFE_STOP_WAIT_S, DozerApp
 
 

@@ -15,7 +15,6 @@ from textual.message import Message
 if TYPE_CHECKING:
     from core.calibration import Calibration
     from core.session import Session
-
     from dozer_tui.services import RepositionRequest
 
 

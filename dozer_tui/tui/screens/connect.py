@@ -24,15 +24,14 @@ from textual.screen import Screen
 from textual.widgets import Button, Input, Label, RadioButton, RadioSet, Select, Static
 
 from core.interfaces import InstrumentError
-from drivers.reconnect import Backoff, ReconnectCancelled, gone_ports, retry_with_backoff
-
-from dozer_tui.options import SPEED_FACTORS, RunOptions
 from dozer_tui.instruments import check_connection
+from dozer_tui.options import SPEED_FACTORS, RunOptions
+from drivers.reconnect import Backoff, ReconnectCancelled, gone_ports, retry_with_backoff
 
 from ..messages import ConnectionTested
 from ..widgets.fields import FieldErrors, bounded_input
-from ..widgets.panels import StatusBar
 from ..widgets.footer import KeysFooter
+from ..widgets.panels import StatusBar
 
 OTHER_PORT = "__other__"
 

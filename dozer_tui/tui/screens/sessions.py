@@ -13,9 +13,9 @@ from textual.widgets import DataTable, Static
 
 from core.analysis import format_cell as _fmt
 from core.session import export_session, list_sessions, recover_crashed
-from ..widgets.panels import StatusBar
-from ..widgets.footer import KeysFooter
 
+from ..widgets.footer import KeysFooter
+from ..widgets.panels import StatusBar
 
 PARTIAL = "*"  # after an RMS: the run did not complete its laps, the RMS holds a partial lap
 LEGEND = f"{PARTIAL} RMS of an unfinished run (partial lap)   crashed?: running, its process gone"

@@ -21,13 +21,19 @@ from textual.screen import Screen
 from textual.widgets import Static
 
 from core.analysis import format_comparison, format_rms_table
-from core.session import (describe_left_out, guided_point_name, load_session,
-                          manifest_excluded_laps, mixed_points_note, session_summary)
+from core.session import (
+    describe_left_out,
+    guided_point_name,
+    load_session,
+    manifest_excluded_laps,
+    mixed_points_note,
+    session_summary,
+)
 
 from ..messages import ComparisonLoaded, ReportWritten, SessionLoaded
+from ..widgets.footer import KeysFooter
 from ..widgets.histogram import HistogramView
 from ..widgets.panels import StatusBar, TextPanel
-from ..widgets.footer import KeysFooter
 
 
 def table_text(summary: dict, title: str, which: str) -> str:

@@ -19,10 +19,10 @@ from textual.widgets import Button, Checkbox, DataTable, Input, Label, Select, S
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
 
-from ..widgets.footer import KeysFooter
 from ..widgets.fields import AtMost, FieldErrors, bounded_input
-from ..widgets.plot import PlotView, Series
+from ..widgets.footer import KeysFooter
 from ..widgets.panels import StateCheckbox, StatusBar
+from ..widgets.plot import PlotView, Series
 
 FILE = "__file__"
 

@@ -7,10 +7,8 @@ from pathlib import Path
 
 from textual.widgets.option_list import Option
 
-from core.calibration import (Calibration, CalibrationError, list_library, load_calibration,
-                              resolve_calibration)
+from core.calibration import Calibration, CalibrationError, list_library, load_calibration, resolve_calibration
 from core.trajectory import load_trajectory
-
 from dozer_tui.options import RunOptions
 
 NONE_ID = "__none__"  # the library entry "no calibration: the ideal eq. (9)"

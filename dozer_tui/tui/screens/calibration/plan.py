@@ -10,7 +10,6 @@ from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
 from core.config import BOUNDS, CalibrationConfig, Config
 from core.trajectory import builtin_names, load_trajectory
-
 from dozer_tui.options import RunOptions
 
 from ...widgets.fields import range_text

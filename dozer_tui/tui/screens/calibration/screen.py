@@ -21,25 +21,33 @@ from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, ScrollableContainer, VerticalScroll
 from textual.screen import Screen
-from textual.widgets import (Button, Checkbox, DataTable, Input, Label, OptionList,
-                             ProgressBar, Select, Static, TabbedContent, TabPane)
+from textual.widgets import (
+    Button,
+    Checkbox,
+    DataTable,
+    Input,
+    Label,
+    OptionList,
+    ProgressBar,
+    Select,
+    Static,
+    TabbedContent,
+    TabPane,
+)
 
 from core.calibration import Calibration, default_calibration_name, format_calibration
 from core.calibration.drives import plan_calibration
 from core.config import Config
-
 from dozer_tui.options import SPEED_FACTORS
 from dozer_tui.services import CalibrationJob, open_calibration_rig, save_with_figure
 
-from ...messages import (CalibrationFinished, CalibrationProgress, CalibrationSaved,
-                         RepositionRequested)
+from ...messages import CalibrationFinished, CalibrationProgress, CalibrationSaved, RepositionRequested
+from ...widgets.footer import KeysFooter
 from ...widgets.panels import StateCheckbox, StatusBar, TextPanel
 from ...widgets.plot import PlotView, Series
-from ...widgets.footer import KeysFooter
 from .dialog import RepositionDialog
 from .library import NONE_ID, coverage_warning, library_options, load_entry
-from .plan import (FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text,
-                   total_fraction)
+from .plan import FIT_COLUMNS, edited_config, fit_row, library_kappa_range, plan_text, total_fraction
 from .plots import curve_series, fitted_circle, floor_extent, floor_series
 
 PROGRESS_PERIOD_S = 0.2  # at most ~5 progress messages a second of wall time
