@@ -198,8 +198,11 @@ async def test_the_tui_status_line_shows_the_newest_driver_warning(tmp_path):
                                         "the tracks since the previous command",))
         reader.start()
         reader.join()
-        await wait_until_ui(pilot, lambda: "watchdog stopped the tracks" in status_line())
-        assert status_line().startswith("drivers.interface_box: warning: interface box on")
+        await wait_until_ui(pilot, lambda: "watchdog stopped the tracks" in app.status_text)
+        # the line is longer than the bar: its start and its end stay, the log (F8) has it whole
+        await wait_until_ui(pilot, lambda: status_line().startswith(
+            "drivers.interface_box: warning: interface box on"))
+        assert status_line().rstrip().endswith("since the previous command")
         assert app.status_severity == "warning"
     logging.getLogger("drivers.interface_box").warning("the app has ended: no tap left")
     assert "no tap left" not in app.status_text
