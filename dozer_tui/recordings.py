@@ -3,22 +3,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from core.interfaces import ConfigError, DozerError
-from core.session import SessionError, resolve_sessions_dir
-
-
-def session_path(name: str, sessions_dir: str | None = None) -> Path:
-    """A session folder given as a path, or by its name in the sessions folder (as
-    `sessions show` finds it)."""
-    path = Path(name)
-    if path.is_dir():
-        return path
-    directory = resolve_sessions_dir(sessions_dir)
-    if (directory / name).is_dir():
-        return directory / name
-    raise SessionError(f"no session folder {name} (neither a folder here nor in {directory})")
+from core.session import find_session
 
 
 def load_recordings(args, names: list[str], require_filter: bool):
@@ -30,7 +16,7 @@ def load_recordings(args, names: list[str], require_filter: bool):
 
     try:
         calibration, _ = calibration_of(args.calibration, getattr(args, "sessions_dir", None))
-        return [load_recording(session_path(name, getattr(args, "sessions_dir", None)),
+        return [load_recording(find_session(name, getattr(args, "sessions_dir", None)),
                                args.config, calibration, require_filter=require_filter)
                 for name in names]
     except ConfigError:

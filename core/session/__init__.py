@@ -16,7 +16,7 @@ version and source revision in the manifest), `log` (the project's log records i
 session, the status line and stderr). The names below are re-exported from them.
 """
 
-from .catalog import ENV_SESSIONS_DIR, export_session, list_sessions, resolve_sessions_dir, session_info
+from .catalog import ENV_SESSIONS_DIR, export_session, find_session, list_sessions, resolve_sessions_dir, session_info
 from .provenance import software_version
 from .reader import (
                       Session,
@@ -60,6 +60,7 @@ __all__ = [
     "MEASUREMENT_COLUMNS", "MEASUREMENT_COLUMN_INFO", "SAMPLES", "SAMPLE_COLUMNS",
     "SAMPLE_COLUMN_INFO", "SCHEMA_VERSION", "STATUSES", "SUMMARY", "TEXT_COLUMNS", "Session",
     "SessionError", "SessionWriter", "column_unit", "current_names", "describe_columns", "export_session",
+    "find_session",
     "format_value", "list_sessions", "load_session", "manifest_excluded_laps", "read_csv_columns",
     "describe_left_out", "guided_point_name", "manifest_run_in_m", "mixed_points_note",
     "session_summary",

@@ -56,6 +56,18 @@ def resolve_sessions_dir(cli_value: str | os.PathLike | None = None,
     return path.resolve()
 
 
+def find_session(name: str | os.PathLike, sessions_dir: str | os.PathLike | None = None) -> Path:
+    """A session folder given as a path, or by its name in the sessions folder (`sessions_dir` as
+    --sessions-dir gives it; read only, so a read-only archive will do). SessionError if neither."""
+    path = Path(name)
+    if path.is_dir():
+        return path
+    directory = resolve_sessions_dir(sessions_dir, writable=False)
+    if (directory / name).is_dir():
+        return directory / name
+    raise SessionError(f"no session folder {name} (neither a folder here nor in {directory})")
+
+
 def session_folders(sessions_dir: Path) -> list[Path]:
     """The folders in `sessions_dir` that hold a manifest, sorted by name (oldest first)."""
     try:

@@ -13,6 +13,7 @@ from core.session import (
     SessionError,
     describe_left_out,
     export_session,
+    find_session,
     guided_point_name,
     list_sessions,
     load_session,
@@ -71,15 +72,7 @@ def _sessions_dir(args, writable: bool = False) -> Path:
 
 
 def _session_path(args, name: str | None = None) -> Path:
-    name = args.path if name is None else name
-    path = Path(name)
-    if path.is_dir():
-        return path
-    directory = _sessions_dir(args)
-    candidate = directory / name
-    if candidate.is_dir():
-        return candidate
-    raise SessionError(f"no session folder {name} (neither a folder here nor in {directory})")
+    return find_session(args.path if name is None else name, getattr(args, "sessions_dir", None))
 
 
 
