@@ -23,22 +23,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from core.config import build_config
+from core.config import build_config, overrides_at
 from dozer_tui.assembly import run_simulated
 
 TABLES = {"pid": None, "pure-pursuit": "pure_pursuit", "stanley": "stanley", "lqr": "lqr",
           "preview": "preview"}
-
-
-def nest(flat: dict) -> dict:
-    out: dict = {}
-    for key, value in flat.items():
-        *heads, last = key.split(".")
-        d = out
-        for h in heads:
-            d = d.setdefault(h, {})
-        d[last] = value
-    return out
 
 
 SEGMENTS = ("straight", "clothoid", "circle", "total")
@@ -51,7 +40,7 @@ def run_overrides(controller: str, point: dict, seed: int, laps: int, extra: dic
     table = TABLES[controller]
     gains = {k: v for k, v in point.items() if not k.startswith("filter.")}
     filt = {k.removeprefix("filter."): v for k, v in point.items() if k.startswith("filter.")}
-    ctl = {"name": controller, **extra, **({table: nest(gains)} if table else nest(gains))}
+    ctl = {"name": controller, **extra, **({table: overrides_at(gains)} if table else overrides_at(gains))}
     over = {**(override or {}), "run": {"seed": seed, "laps": laps}, "controller": ctl}
     over["filter"] = {**over.get("filter", {}), **filt}
     return over
