@@ -107,11 +107,12 @@ def run_batch(args: list[str], sessions_dir: Path) -> Path:
 
     from dozer_tui.cli import main
 
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         status = main(["--batch", *args, "--sessions-dir", str(sessions_dir)])
     if status != 0:
-        raise RuntimeError(f"dozer-tui --batch {' '.join(args)} exited {status}")
+        raise RuntimeError(f"dozer-tui --batch {' '.join(args)} exited {status}: "
+                           f"{err.getvalue().strip()[-2000:]}")
     line = [ln for ln in out.getvalue().splitlines() if ln.startswith("session: ")][-1]
     return Path(line.removeprefix("session: "))
 
