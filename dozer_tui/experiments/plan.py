@@ -255,10 +255,6 @@ class SweepPlan:
         cfg = self.combo_configs[spec.values, spec.profile]
         return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, seed=spec.seed))
 
-    def configs(self) -> dict[RunSpec, Config]:
-        """The config of every run (see combo_configs)."""
-        return {spec: self.config(spec) for spec in self.specs()}
-
     def fingerprint(self) -> dict:
         """What defines the runs, and must match for a sweep folder to be resumed: the base
         settings (every run option), the parameters with their keys and values, the seeds and
