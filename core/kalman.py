@@ -185,7 +185,8 @@ class DozerFilter:
                 vl, vr = (vml + nl) / 2.0, (vmr + nr) / 2.0
                 vml, vmr = nl, nr
                 # vehicle.mean_speed, p_from_speeds and arc_increment written out, operation for
-                # operation (three calls were a third of the sub-step; the golden sessions pin it)
+                # operation (three calls were a third of the sub-step), so the numbers are the
+                # same to the bit and a run stays byte-identical on one machine
                 v_mean = (vl + vr) / 2.0
                 kappa = kappa_of_p(100.0 * vr / vl, v_mean) if vl > 1e-6 else 0.0
                 v = v_mean * grip

@@ -107,8 +107,8 @@ def test_lock_out_guard_recovers_from_model_mismatch():
 
 
 def test_inverse_2x2_is_scipy_inv_to_the_bit():
-    # the filter's fast inverse must give scipy.linalg.inv's numbers exactly (the golden sessions
-    # depend on it): exactly symmetric (Cholesky) and slightly asymmetric (LU, with and without
+    # the filter's fast inverse must give scipy.linalg.inv's numbers exactly (so a run stays
+    # byte-identical on one machine): exactly symmetric (Cholesky) and slightly asymmetric (LU, with and without
     # a row swap) innovation covariances, and the cases it hands to scipy itself
     import scipy.linalg
 
