@@ -235,6 +235,10 @@ class RunConfig:
     trajectory: str = "oval"
     alignment: str = ""  # the alignment of a LandXML trajectory file holding several
     max_fit_residual_m: float = 0.005  # a point file's point may lie this far from its fitted alignment
+    # a design whose end meets its start this closely (position, heading) is a closed loop, closed
+    # exactly by the smallest change of its elements (core.trajectory.closure): files round to 0.1 mm
+    closure_tol_m: float = 0.001
+    closure_tol_rad: float = 0.001
     laps: int = 4
     speed_mps: float = 0.10
     seed: int = 1
@@ -465,6 +469,8 @@ BOUNDS: dict[str, Bound] = {
     "run.trajectory": TEXT,
     "run.alignment": TEXT,
     "run.max_fit_residual_m": _above(0.0, 1.0),
+    "run.closure_tol_m": _in(0.0, 0.1),  # 0: only an exact closure closes
+    "run.closure_tol_rad": _in(0.0, 0.1),
     "run.laps": _in(1, 10000),
     "run.speed_mps": TRACK_SPEED_MPS,  # and at most vehicle.max_track_speed_mps (validate)
     "run.seed": _in(0, 2**63 - 1),

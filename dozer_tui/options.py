@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import CalibrationError, load_calibration, resolve_calibration
-from core.config import Bound, Config, build_config, overrides_at, value_at
+from core.config import BOUNDS, Bound, Config, build_config, overrides_at, value_at
 from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
@@ -43,6 +43,8 @@ OPTION_BOUNDS: dict[str, Bound] = {
     "--time-label": Bound(0, 999),
     "--spacing": Bound(0.001, 100.0),
     "--max-residual": Bound(0.0, 1.0, lo_open=True),
+    "--closure-tol-m": BOUNDS["run.closure_tol_m"],
+    "--closure-tol-rad": BOUNDS["run.closure_tol_rad"],
 }
 
 

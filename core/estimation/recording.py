@@ -31,6 +31,7 @@ from ..config import Config, apply_overrides, check_bounds, load_toml
 from ..interfaces import DozerError, Measurement
 from ..session import load_session
 from ..trajectory import Projector, TrajectoryError, load_trajectory
+from ..trajectory.closure import closure_tolerance
 from ..trajectory.frame import LocalFrame
 from ..vehicle import ideal_kappa_of_p
 
@@ -179,7 +180,8 @@ def _trajectory(manifest: dict, path: Path, cfg: Config, notes: list[str]) -> Tr
     in its last digits, so the replay is then close, not exact)."""
     digest = (manifest.get("trajectory") or {}).get("digest")
     try:
-        traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m)
+        traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m,
+                               closure_tolerance(cfg))
         if digest is None or traj.digest() == digest:
             return traj
     except TrajectoryError:

@@ -11,12 +11,13 @@ jump). `fitting` makes an alignment from surveyed points, `landxml` reads and wr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
 from ..interfaces import ConfigError
+from .closure import Closure, ClosureTolerance, close_chain
 from .pieces import PieceGeometry, chain
 
 
@@ -39,6 +40,7 @@ class Alignment:
     specs: ((kind, length_m, k0_1pm, k1_1pm), ...); absolute E = origin_e_m + x, N = origin_n_m + y.
     closed: the end pose is the start pose (heading + 2 pi turns).
     rms_m, max_m, worst_index: perpendicular distances of the fitted points (None for a design).
+    closure: how the elements were changed to close the loop exactly (`closed_within`), or None.
     """
 
     start: tuple[float, float, float]
@@ -50,6 +52,7 @@ class Alignment:
     max_m: float | None = None
     worst_index: int | None = None
     n_points: int = 0
+    closure: Closure | None = None
 
     @property
     def length_m(self) -> float:
@@ -75,6 +78,15 @@ class Alignment:
         x, y, th, k = geo.eval(np.atleast_1d(s).ravel())
         shape = np.shape(s_m)
         return x.reshape(shape), y.reshape(shape), th.reshape(shape), k.reshape(shape)
+
+    def closed_within(self, tol: ClosureTolerance) -> Alignment:
+        """The alignment closed when its end meets its start within tol: as it is when it closes
+        exactly, else with the smallest change of its elements that does (see `closure`); open
+        (as it is) otherwise."""
+        specs, closure, closed = close_chain(self.start, self.specs, tol)
+        if not closed:
+            return replace(self, closed=False, closure=None)
+        return replace(self, specs=specs, closed=True, closure=closure)
 
     def end_pose(self) -> tuple[float, float, float]:
         """x, y, heading [m, m, rad] at the end of the last element (local frame)."""

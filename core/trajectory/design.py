@@ -11,25 +11,28 @@ import math
 import numpy as np
 
 from .alignment import Alignment, Design
+from .closure import Closure
 from .path import Trajectory
 from .pieces import PieceGeometry, chain
 
 _JOINT_TOL_M = 1e-3  # a start station this close to a joint starts there (no sliver element)
 
 
-def from_design(name: str, design: Design, source: str, start_e_n: tuple[float, float] | None = None
-                ) -> Trajectory:
+def from_design(name: str, design: Design, source: str, start_e_n: tuple[float, float] | None = None,
+                closure: Closure | None = None) -> Trajectory:
     """The trajectory over the design's elements, in the file's absolute frame (E, N).
 
     start_e_n: a closed path starts at the foot of this point (a survey's first point) rather than
-    at the alignment's first joint; the element there is split in two."""
+    at the alignment's first joint; the element there is split in two. closure: how the loop was
+    closed when not by changing the elements (a point file's repeated point)."""
     a = design.alignment
     start, specs = a.start, a.specs
     if a.closed and start_e_n is not None:
         start, specs = _rotated(a, _station_of(a, *start_e_n))
     x, y, th = start
     pieces = chain((a.origin_e_m + x, a.origin_n_m + y, th), specs)
-    return Trajectory(name, PieceGeometry(pieces), closed=a.closed, source=source, design=design)
+    return Trajectory(name, PieceGeometry(pieces), closed=a.closed, source=source, design=design,
+                      closure=closure or a.closure)
 
 
 def _station_of(a: Alignment, e_m: float, n_m: float) -> float:

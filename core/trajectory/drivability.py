@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..numeric import wrap_pi
+from .closure import DEFAULT_TOLERANCE, ClosureTolerance
 from .geometry import TrajectoryError
 
 if TYPE_CHECKING:
@@ -102,11 +104,16 @@ def _check_overlap(traj: Trajectory) -> None:
             f"{s[b]:.3f} m, {d * 1e3:.0f} mm from station {s[a]:.3f} m (closer than {OVERLAP_M:g} m)")
 
 
-def describe_closure(traj: Trajectory) -> str:
-    """'yes', or 'no (open: the end is X m from the start)'."""
+def describe_closure(traj: Trajectory, tol: ClosureTolerance = DEFAULT_TOLERANCE) -> str:
+    """'yes', 'yes, within 1 mm / 1 mrad: ...' (the misclosure of a loop closed by `closure`), or 'no (open: the end is ...
+    from the start)' with the closure tolerance when the end is near the start."""
     if traj.closed:
-        return "yes"
-    e0, n0, _ = traj.pose_at(0.0)
-    e1, n1, _ = traj.pose_at(traj.length_m)
-    return f"no (open: the end is {math.hypot(e1 - e0, n1 - n0):.3f} m from the start)"
-
+        return "yes" if traj.closure is None else f"yes, {traj.closure.describe()}"
+    e0, n0, h0 = traj.pose_at(0.0)
+    e1, n1, h1 = traj.pose_at(traj.length_m)
+    gap = math.hypot(e1 - e0, n1 - n0)
+    if gap >= 10.0 * max(tol.m, 1e-3):
+        return f"no (open: the end is {gap:.3f} m from the start)"
+    dh = abs(float(wrap_pi(h1 - h0)))
+    return (f"no (open: the end is {gap * 1e3:.3f} mm and {dh * 1e3:.3f} mrad from the start; a loop "
+            f"closes within {tol.text()}, [run] closure_tol_m and closure_tol_rad)")

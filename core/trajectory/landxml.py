@@ -33,6 +33,7 @@ from ..files import atomic_write_text, read_bounded
 from ..interfaces import ConfigError
 from ..numeric import wrap_pi
 from .alignment import Alignment
+from .closure import DEFAULT_TOLERANCE, ClosureTolerance
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
@@ -286,8 +287,10 @@ def _element(rd: _Reader, node: _Node):
     rd.fail(node, "is not supported in a horizontal alignment (Line, Spiral, Curve only)")
 
 
-def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
-    """The horizontal alignment `alignment` (by name; may be omitted when the file holds one)."""
+def read_landxml(path, alignment: str | None = None,
+                 closure_tol: ClosureTolerance = DEFAULT_TOLERANCE) -> LandXMLAlignment:
+    """The horizontal alignment `alignment` (by name; may be omitted when the file holds one);
+    closed when its end meets its start within closure_tol (`Alignment.closed_within`)."""
     path = Path(path)
     root = _parse(path)
     if root.tag != "LandXML":
@@ -367,10 +370,7 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
         if sta is not None and abs(sta - (sta0 + s_total)) > _POS_TOL_M:
             rd.fail(child, f"staStart {sta:.4f} m disagrees with the lengths before ({sta0 + s_total:.4f} m)")
         s_total += length
-    end = (x[-1], y[-1], th[-1])
-    closed = math.hypot(end[0], end[1]) < 1e-6 and abs(wrap_pi(end[2] - h0)) < 1e-6
-    if closed:
-        result = Alignment(result.start, specs, closed=True, origin_e_m=origin[0], origin_n_m=origin[1])
+    result = result.closed_within(closure_tol)  # a loop to the file's precision is a loop
     return LandXMLAlignment(name, result, sta0, unit_name, scale, dir_unit, convention)
 
 

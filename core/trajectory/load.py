@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .alignment import Design
+from .closure import DEFAULT_TOLERANCE, ClosureTolerance, closure_tolerance
 from .design import from_design
 from .drivability import check_drivable
 from .geometry import TrajectoryError
@@ -23,7 +24,8 @@ _UNIT_NOTES = {"USSurveyFoot": "US survey feet (1 ft = 1200/3937 m)",
 
 
 def load_trajectory(name_or_path: str, alignment: str = "",
-                    max_residual_m: float = DEFAULT_MAX_RESIDUAL_M) -> Trajectory:
+                    max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
+                    closure_tol: ClosureTolerance = DEFAULT_TOLERANCE) -> Trajectory:
     """A built-in by name (`oval`, `eight`, `kidney`, optionally `builtin:oval`), a LandXML file
     (`.xml`; `alignment` names one when it holds several) or a point file.
 
@@ -35,7 +37,8 @@ def load_trajectory(name_or_path: str, alignment: str = "",
     repeated first point is dropped). With s_m, heading_rad and curvature_1pm columns (our export)
     the values are taken as given at the points, labels from a `segment` column; otherwise the
     points are fitted with lines, clothoids and arcs, refused when a point lies more than
-    max_residual_m [m] from them."""
+    max_residual_m [m] from them. A LandXML alignment or point list whose end meets its start
+    within closure_tol is a closed loop (see `closure`)."""
     name = str(name_or_path).strip()
     key = name[len("builtin:"):] if name.startswith("builtin:") else name
     names = builtin_names()
@@ -52,12 +55,12 @@ def load_trajectory(name_or_path: str, alignment: str = "",
         raise TrajectoryError(f"trajectory {name!r} is neither a built-in ({', '.join(names)}) "
                               f"nor an existing point file")
     if is_xml:
-        return _landxml(path, alignment or None)
-    return load_point_file(path, max_residual_m)
+        return _landxml(path, alignment or None, closure_tol)
+    return load_point_file(path, max_residual_m, closure_tol)
 
 
-def _landxml(path: Path, alignment: str | None) -> Trajectory:
-    got = read_landxml(path, alignment)
+def _landxml(path: Path, alignment: str | None, closure_tol: ClosureTolerance) -> Trajectory:
+    got = read_landxml(path, alignment, closure_tol)
     units = "" if got.metres_per_unit == 1.0 else _UNIT_NOTES.get(
         got.linear_unit, f"{got.linear_unit} (1 unit = {got.metres_per_unit:g} m)")
     design = Design(got.alignment, how=f"LandXML alignment {got.name!r}", units=units)
@@ -65,8 +68,10 @@ def _landxml(path: Path, alignment: str | None) -> Trajectory:
 
 
 def load_for_run(cfg: Config) -> Trajectory:
-    """The trajectory of a lap session (cfg.run.trajectory, .alignment, .max_fit_residual_m),
-    refused with the station and reason when the configured dozer cannot drive it."""
-    traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m)
+    """The trajectory of a lap session (cfg.run.trajectory, .alignment, .max_fit_residual_m,
+    .closure_tol_m, .closure_tol_rad), refused with the station and reason when the configured
+    dozer cannot drive it."""
+    traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m,
+                           closure_tolerance(cfg))
     check_drivable(traj, cfg)
     return traj

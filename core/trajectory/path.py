@@ -19,6 +19,7 @@ from .projection import Projection, SampleTable
 
 if TYPE_CHECKING:
     from .alignment import Design
+    from .closure import Closure
 
 GUIDED_POINTS = ("prism", "cg")
 EXPORT_HEADER = "s_m,e_m,n_m,heading_rad,curvature_1pm,segment"
@@ -29,11 +30,14 @@ class Trajectory:
     """A reference path for one vehicle point. Construct with `load_trajectory`.
 
     design: the elements it was made of when it comes from a fitted point file or LandXML.
+    closure: how a loop that met its start within the closure tolerance was closed (None when
+    it closed as it was, or is open).
     local_origin: (E, N) [m] the control loop computes relative to (see `frame`): (0, 0) for a
     path on the lab floor, the start rounded to whole metres in projected coordinates."""
 
     def __init__(self, name: str, geometry: Geometry, closed: bool, source: str,
-                 guided_point: str = "prism", design: Design | None = None) -> None:
+                 guided_point: str = "prism", design: Design | None = None,
+                 closure: Closure | None = None) -> None:
         if guided_point not in GUIDED_POINTS:
             raise TrajectoryError(f"guided point must be one of {', '.join(GUIDED_POINTS)}, got {guided_point!r}")
         self.name = name
@@ -41,6 +45,7 @@ class Trajectory:
         self.closed = closed
         self.guided_point = guided_point
         self.design = design
+        self.closure = closure
         self._geo = geometry
         self.length_m = float(geometry.length)
         x0, y0, th0, _ = geometry.eval(np.array([0.0]))
@@ -56,7 +61,8 @@ class Trajectory:
 
     def with_guided_point(self, guided_point: str) -> Trajectory:
         """The same path declared for the other vehicle point ("prism" or "cg")."""
-        return Trajectory(self.name, self._geo, self.closed, self.source, guided_point, self.design)
+        return Trajectory(self.name, self._geo, self.closed, self.source, guided_point, self.design,
+                          self.closure)
 
     def to_local(self) -> Trajectory:
         """The same path moved so that `local_origin` is (0, 0): what the control loop and the
@@ -66,7 +72,7 @@ class Trajectory:
             return self
         if self._local is None:
             self._local = Trajectory(self.name, self._geo.translated(-e0, -n0), self.closed,
-                                     self.source, self.guided_point, self.design)
+                                     self.source, self.guided_point, self.design, self.closure)
         return self._local
 
     # -- evaluation -----------------------------------------------------------------------------

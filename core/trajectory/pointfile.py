@@ -15,7 +15,9 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from ..files import open_bounded
+from ..numeric import wrap_pi
 from .alignment import AlignmentError, Design
+from .closure import DEFAULT_TOLERANCE, Closure, ClosureTolerance, repeated_point
 from .design import from_design
 from .fitting import MIN_POINTS, fit_alignment
 from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError
@@ -255,29 +257,31 @@ def _classify(s: np.ndarray, k: np.ndarray, closed: bool) -> list[str]:
     return [str(v) for v in labels]
 
 
-def load_point_file(path: Path, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M) -> Trajectory:
+def load_point_file(path: Path, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M,
+                    closure_tol: ClosureTolerance = DEFAULT_TOLERANCE) -> Trajectory:
     """The trajectory of a point file (see `load_trajectory` for the format).
 
     With s_m, heading_rad and curvature_1pm columns (our export) the values are taken as given at
     the points; otherwise the points are fitted with lines, clothoids and arcs (`fit_alignment`),
-    the farthest point at most max_residual_m [m] from them."""
+    the farthest point at most max_residual_m [m] from them. A last point within closure_tol of
+    the first is the first repeated: dropped (recorded as the trajectory's `closure` unless it
+    repeats it exactly)."""
     cols = _read_point_file(path)
+    closed, repeats, closure = _closure(cols, closure_tol)
+    last_s = float(cols["s"][-1]) if "s" in cols else None
+    if repeats:
+        cols = {key: v[:-1] for key, v in cols.items()}
+        if len(cols["e"]) < 3:
+            raise TrajectoryError(f"{path}: {len(cols['e'])} distinct point(s); a trajectory needs at least 3")
     if not all(key in cols for key in ("s", "heading", "kappa")):
         if len(cols["e"]) < MIN_POINTS:
-            return _splined(path, cols)
-        return _fitted(path, cols, max_residual_m)
+            return _splined(path, cols, closed, closure)
+        return _fitted(path, cols, max_residual_m, closed, closure)
     e, n = cols["e"], cols["n"]
-    closed, explicit_close = _closure(e, n)
-    last_s = float(cols["s"][-1])
-    if explicit_close:  # the last point repeats the first
-        cols = {key: v[:-1] for key, v in cols.items()}
-        e, n = cols["e"], cols["n"]
-        if len(e) < 3:
-            raise TrajectoryError(f"{path}: {len(e)} distinct point(s); a trajectory needs at least 3")
     s = cols["s"] - cols["s"][0]
     th = np.unwrap(cols["heading"])
     k = cols["kappa"]
-    if explicit_close:
+    if repeats:
         length = last_s - float(cols["s"][0])
     elif closed:
         chord = math.hypot(e[-1] - e[0], n[-1] - n[0])
@@ -288,42 +292,50 @@ def load_point_file(path: Path, max_residual_m: float = DEFAULT_MAX_RESIDUAL_M) 
         length = float(s[-1])
     labels = cols.get("segment") or _classify(s, k, closed)
     geo = NodeGeometry(s, e, n, th, k, labels, closed, length)
-    return Trajectory(path.stem, geo, closed=closed, source=str(path))
+    return Trajectory(path.stem, geo, closed=closed, source=str(path), closure=closure)
 
 
-def _closure(e: np.ndarray, n: np.ndarray) -> tuple[bool, bool]:
-    """(closed, explicitly closed): the path closes when its last point lies within 1.5 median
-    spacings of the first, explicitly when it repeats the first."""
+def _closure(cols: dict, tol: ClosureTolerance) -> tuple[bool, bool, Closure | None]:
+    """(closed, the last point repeats the first, the record of a repeat that is not exact): the
+    path closes when its last point lies within 1.5 median spacings of the first; the last point
+    repeats the first when it is the same point, or within tol of it (`repeated_point`, and, with
+    a heading column, in heading)."""
+    e, n = cols["e"], cols["n"]
     spacing = float(np.median(np.hypot(np.diff(e), np.diff(n))))
     gap = math.hypot(e[-1] - e[0], n[-1] - n[0])
-    return gap <= 1.5 * spacing, gap <= 1e-6 * spacing
+    closed = gap <= 1.5 * spacing
+    if gap <= 1e-6 * spacing:
+        return closed, True, None
+    gap_rad = None if "heading" not in cols else float(wrap_pi(cols["heading"][-1] - cols["heading"][0]))
+    if not repeated_point(gap, spacing, tol) or (gap_rad is not None and abs(gap_rad) > tol.rad):
+        return closed, False, None
+    return True, True, Closure(gap, gap_rad, "repeated point", tol, line=cols["lines"][-1])
 
 
-def _fitted(path: Path, cols: dict, max_residual_m: float) -> Trajectory:
-    """The alignment fitted to the file's E N points; refused naming the line that does not fit."""
+def _fitted(path: Path, cols: dict, max_residual_m: float, closed: bool, closure: Closure | None
+            ) -> Trajectory:
+    """The alignment fitted to the file's E N points (their last point no repeat of the first);
+    refused naming the line that does not fit."""
     lines = cols["lines"]
     try:
-        fit = fit_alignment(cols["e"], cols["n"], max_residual_m=max_residual_m)
+        fit = fit_alignment(cols["e"], cols["n"], closed=closed, max_residual_m=max_residual_m)
     except AlignmentError as exc:
         where = f"{path}:{lines[exc.worst_index]}" if exc.worst_index is not None else str(path)
         raise TrajectoryError(f"{where}: cannot be fitted with lines, clothoids and arcs: {exc}") from None
     design = Design(fit, how="fitted to the file's points", worst_line=lines[fit.worst_index])
-    return from_design(path.stem, design, source=str(path), start_e_n=(cols["e"][0], cols["n"][0]))
+    return from_design(path.stem, design, source=str(path), start_e_n=(cols["e"][0], cols["n"][0]),
+                       closure=closure)
 
 
-def _splined(path: Path, cols: dict) -> Trajectory:
-    """A few vertices (fewer than an element fit needs) joined by a cubic spline, periodic when
-    the path closes; its curvature is the spline's, its labels derived from it."""
+def _splined(path: Path, cols: dict, closed: bool, closure: Closure | None) -> Trajectory:
+    """A few vertices (fewer than an element fit needs; the last no repeat of the first) joined by
+    a cubic spline, periodic when the path closes; its curvature is the spline's, its labels
+    derived from it."""
     e, n = np.asarray(cols["e"], dtype=float), np.asarray(cols["n"], dtype=float)
-    closed, explicit_close = _closure(e, n)
-    if explicit_close:  # the last point repeats the first
-        e, n = e[:-1], n[:-1]
-    if len(e) < 3:
-        raise TrajectoryError(f"{path}: {len(e)} distinct point(s); a trajectory needs at least 3")
     s, th, k, length = _spline_nodes(e, n, closed)
     labels = cols.get("segment") or _classify(s, k, closed)
     geo = NodeGeometry(s, e, n, th, k, labels, closed, length)
-    return Trajectory(path.stem, geo, closed=closed, source=str(path))
+    return Trajectory(path.stem, geo, closed=closed, source=str(path), closure=closure)
 
 
 def _spline_nodes(e: np.ndarray, n: np.ndarray, closed: bool):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from core.config import build_config
 from core.trajectory import Trajectory, TrajectoryError, builtin_names, check_drivable, export_csv, load_trajectory
+from core.trajectory.closure import DEFAULT_TOLERANCE, ClosureTolerance
 from core.trajectory.design import element_size
 from core.trajectory.drivability import curvature_limit_1pm, describe_closure
 from core.trajectory.landxml import write_landxml
@@ -23,6 +24,13 @@ def _add_source(parser, names: str) -> None:
     parser.add_argument("--max-residual", type=bounded("--max-residual"), default=DEFAULT_MAX_RESIDUAL_M,
                         metavar="M", help="a point file's point may lie this far from the fitted "
                                           f"alignment (default {DEFAULT_MAX_RESIDUAL_M} m)")
+    parser.add_argument("--closure-tol-m", type=bounded("--closure-tol-m"), default=DEFAULT_TOLERANCE.m,
+                        metavar="M", help="a path whose end is this close to its start is a closed loop "
+                                          f"(default {DEFAULT_TOLERANCE.m} m, as [run] closure_tol_m)")
+    parser.add_argument("--closure-tol-rad", type=bounded("--closure-tol-rad"),
+                        default=DEFAULT_TOLERANCE.rad, metavar="RAD",
+                        help=f"the same for its heading (default {DEFAULT_TOLERANCE.rad} rad, as [run] "
+                             f"closure_tol_rad)")
 
 
 def register(subparsers) -> None:
@@ -49,7 +57,11 @@ def register(subparsers) -> None:
 
 
 def _load(args) -> Trajectory:
-    return load_trajectory(args.trajectory, args.alignment, args.max_residual)
+    return load_trajectory(args.trajectory, args.alignment, args.max_residual, _tolerance(args))
+
+
+def _tolerance(args) -> ClosureTolerance:
+    return ClosureTolerance(args.closure_tol_m, args.closure_tol_rad)
 
 
 def _export(args) -> int:
@@ -77,14 +89,16 @@ def _drivability(traj: Trajectory) -> str:
     return f"yes ({limit}, default config)"
 
 
-def describe(traj: Trajectory) -> str:
-    """The `show` text: summary lines, the fit or file the elements come from, the element table."""
+def describe(traj: Trajectory, tol: ClosureTolerance = DEFAULT_TOLERANCE) -> str:
+    """The `show` text: summary lines, the fit or file the elements come from, the element table;
+    tol: the closure tolerance the trajectory was loaded with."""
     e0, n0, e1, n1 = traj.bounding_box()
     r = traj.min_radius_m()
     lines = [
         f"trajectory    {traj.name} ({traj.source})",
         f"length        {traj.length_m:.6f} m",
-        f"closed        {describe_closure(traj)}",
+        f"closed        {describe_closure(traj, tol)}",
+        *([f"closure       {traj.closure.adjustment()}"] if traj.closure is not None else []),
         f"guided point  {traj.guided_point}",
         f"min radius    {'inf' if math.isinf(r) else f'{r:.4f}'} m",
         f"drivable      {_drivability(traj)}",
@@ -109,5 +123,5 @@ def describe(traj: Trajectory) -> str:
 
 
 def _show(args) -> int:
-    print(describe(_load(args)))
+    print(describe(_load(args), _tolerance(args)))
     return 0

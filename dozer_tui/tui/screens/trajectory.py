@@ -18,6 +18,7 @@ from textual.widgets import Button, Checkbox, DataTable, Input, Label, Select, S
 
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
+from core.trajectory.closure import closure_tolerance
 
 from ..widgets.fields import AtMost, FieldErrors, bounded_input
 from ..widgets.footer import KeysFooter
@@ -173,8 +174,9 @@ class TrajectoryScreen(FieldErrors, Screen):
         is_xml = name_or_path.strip().lower().endswith(".xml")
         alignment = (ch.alignment if alignment is None else alignment.strip()) if is_xml else ""
         try:
-            max_residual_m = ch.to_config().run.max_fit_residual_m
-            traj = load_trajectory(name_or_path, alignment, max_residual_m)
+            cfg = ch.to_config()
+            traj = load_trajectory(name_or_path, alignment, cfg.run.max_fit_residual_m,
+                                   closure_tolerance(cfg))
         except Exception as exc:
             # the active shape stays: the fields show it again, the error says what failed
             if not typed:
