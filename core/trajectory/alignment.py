@@ -126,9 +126,16 @@ class Design:
     alignment: the elements, with the fit's residuals when fitted (rms_m, max_m, worst_index).
     how: a phrase for `trajectory show` ("fitted to the file's points", "LandXML alignment 'A'").
     worst_line: the file line of the point farthest from a fitted alignment (None for LandXML).
-    units: how the file's lengths were converted ("" when metres)."""
+    units: how the file's lengths were converted ("" when metres).
+    sta_start_m: the design's own station of the alignment's start (LandXML staStart), None when
+    the design has no stationing (a fitted point file)."""
 
     alignment: Alignment
     how: str
     worst_line: int | None = None
     units: str = ""
+    sta_start_m: float | None = None
+
+    def station_m(self, s_m: float) -> float | None:
+        """The design's own station [m] of the trajectory's station s_m (None without stationing)."""
+        return None if self.sta_start_m is None else self.sta_start_m + s_m

@@ -63,7 +63,8 @@ def _landxml(path: Path, alignment: str | None, closure_tol: ClosureTolerance) -
     got = read_landxml(path, alignment, closure_tol)
     units = "" if got.metres_per_unit == 1.0 else _UNIT_NOTES.get(
         got.linear_unit, f"{got.linear_unit} (1 unit = {got.metres_per_unit:g} m)")
-    design = Design(got.alignment, how=f"LandXML alignment {got.name!r}", units=units)
+    design = Design(got.alignment, how=f"LandXML alignment {got.name!r}", units=units,
+                    sta_start_m=got.sta_start_m)
     return from_design(got.name or path.stem, design, source=str(path))
 
 
