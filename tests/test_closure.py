@@ -93,8 +93,8 @@ def test_show_reports_the_misclosure_and_the_element_changed(tmp_path, capsys):
     n, kind, dl, _ = traj.closure.largest()
     assert re.search(r"closed        yes, within 1 mm / 1 mrad: the end was 0\.0\d+ mm and 0\.0\d+ mrad "
                      r"from the start", out)
-    assert (f"closure       element lengths adjusted, the misclosure distributed in proportion to the "
-            f"lengths: at most {dl * 1e3:+.3g} mm (element {n}, {kind})") in out
+    assert (f"closure       element lengths adjusted, the misclosure spread over them weighted by "
+            f"length: at most {dl * 1e3:+.3g} mm (element {n}, {kind})") in out
     assert "drivable      yes" in out and "elements      8, LandXML alignment 'oval'" in out
 
 

@@ -2,9 +2,9 @@
 a design file can express (`ClosureTolerance`, [run] closure_tol_m and closure_tol_rad, default
 1 mm and 1 mrad) is a closed loop, closed exactly by the smallest change of its elements.
 
-How (`close_alignment`): the misclosure (end position and heading against the start, plus whole
-turns) is distributed over the element lengths in proportion to their lengths, as the compass rule
-distributes a traverse's misclosure: the change of least sum of dL^2 / L that closes the chain,
+How (`close_chain`, `Alignment.closed_within`): the misclosure (end position and heading against
+the start, beyond whole turns) is spread over the element lengths weighted by their lengths, as the
+compass rule weights a traverse's legs: the change of least sum of dL^2 / L that closes the chain,
 by Gauss-Newton steps on the end pose. The radii stay as designed. Only when the lengths cannot
 close the chain (two arcs of slightly different radii, say) are the curvatures changed as well,
 each distinct curvature of the design as one (so joints that met in curvature still meet). The
@@ -92,13 +92,19 @@ class Closure:
             return f"within {self.tolerance.text()}: the last point{at} is {gap} from the first"
         return f"within {self.tolerance.text()}: the end was {gap} from the start"
 
+    def short(self) -> str:
+        """A line for the TUI's narrow info box (at most 44 columns)."""
+        if self.how == "repeated point":
+            return f"loop: last point {self.gap_m * 1e3:.3g} mm off, dropped"
+        return f"loop closed: gap {self.gap_m * 1e3:.3g} mm {abs(self.gap_rad) * 1e3:.3g} mrad"
+
     def adjustment(self) -> str:
         """What closed it: the elements changed, by how much at most, and which."""
         if self.how == "repeated point":
             return "the last point taken as the first repeated, and dropped"
         n, kind, dl, _ = self.largest()
-        text = (f"element {self.how} adjusted, the misclosure distributed in proportion to the "
-                f"lengths: at most {dl * 1e3:+.3g} mm (element {n}, {kind})")
+        text = (f"element {self.how} adjusted, the misclosure spread over them weighted by "
+                f"length: at most {dl * 1e3:+.3g} mm (element {n}, {kind})")
         m, kind_k, _, dk = max(self.changes, key=lambda c: abs(c[3]))
         if dk != 0.0:
             text += f", curvature at most {dk:+.3g} 1/m (element {m}, {kind_k})"

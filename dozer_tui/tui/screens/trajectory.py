@@ -43,17 +43,19 @@ def segment_series(points: dict) -> list[Series]:
 
 def design_lines(traj) -> list[str]:
     """What `trajectory show` says of the elements: their count and origin, the conversion of
-    the file's units, the fit's residuals with the line of the worst point; [] for a built-in."""
+    the file's units, the fit's residuals with the line of the worst point, how a loop was
+    closed within the closure tolerance; [] for a built-in."""
+    closure = [] if traj.closure is None else [traj.closure.short()]
     design = traj.design
     if design is None:
-        return []
+        return closure
     a = design.alignment
     lines = [f"{len(a.specs)} elements, {design.how}"]
     if design.units:
         lines.append(f"units: {design.units}")
     if a.rms_m is not None:
         lines.append(f"fit RMS {a.rms_m * 1e3:.2f}, max {a.max_m * 1e3:.2f} mm (line {design.worst_line})")
-    return lines
+    return lines + closure
 
 
 class TrajectoryScreen(FieldErrors, Screen):
