@@ -133,7 +133,8 @@ def _check_radius(traj: Trajectory, cfg: Config, s_m: float, k: float) -> None:
 def _rate_limit(cfg: Config, speed_mps: float) -> float:
     """The fastest curvature change [1/m per m] the steering follows at speed_mps: the tightest
     curvature within the distance covered in one actuator lag."""
-    return curvature_limit_1pm(cfg, speed_mps) / (speed_mps * cfg.filter.model_lag_s)
+    lag = cfg.filter.model_lag_s
+    return math.inf if lag <= 0.0 else curvature_limit_1pm(cfg, speed_mps) / (speed_mps * lag)
 
 
 def _check_rate(traj: Trajectory, cfg: Config, s_m: float, dk: float) -> None:
@@ -145,12 +146,13 @@ def _check_rate(traj: Trajectory, cfg: Config, s_m: float, dk: float) -> None:
     for _ in range(40):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if _rate_limit(cfg, mid) >= dk else (lo, mid)
+    slower = f"lower the speed to at most {_floor3(lo)} m/s ([run] speed_mps, --speed), or " if lo >= 1e-3 else ""
     raise TrajectoryError(
         f"{traj.source}: not drivable at {station_text(traj, s_m)}: the curvature changes by "
         f"{dk:.1f} 1/m per m; the steering follows at most {rate_limit:.1f} 1/m per m at "
-        f"{v:g} m/s (actuator lag {cfg.filter.model_lag_s:g} s): lower the speed to at most "
-        f"{_floor3(lo)} m/s ([run] speed_mps, --speed), or longer transitions: {_SCALE_HINT} "
-        f"(the change falls with the square of the scale) or longer clothoids in the design")
+        f"{v:g} m/s (actuator lag {cfg.filter.model_lag_s:g} s): {slower}longer transitions: "
+        f"{_SCALE_HINT} (the change falls with the square of the scale) or longer clothoids in the "
+        f"design")
 
 
 def _check_open_length(traj: Trajectory, cfg: Config) -> None:
