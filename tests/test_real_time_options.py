@@ -26,5 +26,6 @@ def test_a_speed_factor_with_the_simulator_is_taken(tmp_path, capsys):
 
 def _short_open_path(tmp_path):
     points = tmp_path / "short.txt"
-    points.write_text("0 0\n0.2 0\n0.4 0\n")
+    # the shortest open path a run takes: run-in, a measured stretch and the stop (1.33 m)
+    points.write_text("0 0\n0.75 0\n1.5 0\n")
     return points
