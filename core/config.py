@@ -270,6 +270,9 @@ class CalibrationConfig:
     floor_max_e_m: float = 5.0
     floor_min_n_m: float = -2.0
     floor_max_n_m: float = 3.0
+    # the steering map of a calibrated run: "auto" = the calibration's cross-validated choice
+    # (docs/calibration.md), "pchip" = its table, "eq9" = eq. (9) with its fitted gauge
+    map: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -499,6 +502,7 @@ BOUNDS: dict[str, Bound] = {
     "calibration.floor_max_e_m": METRES_ON_THE_FLOOR,
     "calibration.floor_min_n_m": METRES_ON_THE_FLOOR,
     "calibration.floor_max_n_m": METRES_ON_THE_FLOOR,
+    "calibration.map": Bound(choices=("auto", "pchip", "eq9")),  # calibration.maps.MAP_SETTINGS
 }
 
 

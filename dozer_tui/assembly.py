@@ -108,7 +108,8 @@ def prepare_run(setup: Setup, clock: Clock, progress: Progress | None = None, *,
     plan = plan_lap_run(setup.cfg, setup.trajectory, setup.calibration)
     setup = dataclasses.replace(setup, cfg=plan.cfg, trajectory=plan.trajectory)
     writer = writer_class(setup.sessions_dir, session_label(setup),
-                          manifest_for(setup, calibration_description(setup)),
+                          {**manifest_for(setup, calibration_description(setup)),
+                           "steering_map": plan.steering_map},
                           per_cycle_files=per_cycle_files, sample_columns=plan.sample_columns,
                           clock=clock.now)
     inst = None

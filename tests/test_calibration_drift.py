@@ -155,7 +155,7 @@ def test_lag_and_gauge_are_stored_shown_and_old_files_still_read(tmp_path):
     assert back.actuator_lag_s == cal.actuator_lag_s
     assert back.drives[0].lag_s == cal.drives[0].lag_s and back.drives[0].n_windows > 0
     data = json.loads(path.read_text())
-    assert data["version"] == 2 and data["effective_gauge_m"] == pytest.approx(
+    assert data["version"] == 3 and data["effective_gauge_m"] == pytest.approx(
         cal.effective_gauge()[0])
     text = format_calibration(back)
     assert "actuator lag: 0." in text and "effective gauge:" in text and "SE[%]" in text
@@ -163,7 +163,7 @@ def test_lag_and_gauge_are_stored_shown_and_old_files_still_read(tmp_path):
     old = calibration_to_dict(cal)
     old["version"] = 1
     for key in ("actuator_lag_s", "actuator_lag_sigma_s", "effective_gauge_m",
-                "effective_gauge_sigma_m"):
+                "effective_gauge_sigma_m", "steering_map"):
         del old[key]
     for d in old["drives"]:
         for key in ("lag_s", "lag_sigma_s", "n_windows"):

@@ -9,6 +9,8 @@ import math
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
+from .model import gauge_usable
+
 if TYPE_CHECKING:
     from ..config import Config
     from .model import Calibration
@@ -20,7 +22,7 @@ def apply_calibration(cfg: Config, cal: Calibration) -> Config:
     a table eq. (9) cannot fit) keeps the configured one."""
     gauge_m, _ = cal.effective_gauge()
     controller = cfg.controller
-    if math.isfinite(gauge_m) and 0.0 < gauge_m <= 2.0:
+    if gauge_usable(gauge_m):
         controller = replace(controller, effective_gauge_m=gauge_m)
     filt = cfg.filter
     if cal.actuator_lag_s is not None and math.isfinite(cal.actuator_lag_s):

@@ -27,6 +27,7 @@ import numpy as np
 from ..files import utc_iso
 from .circlefit import decimated_path, heading_change_estimate
 from .drift import combine_lags, prism_to_cg_curvature, start_lag, window_count, windowed_curvature
+from .maps import choose_map
 from .model import (
     KIND_CIRCLE,
     KIND_DEAD_ZONE,
@@ -197,11 +198,12 @@ def build_calibration(name: str, drives: Sequence[DriveResult], *, instrument: d
                       vehicle: dict | None = None, meta: dict | None = None,
                       extrapolation: str = "linear", created_utc: str | None = None) -> Calibration:
     """A Calibration from processed drives (tables per speed built by `curves_from_drives`), with
-    the actuator lag of the drives' start transients (`drift.combine_lags`)."""
+    the actuator lag of the drives' start transients (`drift.combine_lags`) and the steering map
+    its runs use, chosen by cross-validation (`maps.choose_map`)."""
     curves = curves_from_drives(drives, extrapolation)
     lag_s, lag_sigma_s = combine_lags([d.lag_s for d in drives])
     return Calibration(name=name, created_utc=created_utc or utc_iso(timespec="seconds"),
                        instrument=dict(instrument or {}), vehicle=dict(vehicle or {}),
                        speeds=tuple(c.speed_mps for c in curves), drives=tuple(drives),
                        curves=curves, meta=dict(meta or {}), actuator_lag_s=lag_s,
-                       actuator_lag_sigma_s=lag_sigma_s)
+                       actuator_lag_sigma_s=lag_sigma_s, map_choice=choose_map(curves))

@@ -29,6 +29,9 @@ EXTRAPOLATIONS = ("linear", "clip")
 PCHIP_VARIANT = ("PCHIP: Fritsch-Butland harmonic-mean slopes, one-sided ends "
                  "(scipy PchipInterpolator)")
 POLY_MAX_DEGREE = 5
+MAP_PCHIP = "pchip"
+MAP_EQ9 = "eq9"
+MAPS = (MAP_EQ9, MAP_PCHIP)  # the simpler first: a tie of their cross-validated errors goes to it
 
 
 class CalibrationError(DozerError):
@@ -252,6 +255,34 @@ def _solve_cubic_piece(c, x0: float, x1: float, y: float) -> float:
 
 
 @dataclass(frozen=True)
+class MapChoice:
+    """Which steering map a calibration's runs use, and why (`maps.choose_map`).
+
+    map: one of MAPS. cv_error_1pm: each candidate's cross-validated error [1/m] (None: it
+    could not be evaluated), the weighted RMS of the held-out nodes' residuals; margin_1pm: one
+    standard error of their paired difference, on the same scale; nodes: how many were held
+    out; method: how; reason: the choice in a sentence for the manifest and `calibration show`.
+    """
+
+    map: str
+    cv_error_1pm: dict
+    margin_1pm: float | None
+    nodes: int
+    method: str
+    reason: str
+
+    def __post_init__(self) -> None:
+        if self.map not in MAPS:
+            raise CalibrationError(f"steering map must be one of {', '.join(MAPS)}, "
+                                   f"got {self.map!r}")
+
+    def record(self) -> dict:
+        return {"map": self.map, "cv_error_1pm": dict(self.cv_error_1pm),
+                "margin_1pm": self.margin_1pm, "nodes": self.nodes, "method": self.method,
+                "reason": self.reason}
+
+
+@dataclass(frozen=True)
 class Calibration:
     """A complete calibration: the drives, one table per speed, and where it came from.
 
@@ -259,7 +290,9 @@ class Calibration:
     if given); vehicle: at least track_gauge_m (geometric) and prism_offset_m; meta: free-form,
     JSON-able. actuator_lag_s, actuator_lag_sigma_s: the dozer's actuator lag from the drives'
     start transients and its standard error [s] (None: a calibration from before they were
-    identified; the filter then keeps its configured lag).
+    identified; the filter then keeps its configured lag). map_choice: the steering map its
+    runs use by cross-validation (None: a file from before the choice; its runs keep the PCHIP
+    table they were made with).
     """
 
     name: str
@@ -272,6 +305,7 @@ class Calibration:
     meta: dict = field(default_factory=dict)
     actuator_lag_s: float | None = None
     actuator_lag_sigma_s: float | None = None
+    map_choice: MapChoice | None = None
 
     def __post_init__(self) -> None:
         curves = tuple(sorted(self.curves, key=lambda c: c.speed_mps))
@@ -366,27 +400,40 @@ class Calibration:
 
     def effective_gauge(self) -> tuple[float, float]:
         """The gauge B_eff [m] that makes eq. (9) fit every table point best, and its standard
-        error [m]: weighted least squares of kappa_i = g_i / B_eff over the points outside the
-        dead zone (g_i = kappa B by eq. (9), weights 1 / sigma_i^2), the error scaled up by the
-        misfit when eq. (9) does not describe the dozer within the points' errors (slip)."""
-        g, k, w = [], [], []
-        for c in self.curves:
-            for q in c.points:
-                if q.dead_zone or q.kappa == 0.0 or not q.sigma_kappa > 0:
-                    continue
-                g.append(2.0 * (q.p - 100.0) / (100.0 + q.p))
-                k.append(q.kappa)
-                w.append(1.0 / q.sigma_kappa ** 2 if math.isfinite(q.sigma_kappa) else 0.0)
-        g_a, k_a, w_a = np.array(g), np.array(k), np.array(w)
-        den = float(np.sum(w_a * g_a * g_a))
-        if len(g) < 2 or den <= 0:
-            return math.inf, math.inf
-        u = float(np.sum(w_a * g_a * k_a)) / den  # 1 / B_eff
-        if u <= 0:
-            return math.inf, math.inf
-        chi2 = float(np.sum(w_a * (k_a - u * g_a) ** 2)) / (len(g) - 1)
-        sigma_u = math.sqrt(max(chi2, 1.0) / den)
-        return 1.0 / u, sigma_u / (u * u)
+        error [m] (`effective_gauge_of` the tables)."""
+        return effective_gauge_of(self.curves)
+
+
+def gauge_usable(gauge_m: float) -> bool:
+    """Whether a fitted gauge [m] can steer a run: within the range of
+    `controller.effective_gauge_m` (above 0, at most 2 m)."""
+    return math.isfinite(gauge_m) and 0.0 < gauge_m <= 2.0
+
+
+def effective_gauge_of(curves: Iterable[SpeedCurve]) -> tuple[float, float]:
+    """The gauge B_eff [m] that makes eq. (9) fit the tables' points best, and its standard
+    error [m]: weighted least squares of kappa_i = g_i / B_eff over the points outside the dead
+    zone (g_i = kappa B by eq. (9), weights 1 / sigma_i^2), the error scaled up by the misfit
+    when eq. (9) does not describe the dozer within the points' errors (slip). (inf, inf) when
+    eq. (9) cannot be fitted (fewer than 2 such points, or no positive gauge)."""
+    g, k, w = [], [], []
+    for c in curves:
+        for q in c.points:
+            if q.dead_zone or q.kappa == 0.0 or not q.sigma_kappa > 0:
+                continue
+            g.append(2.0 * (q.p - 100.0) / (100.0 + q.p))
+            k.append(q.kappa)
+            w.append(1.0 / q.sigma_kappa ** 2 if math.isfinite(q.sigma_kappa) else 0.0)
+    g_a, k_a, w_a = np.array(g), np.array(k), np.array(w)
+    den = float(np.sum(w_a * g_a * g_a))
+    if len(g) < 2 or den <= 0:
+        return math.inf, math.inf
+    u = float(np.sum(w_a * g_a * k_a)) / den  # 1 / B_eff
+    if u <= 0:
+        return math.inf, math.inf
+    chi2 = float(np.sum(w_a * (k_a - u * g_a) ** 2)) / (len(g) - 1)
+    sigma_u = math.sqrt(max(chi2, 1.0) / den)
+    return 1.0 / u, sigma_u / (u * u)
 
 
 def _speeds_text(speeds: Iterable[float]) -> str:

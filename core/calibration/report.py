@@ -30,6 +30,9 @@ def format_calibration(cal: Calibration) -> str:
                                      f"{cal.actuator_lag_s:.3f} +- "
                                      f"{_f(cal.actuator_lag_sigma_s, '.3f')} s "
                                      f"(start transients of {sum(d.lag_s is not None for d in cal.drives)} drives)"))
+    choice = cal.map_choice
+    lines.append("steering map: " + ("PCHIP table (a calibration from before the map choice)"
+                                     if choice is None else f"{choice.map}: {choice.reason}"))
     for c in cal.curves:
         k0, k1 = c.kappa_range
         lines += ["", f"speed {c.speed_mps:.3f} m/s: curvature {k0:+.3f}..{k1:+.3f} 1/m, "

@@ -12,10 +12,12 @@ from typing import Any
 
 from ..files import atomic_write_text, dumps_json, plain_json, read_bounded, utc_stamp
 from ..interfaces import ConfigError
-from .model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
+from .model import Calibration, CalibrationError, CurvePoint, DriveResult, MapChoice, SpeedCurve
 
 SCHEMA = "dozer-tui/calibration"
-SCHEMA_VERSION = 2  # 2: windowed curvatures with standard errors, the actuator lag and gauge
+# 2: windowed curvatures with standard errors, the actuator lag and gauge; 3: the steering map
+# chosen by cross-validation (`steering_map`; absent in older files: their PCHIP table)
+SCHEMA_VERSION = 3
 
 
 def default_calibration_name(source: str) -> str:
@@ -44,6 +46,7 @@ def calibration_to_dict(cal: Calibration) -> dict:
             "created_utc": cal.created_utc, "instrument": cal.instrument, "vehicle": cal.vehicle,
             "actuator_lag_s": cal.actuator_lag_s, "actuator_lag_sigma_s": cal.actuator_lag_sigma_s,
             "effective_gauge_m": gauge_m, "effective_gauge_sigma_m": gauge_sigma_m,
+            "steering_map": cal.map_choice.record() if cal.map_choice is not None else None,
             "speeds_mps": list(cal.speeds), "curves": [_curve_to_dict(c) for c in cal.curves],
             "drives": [_drive_to_dict(d) for d in cal.drives], "meta": cal.meta})
 
@@ -90,10 +93,24 @@ def _curve_from_dict(d: dict) -> SpeedCurve:
                       extrapolation=str(d.get("extrapolation", "linear")))
 
 
+def _map_choice_from_dict(d) -> MapChoice | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise TypeError("'steering_map' must be an object")
+    errors = d.get("cv_error_1pm") or {}
+    if not isinstance(errors, dict):
+        raise TypeError("'steering_map.cv_error_1pm' must be an object")
+    return MapChoice(map=str(d["map"]), cv_error_1pm={str(k): _opt_float(v) for k, v in errors.items()},
+                     margin_1pm=_opt_float(d.get("margin_1pm")), nodes=int(d.get("nodes", 0)),
+                     method=str(d.get("method", "")), reason=str(d.get("reason", "")))
+
+
 def calibration_from_dict(data: dict) -> Calibration:
     """Inverse of `calibration_to_dict`; raises KeyError/TypeError/ValueError/CalibrationError.
     Reads version 1 files too (no lag, no windows: their drives' sigmas are the single circle
-    fit's). The stored effective gauge is derived data, recomputed from the tables."""
+    fit's) and version 2 (no steering map choice: its runs keep the PCHIP table). The stored
+    effective gauge is derived data, recomputed from the tables."""
     if not isinstance(data, dict):
         raise TypeError("the file does not hold a JSON object")
     if data.get("schema") != SCHEMA:
@@ -116,7 +133,8 @@ def calibration_from_dict(data: dict) -> Calibration:
                        drives=tuple(_drive_from_dict(d) for d in data["drives"]),
                        curves=tuple(_curve_from_dict(c) for c in data["curves"]),
                        meta=data["meta"], actuator_lag_s=_opt_float(data.get("actuator_lag_s")),
-                       actuator_lag_sigma_s=_opt_float(data.get("actuator_lag_sigma_s")))
+                       actuator_lag_sigma_s=_opt_float(data.get("actuator_lag_sigma_s")),
+                       map_choice=_map_choice_from_dict(data.get("steering_map")))
 
 
 # the values of a calibration that a run takes into its config, and the config key whose range

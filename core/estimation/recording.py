@@ -27,12 +27,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..calibration import apply_calibration, load_calibration
+from ..calibration.maps import steering_maps
 from ..config import Config, apply_overrides, check_bounds, load_toml
 from ..interfaces import DozerError, Measurement
 from ..session import load_session
 from ..trajectory import Projector, TrajectoryError, load_trajectory
 from ..trajectory.frame import LocalFrame
-from ..vehicle import ideal_kappa_of_p
 
 if TYPE_CHECKING:
     from ..calibration import Calibration
@@ -120,8 +120,7 @@ def load_recording(path: str | Path, config_file: str | Path | None = None,
         check_bounds(cfg, str(config_file))
     if not cfg.filter.enabled:
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, enabled=True))
-    kappa_of_p = cal.kappa_of_p if cal is not None else ideal_kappa_of_p(
-        cfg.controller.effective_gauge_m)
+    _, kappa_of_p, _ = steering_maps(cfg, cal)  # the run's map: as plan_lap_run chose it
     # the model's lagged speeds, so the map's arguments, depend on the commands and the lag
     # only: a fit replaying the session hundreds of times asks the same questions (a
     # calibration's map is most of a replay's time); the answers are the map's own floats

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from ..calibration.apply import apply_calibration
+from ..calibration.maps import steering_maps
 from ..controllers import guided_point_for, term_columns
 from ..session import SAMPLE_COLUMNS
 
@@ -22,13 +23,16 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class LapRunPlan:
     """cfg: with the calibration's lag and gauge; trajectory: with the guided point the run
-    regulates; the steering maps (None: the ideal eq. (9) of cfg's effective gauge)."""
+    regulates; the steering maps (`calibration.maps.steering_maps`: the calibration's chosen or
+    configured map, or the ideal eq. (9) of cfg's effective gauge) and the manifest's record of
+    which map and why."""
 
     cfg: Config
     trajectory: Trajectory
-    p_of_kappa: POfKappa | None
-    kappa_of_p: KappaOfP | None
+    p_of_kappa: POfKappa
+    kappa_of_p: KappaOfP
     sample_columns: list[str]
+    steering_map: dict
 
 
 def plan_lap_run(cfg: Config, trajectory: Trajectory,
@@ -38,11 +42,10 @@ def plan_lap_run(cfg: Config, trajectory: Trajectory,
     guided = guided_point_for(cfg, trajectory.guided_point)
     if guided != trajectory.guided_point:
         trajectory = trajectory.with_guided_point(guided)
-    maps = (None, None)
     if calibration is not None:  # its lag and gauge replace the configured defaults
         cfg = apply_calibration(cfg, calibration)
         kappa = trajectory.points(0.05)["curvature_1pm"]
         calibration.check_covers(float(kappa.min()), float(kappa.max()), cfg.run.speed_mps)
-        maps = (calibration.p_of_kappa, calibration.kappa_of_p)
+    p_of_kappa, kappa_of_p, record = steering_maps(cfg, calibration)
     columns = SAMPLE_COLUMNS + [c for c in term_columns(cfg) if c not in SAMPLE_COLUMNS]
-    return LapRunPlan(cfg, trajectory, *maps, columns)
+    return LapRunPlan(cfg, trajectory, p_of_kappa, kappa_of_p, columns, record)
