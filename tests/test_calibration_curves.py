@@ -401,3 +401,11 @@ def test_the_figure_names_the_hermite_variant_the_model_uses():
     grid = np.linspace(-1.0, 2.0, 50)
     # the model's curve is scipy's PCHIP through the table, exactly the variant named
     np.testing.assert_allclose(curve.p_of_kappa(grid), PchipInterpolator(k, p)(grid))
+
+
+def test_a_fitted_calibration_carries_its_cross_validated_map_choice(calibration):
+    from core.calibration.maps import choose_map
+
+    assert calibration.map_choice == choose_map(calibration.curves)
+    assert calibration.map_choice.map in ("eq9", "pchip") and calibration.map_choice.nodes > 10
+    assert "steering map: " + calibration.map_choice.map in format_calibration(calibration)
