@@ -4,7 +4,8 @@ as JSON and used by the pre-control (paper, sec. 4).
 Rooms: `model` (DriveResult, CurvePoint, SpeedCurve, Calibration and its p <-> kappa maps), `drift`
 (a drive's drift-tolerant curvature with its standard error, and its start lag), `circlefit`
 (circle, line and arc fits of a drive's path), `fitting` (a drive's fit, repeats combined into
-tables), `apply` (what a loaded calibration sets in a run's configuration: lag and gauge), `store`
+tables), `apply` (what a loaded calibration sets in a run's configuration: lag and gauge), `maps`
+(the steering map a run uses, the table or eq. (9), chosen by cross-validation), `store`
 (JSON files and the library in `<sessions_dir>/calibrations/`), `figure` (the PNG), `report` (the
 text of `calibration show` and of a calibration session), `drives` (the plan of the drives and their
 stop conditions), `procedure` (`CalibrationRun`: the drives run by the control loop, recorded as a
@@ -25,6 +26,7 @@ from .model import (
                     CalibrationError,
                     CurvePoint,
                     DriveResult,
+                    MapChoice,
                     SpeedCurve,
 )
 from .report import format_calibration
@@ -44,7 +46,8 @@ from .store import (
 
 __all__ = [
     "EXTRAPOLATIONS", "KINDS", "KIND_CIRCLE", "KIND_DEAD_ZONE", "KIND_LINE", "SCHEMA",
-    "SCHEMA_VERSION", "Calibration", "CalibrationError", "CurvePoint", "DriveResult", "SpeedCurve",
+    "SCHEMA_VERSION", "Calibration", "CalibrationError", "CurvePoint", "DriveResult", "MapChoice",
+    "SpeedCurve",
     "apply_calibration", "build_calibration", "calibration_from_dict", "calibration_to_dict", "combine_repeats",
     "curves_from_drives", "default_calibration_name", "format_calibration", "library_dir",
     "list_library", "load_calibration", "plot_calibration", "process_drive", "resolve_calibration",

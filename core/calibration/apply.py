@@ -1,7 +1,7 @@
 """What a loaded calibration changes in a run's configuration: the actuator lag it identified
 (the filter's motion model and the LQR forms' model) and the effective gauge it fitted (the
-ideal eq. (9) map, which the manifest records beside the tables). The p <-> kappa tables
-themselves reach the filter and the controllers as the run's steering maps."""
+ideal eq. (9) map, which the manifest records beside the tables). Which map p <-> kappa the
+filter and the controllers get, the tables or eq. (9), is `maps.steering_maps`'s choice."""
 
 from __future__ import annotations
 
