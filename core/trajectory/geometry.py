@@ -16,6 +16,9 @@ from ..interfaces import ConfigError
 
 SEGMENT_TYPES = ("straight", "clothoid", "circle")
 KAPPA_ZERO_1PM = 1e-12  # a curvature below this is a straight line (no division by it)
+# The longest path: its 5 mm projection samples and the checks along it take about 75 MiB a km,
+# so a longer one is refused before it is sampled (a real road is a few km).
+MAX_PATH_LENGTH_M = 10_000.0
 
 # 24-point Gauss-Legendre nodes and weights on [0, 1] (clothoid coordinates, spline arc lengths).
 _t, _w = np.polynomial.legendre.leggauss(24)
@@ -28,6 +31,14 @@ class TrajectoryError(ConfigError):
     """A trajectory name, point file or value is wrong; the message names the file, line or value.
 
     A ConfigError (hence a DozerError): bad input, so the CLI exits with status 2."""
+
+
+def check_path_length(length_m: float, where: str) -> None:
+    """TrajectoryError naming `where` (a file, a file and line) when a path of length_m [m] is
+    longer than MAX_PATH_LENGTH_M or not finite."""
+    if not length_m <= MAX_PATH_LENGTH_M:
+        raise TrajectoryError(f"{where}: a path of {length_m / 1e3:.6g} km is longer than the "
+                              f"{MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have")
 
 
 class Geometry(Protocol):

@@ -14,25 +14,29 @@ Conventions of the format, as the LandXML 1.2 schema states them:
 - rot="ccw" turns left (curvature > 0 here), "cw" right; radiusStart/radiusEnd "INF" is a straight
   end of a spiral.
 
-Parsing uses the standard library's expat (the parser under xml.etree.ElementTree), for the line
-number of each element; `defusedxml` is not a dependency, so any DOCTYPE or ENTITY declaration is
-refused before and during parsing (no entity expansion, no external entities).
+Parsing streams the file through the standard library's expat (the parser under
+xml.etree.ElementTree), for the line number of each element, and builds nodes only for what an
+alignment is read from: surfaces, profiles, parcels and the rest are skipped with their subtrees,
+so reading is linear in the file and holds little more than the alignments. `defusedxml` is not a
+dependency, so any DOCTYPE or ENTITY declaration stops the parse (no entity expansion, no
+external entities). Every number must be finite (INF only as a spiral's straight end), and the
+elements are bounded (count, length, turns, the alignment's length) before any is evaluated.
 """
 
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.parsers import expat
 
 import numpy as np
 
-from ..files import atomic_write_text, read_bounded
+from ..files import atomic_write_text, open_bounded
 from ..interfaces import ConfigError
 from ..numeric import wrap_pi
 from .alignment import Alignment
+from .geometry import MAX_PATH_LENGTH_M
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
@@ -43,7 +47,13 @@ NAMESPACE = "http://www.landxml.org/schema/LandXML-1.2"
 
 _POS_TOL_M = 2e-3  # element end points must meet the chain this closely (files round coordinates)
 _DIR_TOL_RAD = 2e-3  # a declared direction must match the coordinates this closely
-_DTD = re.compile(r"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
+MAX_FILE_BYTES = 64 * 2**20  # a design of a 1.3 million-point surface; read in _CHUNK_BYTES pieces
+MAX_ALIGNMENTS = 1000  # in one file
+MAX_ELEMENTS = 10_000  # Line, Spiral and Curve elements of the alignments read (a road has hundreds)
+MAX_ELEMENT_TURNS = 100  # full turns of one element (a lab's circle makes one)
+_CHUNK_BYTES = 2**20
+_POINT_TAGS = ("Start", "End", "Center", "PI")
+_MAX_POINT_TEXT = 1024  # characters of a point's "northing easting [elevation]"
 
 
 class LandXMLError(ConfigError):
@@ -82,7 +92,7 @@ class LandXMLAlignment:
 
 
 # --------------------------------------------------------------------------------------------------
-# A small tree with line numbers
+# A small tree with line numbers, of the elements read
 
 
 @dataclass
@@ -100,53 +110,152 @@ class _Node:
         return [c for c in self.children if c.tag == tag]
 
 
-def _parse(path: Path) -> _Node:
+def _local(tag: str) -> str:
+    return tag.rsplit(":", 1)[-1]
+
+
+class _TreeBuilder:
+    """The expat handlers that build the `_Node`s of what the reader uses, and nothing else.
+
+    Kept: the root, its <Units> (the first unit element) and <Alignments>, each <Alignment>
+    (its attributes), the first <CoordGeom> of the alignment wanted (all of them when none is
+    named), every element in it and the first <Start>, <End>, <Center> and <PI> of each, whose
+    text is kept up to _MAX_POINT_TEXT characters. Any other element (surfaces, profiles,
+    parcels, CgPoints, ...) is skipped with its subtree: no node, no text, only a depth count,
+    so a file costs time linear in its size and memory in what is kept."""
+
+    def __init__(self, parser, path: Path, wanted: str | None) -> None:
+        self.parser, self.path, self.wanted = parser, path, wanted
+        self.root: _Node | None = None
+        self.stack: list[_Node] = []
+        self.skip_depth = 0
+        self.nodes = 0  # built: a work bound the tests check
+        self.alignments = 0
+        self.elements = 0
+        self._text: list[str] | None = None  # the chunks of the point being read
+        self._text_len = 0
+        parser.buffer_text = True  # text in few large chunks, not one a line
+        self._keep_handlers()
+
+    def _keep_handlers(self) -> None:
+        self.parser.StartElementHandler = self.start
+        self.parser.EndElementHandler = self.end
+        self.parser.CharacterDataHandler = self.text
+
+    def _skip(self) -> None:
+        """Skip the element just started with its subtree: only depth is counted."""
+        self.skip_depth = 1
+        self.parser.StartElementHandler = self.skip_start
+        self.parser.EndElementHandler = self.skip_end
+        self.parser.CharacterDataHandler = None
+
+    def skip_start(self, _tag, _attrib) -> None:
+        self.skip_depth += 1
+
+    def skip_end(self, _tag) -> None:
+        self.skip_depth -= 1
+        if not self.skip_depth:
+            self._keep_handlers()
+
+    def fail(self, why: str):
+        raise LandXMLError(f"{self.path}:{self.parser.CurrentLineNumber}: {why}")
+
+    def _keeps(self, parent: _Node, tag: str) -> bool:
+        """Whether a child `tag` of `parent` is read (limits checked before it is built)."""
+        if parent.tag == "LandXML":
+            return tag in ("Units", "Alignments")
+        if parent.tag == "Units":
+            return not parent.children
+        if parent.tag == "Alignments":
+            if tag != "Alignment":
+                return False
+            self.alignments += 1
+            if self.alignments > MAX_ALIGNMENTS:
+                self.fail(f"more than {MAX_ALIGNMENTS} alignments in one file (the limit of "
+                          f"this reader)")
+            return True
+        if parent.tag == "Alignment":
+            if tag != "CoordGeom" or parent.find("CoordGeom") is not None:
+                return False
+            return self.wanted is None or parent.attrib.get("name", "") == self.wanted
+        if parent.tag == "CoordGeom":
+            self.elements += 1
+            if self.elements > MAX_ELEMENTS:
+                self.fail(f"more than {MAX_ELEMENTS} geometry elements in the alignments read "
+                          f"(the limit of an alignment)")
+            return True
+        if parent.tag in _POINT_TAGS:
+            return False
+        return tag in _POINT_TAGS and parent.find(tag) is None  # in an element: its points
+
+    def start(self, tag, attrib) -> None:
+        tag = _local(tag)
+        if self.root is None:
+            if tag != "LandXML":
+                self.fail(f"the root element is <{tag}>, not <LandXML>")
+            node = self.root = _Node(tag, attrib, self.parser.CurrentLineNumber)
+        else:
+            parent = self.stack[-1]
+            if not self._keeps(parent, tag):
+                self._skip()
+                return
+            node = _Node(tag, attrib, self.parser.CurrentLineNumber)
+            parent.children.append(node)
+            if tag in _POINT_TAGS:
+                self._text, self._text_len = [], 0
+        self.nodes += 1
+        self.stack.append(node)
+
+    def end(self, _tag) -> None:
+        node = self.stack.pop()
+        if self._text is not None:
+            node.text = "".join(self._text)
+            self._text = None
+
+    def text(self, chunk: str) -> None:
+        if self._text is None:
+            return  # text between kept elements: none is read
+        self._text_len += len(chunk)
+        if self._text_len > _MAX_POINT_TEXT:
+            node = self.stack[-1]
+            raise LandXMLError(f"{self.path}:{node.line}: <{node.tag}> holds more than "
+                               f"{_MAX_POINT_TEXT} characters: a point is 'northing easting "
+                               f"[elevation]'")
+        self._text.append(chunk)
+
+
+def _parse(path: Path, wanted: str | None = None) -> _TreeBuilder:
+    """The file read in chunks through expat into a `_TreeBuilder` (its `root` is the tree);
+    `wanted`: the one alignment whose elements are read (None: every alignment's)."""
+    parser = expat.ParserCreate()
+    tree = _TreeBuilder(parser, path, wanted)
+
+    def refuse(what: str):
+        def handler(*_args):
+            raise LandXMLError(f"{path}:{parser.CurrentLineNumber}: {what} declaration is not "
+                               f"accepted (entity expansion); LandXML needs none")
+        return handler
+
+    # the first declaration stops the parse: no entity is ever defined, so none is expanded
+    parser.StartDoctypeDeclHandler = refuse("a DOCTYPE")
+    parser.EntityDeclHandler = refuse("an ENTITY")
+    parser.ExternalEntityRefHandler = refuse("an external entity")
     try:
-        data = read_bounded(path, 64 * 2**20, "a LandXML file")
+        with open_bounded(path, MAX_FILE_BYTES, "a LandXML file") as fh:
+            while chunk := fh.read(_CHUNK_BYTES):
+                parser.Parse(chunk, False)
+            parser.Parse(b"", True)
     except FileNotFoundError:
         raise LandXMLError(f"LandXML file {path} not found") from None
+    except IsADirectoryError:
+        raise LandXMLError(f"LandXML file {path} is a directory") from None
     except OSError as exc:
         raise LandXMLError(f"cannot read LandXML file {path}: {exc.strerror}") from None
-    head = data.decode("utf-8", errors="replace")
-    m = _DTD.search(head)
-    if m:
-        line = head.count("\n", 0, m.start()) + 1
-        raise LandXMLError(f"{path}:{line}: a {m.group(1).upper()} declaration is not accepted "
-                           f"(entity expansion); LandXML needs none")
-
-    parser = expat.ParserCreate()
-    root: list[_Node] = []
-    stack: list[_Node] = []
-
-    def refuse(*_args):
-        raise LandXMLError(f"{path}:{parser.CurrentLineNumber}: DOCTYPE / ENTITY declarations are not accepted")
-
-    def start(tag, attrib):
-        node = _Node(tag.rsplit(":", 1)[-1], dict(attrib), parser.CurrentLineNumber)
-        if stack:
-            stack[-1].children.append(node)
-        else:
-            root.append(node)
-        stack.append(node)
-
-    def end(_tag):
-        stack.pop()
-
-    def text(chunk):
-        if stack:
-            stack[-1].text += chunk
-
-    parser.StartDoctypeDeclHandler = refuse
-    parser.EntityDeclHandler = refuse
-    parser.ExternalEntityRefHandler = refuse
-    parser.StartElementHandler = start
-    parser.EndElementHandler = end
-    parser.CharacterDataHandler = text
-    try:
-        parser.Parse(data, True)
     except expat.ExpatError as exc:
         raise LandXMLError(f"{path}:{exc.lineno}: not well-formed XML ({expat.ErrorString(exc.code)})") from None
-    return root[0]
+    if tree.root is None:
+        raise LandXMLError(f"{path}: no XML element in the file")
+    return tree
 
 
 # --------------------------------------------------------------------------------------------------
@@ -178,21 +287,27 @@ class _Reader:
     def fail(self, node: _Node, why: str):
         raise LandXMLError(f"{self.path}:{node.line}: <{node.tag}> {why}")
 
-    def number(self, node: _Node, key: str, required: bool = True, length: bool = True):
+    def number(self, node: _Node, key: str, required: bool = True, length: bool = True,
+               inf_ok: bool = False):
+        """The attribute `key` as a finite float (scaled to metres when a length); "INF" only
+        with `inf_ok` (a spiral's radius at its straight end)."""
         raw = node.attrib.get(key)
         if raw is None:
             if required:
                 self.fail(node, f"has no {key}")
             return None
-        if raw.strip().upper() == "INF":
+        if inf_ok and raw.strip().upper() == "INF":
             return math.inf
         try:
             v = float(raw)
         except ValueError:
             self.fail(node, f"{key}={raw!r} is not a number")
         if not math.isfinite(v):
-            self.fail(node, f"{key}={raw!r} is not finite")
-        return v * self.scale if length else v
+            self.fail(node, f"{key}={raw!r} is not a finite number")
+        v = v * self.scale if length else v
+        if not math.isfinite(v):  # 1e308 feet
+            self.fail(node, f"{key}={raw!r} is not a finite number of metres")
+        return v
 
     def point(self, node: _Node, tag: str, required: bool = True):
         """(E, N) [m] of a child point; the text is "northing easting [elevation]"."""
@@ -206,7 +321,10 @@ class _Reader:
             n, e = float(toks[0]), float(toks[1])
         except (IndexError, ValueError):
             self.fail(child, f"should hold 'northing easting', found {child.text.strip()!r}")
-        return e * self.scale, n * self.scale
+        e, n = e * self.scale, n * self.scale
+        if not (math.isfinite(e) and math.isfinite(n)):
+            self.fail(child, f"holds a coordinate that is not a finite number: {child.text.strip()!r}")
+        return e, n
 
     def rot(self, node: _Node) -> float:
         r = node.attrib.get("rot")
@@ -219,9 +337,12 @@ class _Reader:
         if raw is None:
             return None
         try:
-            return self.to_rad(raw)
+            d = self.to_rad(raw)
         except ValueError:
             self.fail(node, f"{key}={raw!r} is not a direction")
+        if not math.isfinite(d):
+            self.fail(node, f"{key}={raw!r} is not a finite direction")
+        return d
 
 
 def _heading_from_direction(d: float, convention: str) -> float:
@@ -272,7 +393,8 @@ def _element(rd: _Reader, node: _Node):
             rd.fail(node, f"spiType {spi!r} is not supported (only clothoid)")
         sign = rd.rot(node)
         length = rd.number(node, "length")
-        r0, r1 = rd.number(node, "radiusStart"), rd.number(node, "radiusEnd")
+        r0 = rd.number(node, "radiusStart", inf_ok=True)
+        r1 = rd.number(node, "radiusEnd", inf_ok=True)
         if length <= 0.0 or r0 <= 0.0 or r1 <= 0.0:
             rd.fail(node, "needs a positive length and radii")
         k0 = 0.0 if math.isinf(r0) else sign / r0
@@ -286,12 +408,30 @@ def _element(rd: _Reader, node: _Node):
     rd.fail(node, "is not supported in a horizontal alignment (Line, Spiral, Curve only)")
 
 
+def _elements(rd: _Reader, geom: _Node) -> list:
+    """(node, `_element`) of each element of a <CoordGeom>, each bounded in length and turns and
+    their sum in length (MAX_PATH_LENGTH_M), before anything is evaluated along them."""
+    out, total = [], 0.0
+    for child in geom.children:
+        el = _element(rd, child)
+        length, k0, k1 = el[1], el[2], el[3]
+        turns = max(abs(k0), abs(k1)) * length / (2.0 * math.pi)
+        if turns > MAX_ELEMENT_TURNS:
+            rd.fail(child, f"turns {turns:.3g} times (length {length:.6g} m, radius down to "
+                           f"{1.0 / max(abs(k0), abs(k1)):.6g} m): more than the "
+                           f"{MAX_ELEMENT_TURNS} turns an element may make")
+        total += length
+        if total > MAX_PATH_LENGTH_M:
+            rd.fail(child, f"of {length:.6g} m makes the alignment {total / 1e3:.6g} km long, more "
+                           f"than the {MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have")
+        out.append((child, el))
+    return out
+
+
 def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
     """The horizontal alignment `alignment` (by name; may be omitted when the file holds one)."""
     path = Path(path)
-    root = _parse(path)
-    if root.tag != "LandXML":
-        raise LandXMLError(f"{path}:{root.line}: the root element is <{root.tag}>, not <LandXML>")
+    root = _parse(path, alignment).root
     unit_name, scale, dir_unit = "meter", 1.0, "radians"
     units = root.find("Units")
     if units is not None and units.children:
@@ -327,7 +467,7 @@ def read_landxml(path, alignment: str | None = None) -> LandXMLAlignment:
         rd.fail(node, "has no <CoordGeom> elements")
     sta0 = rd.number(node, "staStart", required=False) or 0.0
 
-    elements = [(child, _element(rd, child)) for child in geom.children]
+    elements = _elements(rd, geom)
     candidates = list(DIRECTION_CONVENTIONS)  # the readings of the declared directions still possible
     for child, (_kind, _length, _k0, _k1, _a, heading, declared, _) in elements:
         if declared is None or heading is None:

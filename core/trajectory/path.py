@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .frame import local_origin_for
-from .geometry import KAPPA_ZERO_1PM, Geometry, TrajectoryError
+from .geometry import KAPPA_ZERO_1PM, Geometry, TrajectoryError, check_path_length
 from .projection import Projection, SampleTable
 
 if TYPE_CHECKING:
@@ -43,6 +43,7 @@ class Trajectory:
         self.design = design
         self._geo = geometry
         self.length_m = float(geometry.length)
+        check_path_length(self.length_m, source)  # before it is sampled
         x0, y0, th0, _ = geometry.eval(np.array([0.0]))
         self._start = (float(x0[0]), float(y0[0]), float(th0[0]))
         turn = geometry.end_pose[2] - self._start[2] if closed else 0.0
