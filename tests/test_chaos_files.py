@@ -324,7 +324,9 @@ def test_a_device_that_never_ends_is_refused_at_the_byte_limit(tmp_path, what):
     status, rss_mib, err, _ = _peak_rss_mib(args)
     assert status == 2, err
     assert len(err.splitlines()) == 1 and "internal error" not in err
-    assert ("more than" in err or "a line longer than" in err) and Path(zero).name in err, err
+    # LandXML is parsed while it is read: zeros are no XML at the first byte
+    bounded = "not well-formed" if what == "landxml-link" else "more than"
+    assert (bounded in err or "a line longer than" in err) and Path(zero).name in err, err
     assert rss_mib < 300, f"peak RSS {rss_mib:.0f} MiB"
 
 

@@ -291,7 +291,8 @@ def test_export_round_trip_byte_identical(shape, tmp_path):
     export_csv(shape, a)
     text = a.read_text()
     assert text.splitlines()[0] == EXPORT_HEADER
-    assert len(text.splitlines()) == 1 + math.ceil(shape.length_m / 0.1 - 1e-6)
+    assert text.splitlines()[1] == f"# point_count: {math.ceil(shape.length_m / 0.1 - 1e-6)}"
+    assert len(text.splitlines()) == 2 + math.ceil(shape.length_m / 0.1 - 1e-6)
     back = load_trajectory(str(a))
     export_csv(back, b)
     assert a.read_bytes() == b.read_bytes()
@@ -306,7 +307,9 @@ def test_export_round_trip_byte_identical(shape, tmp_path):
     e0, n0, _ = shape.pose_at(s)
     e1, n1, _ = back.pose_at(s)
     assert np.max(np.hypot(e1 - e0, n1 - n0)) < 2e-5
-    assert shape.digest() == hashlib.sha256(a.read_bytes()).hexdigest() == back.digest()
+    # the digest is that of the point list, the file's bytes without its point_count line
+    points_only = "".join(line for line in text.splitlines(keepends=True) if not line.startswith("#"))
+    assert shape.digest() == hashlib.sha256(points_only.encode()).hexdigest() == back.digest()
 
 
 def test_digests_differ():

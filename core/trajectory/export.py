@@ -1,23 +1,35 @@
-"""Writing a trajectory's point list as a CSV file (the text is `Trajectory.csv_text`: a fixed
-spacing, the header EXPORT_HEADER, 9 decimals). The file reads back through `load_trajectory` to
-the same points.
+"""Writing a trajectory's point list as a CSV file: the text is `Trajectory.csv_text` (a fixed
+spacing, the header EXPORT_HEADER, 9 decimals) with a comment line below the header that states
+the point count, so that a file cut at a line end is refused on reading, not read as a shorter
+path. The file reads back through `load_trajectory` to the same points.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 from ..files import atomic_write_text
 from .geometry import TrajectoryError
+from .pointfile import MAX_POINT_LINES, POINT_COUNT_COMMENT
 
 if TYPE_CHECKING:
     from .path import Trajectory
 
 
 def export_csv(traj: Trajectory, path, spacing_m: float = 0.1) -> None:
-    """Write the point list every spacing_m [m] as CSV with the header EXPORT_HEADER (atomically:
-    a reader sees the old file or the new one)."""
-    text = traj.csv_text(spacing_m)
+    """Write the point list every spacing_m [m] as CSV with the header EXPORT_HEADER and the
+    point_count comment (atomically: a reader sees the old file or the new one). Refused before
+    anything is sampled when the list would hold more points than a point file may."""
+    if spacing_m > 0.0 and math.isfinite(spacing_m):  # else csv_text says what is wrong
+        count = math.floor(traj.length_m / spacing_m) + 2
+        if count > MAX_POINT_LINES:
+            raise TrajectoryError(f"{traj.length_m:.6g} m every {spacing_m:g} m is about {count} "
+                                  f"points, more than the {MAX_POINT_LINES} a point file may hold "
+                                  f"(reading it back): choose a larger spacing")
+    header, body = traj.csv_text(spacing_m).split("\n", 1)
+    rows = body.count("\n")
+    text = f"{header}\n{POINT_COUNT_COMMENT.format(rows)}\n{body}"
     try:
         atomic_write_text(path, text)  # a full disk keeps the file it would have replaced
     except OSError as exc:

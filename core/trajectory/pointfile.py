@@ -18,7 +18,7 @@ from ..files import open_bounded
 from .alignment import AlignmentError, Design
 from .design import from_design
 from .fitting import MIN_POINTS, fit_alignment
-from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError
+from .geometry import GL_T, GL_W, MAX_PATH_LENGTH_M, SEGMENT_TYPES, TrajectoryError
 from .nodes import NodeGeometry
 from .path import Trajectory
 from .shapes import builtin_names
@@ -46,6 +46,10 @@ _UNITS = re.compile(r"\s*(\[[^\]]*\]|\([^)]*\))")  # "E [m]", "Northing (m)" in 
 # is then a decimal comma, as a spreadsheet in a German locale writes it), else commas and
 # whitespace (decimal points).
 _SPLIT = re.compile(r"[,\s]+")
+# A comment line stating how many points follow (our export writes it below the header): a file
+# with fewer (cut at a line end) or more rows is refused instead of read as another path.
+POINT_COUNT_COMMENT = "# point_count: {}"
+_POINT_COUNT = re.compile(r"#\s*point_count\s*:\s*(\S*)\s*$")
 _SEPARATED = {";": re.compile(r"\s*;\s*"), "\t": re.compile(r" *\t *")}
 
 
@@ -117,13 +121,16 @@ def _read_point_file(path: Path) -> dict:
     lines: list[int] = []
     width = 0  # values a row must have: the header's (else the first row's); fewer is a cut row
     ended = True  # the last row's line had its line end
+    declared: tuple[int, int] | None = None  # (points, line) of a point_count comment
     isfinite = math.isfinite
     with _open_text(path) as fh:
         try:
             for lineno, raw in enumerate(fh, start=1):
                 ended = raw.endswith("\n")
                 if "#" in raw:
-                    raw = raw.split("#", 1)[0]
+                    raw, comment = raw.split("#", 1)
+                    if declared is None and not raw.strip():
+                        declared = _declared_count(path, lineno, "#" + comment)
                 line = raw.strip()
                 if not line:
                     continue
@@ -172,6 +179,10 @@ def _read_point_file(path: Path) -> dict:
         raise TrajectoryError(f"{path}:{lineno}: the last line has no line end: was the file cut "
                               f"mid-record? {last_row[1]!r} (end it with a line break if it is "
                               f"whole)")
+    if declared is not None and declared[0] != len(lines):
+        raise TrajectoryError(f"{path}:{declared[1]}: declares {declared[0]} points, the file has "
+                              f"{len(lines)}: was it cut (or edited)? Fix the point_count line "
+                              f"or remove it")
     if len(lines) < 3:
         raise TrajectoryError(f"{path}: {len(lines)} point(s); a trajectory needs at least 3")
     table = np.array(rows, dtype=float)
@@ -190,7 +201,39 @@ def _read_point_file(path: Path) -> dict:
             i = int(back[0])
             raise TrajectoryError(f"{path}:{lines[i + 1]}: station {out['s'][i + 1]} m is not greater than "
                                   f"{out['s'][i]} m on line {lines[i]}")
+    _check_length(path, out)
     return out
+
+
+def _declared_count(path: Path, lineno: int, comment: str) -> tuple[int, int] | None:
+    """(points, line) of a point_count comment line, None for another comment."""
+    m = _POINT_COUNT.match(comment.strip())
+    if m is None:
+        return None
+    try:
+        count = int(m.group(1))
+    except ValueError:
+        count = -1
+    if count < 0:
+        raise TrajectoryError(f"{path}:{lineno}: point_count {m.group(1)!r} is not a whole number "
+                              f"of points")
+    return count, lineno
+
+
+def _check_length(path: Path, cols: dict) -> None:
+    """Refuse a path longer than MAX_PATH_LENGTH_M (by its stations, else its chords), naming the
+    line where it passes the limit, before it is fitted or sampled."""
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e308 apart is just too long
+        if "s" in cols:
+            along = cols["s"] - cols["s"][0]
+        else:
+            along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(cols["e"]), np.diff(cols["n"])))])
+        over = np.flatnonzero(~(along <= MAX_PATH_LENGTH_M))
+    if len(over):
+        i = int(over[0])
+        raise TrajectoryError(f"{path}:{cols['lines'][i]}: the path is longer than the "
+                              f"{MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have by this point "
+                              f"({float(along[-1]) / 1e3:.6g} km in all)")
 
 
 def _parse_row(path: Path, lineno: int, line: str, toks: list[str], cols: dict[str, int],

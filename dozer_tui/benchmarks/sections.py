@@ -9,13 +9,14 @@ from pathlib import Path
 
 from .accuracy import bench_calibration, bench_controllers, bench_rms
 from .common import _progress
+from .designs import bench_landxml
 from .instruments import bench_geocom, bench_hil
 from .realtime import bench_realtime
 from .resources import bench_memory, bench_point_file, bench_report
 from .sweep import bench_sweep
 
 SECTIONS = ("realtime", "rms", "calibration", "geocom", "tui", "controllers", "memory", "report",
-            "pointfile")
+            "pointfile", "landxml")
 SLOW_SECTIONS = ("hil", "sweep")  # hil: real time, 4 laps take 7.5 minutes; sweep: minutes
 
 
@@ -33,7 +34,8 @@ def run_sections(wanted: list[str], seeds: tuple[int, ...], tmp: Path) -> dict:
         "calibration": lambda: bench_calibration(tmp, seeds), "geocom": lambda: bench_geocom(tmp),
         "tui": lambda: bench_tui(tmp), "controllers": lambda: bench_controllers(tmp),
         "memory": lambda: bench_memory(tmp), "report": lambda: bench_report(tmp),
-        "pointfile": lambda: bench_point_file(tmp), "hil": lambda: bench_hil(tmp),
+        "pointfile": lambda: bench_point_file(tmp), "landxml": lambda: bench_landxml(tmp),
+        "hil": lambda: bench_hil(tmp),
         "sweep": bench_sweep,
     }
     report: dict = {}
