@@ -8,6 +8,8 @@ of the direction of travel. Stations s are arc lengths in metres from the start 
 
 from __future__ import annotations
 
+import math
+import os
 from typing import Protocol
 
 import numpy as np
@@ -16,9 +18,11 @@ from ..interfaces import ConfigError
 
 SEGMENT_TYPES = ("straight", "clothoid", "circle")
 KAPPA_ZERO_1PM = 1e-12  # a curvature below this is a straight line (no division by it)
-# The longest path: its 5 mm projection samples and the checks along it take about 75 MiB a km,
-# so a longer one is refused before it is sampled (a real road is a few km).
+# The longest path by default: its 5 mm projection samples and the checks along it take about
+# 75 MiB a km, so a longer one is refused before it is sampled (a real road is a few km);
+# the environment variable raises it.
 MAX_PATH_LENGTH_M = 10_000.0
+MAX_PATH_ENV = "DOZER_TUI_MAX_PATH_KM"
 
 # 24-point Gauss-Legendre nodes and weights on [0, 1] (clothoid coordinates, spline arc lengths).
 _t, _w = np.polynomial.legendre.leggauss(24)
@@ -33,12 +37,33 @@ class TrajectoryError(ConfigError):
     A ConfigError (hence a DozerError): bad input, so the CLI exits with status 2."""
 
 
+def max_path_length_m() -> float:
+    """The longest path [m]: MAX_PATH_ENV [km] when set to a positive number, else
+    MAX_PATH_LENGTH_M."""
+    text = os.environ.get(MAX_PATH_ENV, "").strip()
+    if not text:
+        return MAX_PATH_LENGTH_M
+    try:
+        km = float(text)
+    except ValueError:
+        km = math.nan
+    if not (0.0 < km < math.inf):
+        raise TrajectoryError(f"{MAX_PATH_ENV}={text!r}: expected a positive number of km")
+    return km * 1e3
+
+
+def path_length_limit_text() -> str:
+    """The limit as a phrase for a message, with the way to raise it."""
+    return (f"the {max_path_length_m() / 1e3:g} km a trajectory may have "
+            f"(set {MAX_PATH_ENV} to raise it)")
+
+
 def check_path_length(length_m: float, where: str) -> None:
     """TrajectoryError naming `where` (a file, a file and line) when a path of length_m [m] is
-    longer than MAX_PATH_LENGTH_M or not finite."""
-    if not length_m <= MAX_PATH_LENGTH_M:
-        raise TrajectoryError(f"{where}: a path of {length_m / 1e3:.6g} km is longer than the "
-                              f"{MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have")
+    longer than max_path_length_m() or not finite."""
+    if not length_m <= max_path_length_m():
+        raise TrajectoryError(f"{where}: a path of {length_m / 1e3:.6g} km is longer than "
+                              f"{path_length_limit_text()}")
 
 
 class Geometry(Protocol):

@@ -36,7 +36,7 @@ from ..files import atomic_write_text, open_bounded
 from ..interfaces import ConfigError
 from ..numeric import wrap_pi
 from .alignment import Alignment
-from .geometry import MAX_PATH_LENGTH_M
+from .geometry import max_path_length_m, path_length_limit_text
 
 US_SURVEY_FOOT_M = 1200.0 / 3937.0
 INTERNATIONAL_FOOT_M = 0.3048
@@ -51,7 +51,7 @@ MAX_FILE_BYTES = 64 * 2**20  # a design of a 1.3 million-point surface; read in 
 MAX_ALIGNMENTS = 1000  # in one file
 MAX_ELEMENTS = 10_000  # Line, Spiral and Curve elements of the alignments read (a road has hundreds)
 MAX_ELEMENT_TURNS = 100  # full turns of one element (a lab's circle makes one)
-_CHUNK_BYTES = 2**20
+_CHUNK_BYTES = 2**18
 _POINT_TAGS = ("Start", "End", "Center", "PI")
 _MAX_POINT_TEXT = 1024  # characters of a point's "northing easting [elevation]"
 
@@ -410,8 +410,8 @@ def _element(rd: _Reader, node: _Node):
 
 def _elements(rd: _Reader, geom: _Node) -> list:
     """(node, `_element`) of each element of a <CoordGeom>, each bounded in length and turns and
-    their sum in length (MAX_PATH_LENGTH_M), before anything is evaluated along them."""
-    out, total = [], 0.0
+    their sum in length (max_path_length_m), before anything is evaluated along them."""
+    out, total, limit = [], 0.0, max_path_length_m()
     for child in geom.children:
         el = _element(rd, child)
         length, k0, k1 = el[1], el[2], el[3]
@@ -421,9 +421,9 @@ def _elements(rd: _Reader, geom: _Node) -> list:
                            f"{1.0 / max(abs(k0), abs(k1)):.6g} m): more than the "
                            f"{MAX_ELEMENT_TURNS} turns an element may make")
         total += length
-        if total > MAX_PATH_LENGTH_M:
+        if total > limit:
             rd.fail(child, f"of {length:.6g} m makes the alignment {total / 1e3:.6g} km long, more "
-                           f"than the {MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have")
+                           f"than {path_length_limit_text()}")
         out.append((child, el))
     return out
 

@@ -18,7 +18,7 @@ from ..files import open_bounded
 from .alignment import AlignmentError, Design
 from .design import from_design
 from .fitting import MIN_POINTS, fit_alignment
-from .geometry import GL_T, GL_W, MAX_PATH_LENGTH_M, SEGMENT_TYPES, TrajectoryError
+from .geometry import GL_T, GL_W, SEGMENT_TYPES, TrajectoryError, max_path_length_m, path_length_limit_text
 from .nodes import NodeGeometry
 from .path import Trajectory
 from .shapes import builtin_names
@@ -221,19 +221,18 @@ def _declared_count(path: Path, lineno: int, comment: str) -> tuple[int, int] | 
 
 
 def _check_length(path: Path, cols: dict) -> None:
-    """Refuse a path longer than MAX_PATH_LENGTH_M (by its stations, else its chords), naming the
+    """Refuse a path longer than max_path_length_m (by its stations, else its chords), naming the
     line where it passes the limit, before it is fitted or sampled."""
     with np.errstate(over="ignore", invalid="ignore"):  # 1e308 apart is just too long
         if "s" in cols:
             along = cols["s"] - cols["s"][0]
         else:
             along = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(cols["e"]), np.diff(cols["n"])))])
-        over = np.flatnonzero(~(along <= MAX_PATH_LENGTH_M))
+        over = np.flatnonzero(~(along <= max_path_length_m()))
     if len(over):
         i = int(over[0])
-        raise TrajectoryError(f"{path}:{cols['lines'][i]}: the path is longer than the "
-                              f"{MAX_PATH_LENGTH_M / 1e3:g} km a trajectory may have by this point "
-                              f"({float(along[-1]) / 1e3:.6g} km in all)")
+        raise TrajectoryError(f"{path}:{cols['lines'][i]}: by this point the path is longer than "
+                              f"{path_length_limit_text()}; {float(along[-1]) / 1e3:.6g} km in all")
 
 
 def _parse_row(path: Path, lineno: int, line: str, toks: list[str], cols: dict[str, int],
