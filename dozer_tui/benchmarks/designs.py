@@ -1,7 +1,8 @@
 """The bench's `landxml` section: design files as a road designer's tool exports them (one
 alignment beside a TIN surface of many points, a profile, a few CgPoints), made here at 1, 4 and
 16 MB and at the 15 MB of a 300 000-point surface, each loaded in a child process of its own:
-MB, seconds, s/MB (flat when the reading is linear in the file) and peak RSS.
+MB, seconds, s/MB (flat when the reading is linear in the file) and peak RSS; and what 100 MB of
+tiny elements costs until the byte limit refuses it.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from core.files import atomic_write
 from core.trajectory.landxml import write_landxml
 
 from .common import _progress
-from .resources import MEMORY_LIMIT_MIB
+from .resources import MEMORY_LIMIT_MIB, child_peak_rss
 
 SURFACE_POINT_BYTES = 50  # one <P> line of a surface and its share of the breakline, about
 SIZES_MB = (1, 4, 16)
@@ -89,7 +90,8 @@ def time_load(path: Path) -> dict:
 
 def bench_landxml(tmp: Path) -> dict:
     """Load time and peak RSS of design files of 1, 4 and 16 MB and of a 300 000-point surface
-    (about 15 MB, goal < GOAL_S s); s/MB grows with the file when the reading is not linear."""
+    (about 15 MB, goal < GOAL_S s), and the s/MB of each step up in size (it grows with the
+    file when the reading is not linear); then 100 MB of tiny elements, refused."""
     files = {f"{mb}_mb": mb * 2 ** 20 // SURFACE_POINT_BYTES for mb in SIZES_MB}
     files["surface_300k"] = 300_000
     rows: dict = {}
@@ -109,7 +111,30 @@ def bench_landxml(tmp: Path) -> dict:
             _progress(f"landxml: {label}: {row['error']}")
         rows[label] = row
         path.unlink()
-    per_mb = [rows[f"{mb}_mb"].get("s_per_mb") for mb in SIZES_MB]
-    growth = (round(per_mb[-1] / per_mb[0], 2) if None not in per_mb and per_mb[0] else None)
+    # s/MB of each step up in size: about equal when linear (a fixed cost, the trajectory
+    # built from the alignment, weighs on the small file's own s/MB)
+    steps = {}
+    for lo, hi in zip(SIZES_MB, SIZES_MB[1:]):
+        a, b = rows[f"{lo}_mb"], rows[f"{hi}_mb"]
+        if "load_s" in a and "load_s" in b:
+            steps[f"{lo}_to_{hi}_mb"] = round((b["load_s"] - a["load_s"]) / (b["mb"] - a["mb"]), 4)
+    tiny = _tiny_elements(tmp / "design-tiny-elements.xml")
+    refused = child_peak_rss(["trajectory", "show", str(tiny)])
+    tiny.unlink()
+    _progress(f"landxml: 100 MB of tiny elements: exit {refused['exit_code']} in "
+              f"{refused['wall_s']:.1f} s, peak RSS {refused['peak_rss_mib']:.0f} MiB")
     return {"files": rows, "goal_s": GOAL_S, "rss_limit_mib": MEMORY_LIMIT_MIB,
-            "s_per_mb_16_over_1": growth}
+            "step_s_per_mb": steps, "tiny_elements_100_mb": refused}
+
+
+def _tiny_elements(path: Path, mb: int = 100) -> Path:
+    """`mb` MB of empty elements in a surface: refused at the byte limit (64 MiB), the time and
+    memory it takes to get there."""
+    def write(fh) -> None:
+        fh.write(b"<LandXML><Surfaces><Surface>")
+        block = b"<a/>" * (2 ** 20 // 4)
+        for _ in range(mb):
+            fh.write(block)
+        fh.write(b"</Surface></Surfaces></LandXML>")
+
+    return atomic_write(path, write)

@@ -11,7 +11,9 @@ drawing and without a UI, and their ratio), `memory` (the peak RSS of a 4-lap ba
 1-lap run on a 10^6-line point file, each in a child process of its own, against the 300 MiB bound),
 `report` (how long `dozer-tui sessions report` takes for a 4-lap session: the command as a user
 runs it, and in process, cold and warm, with the time per figure), `pointfile` (seconds to load
-a 200 000-point survey of a 5.5 km open road in projected coordinates, goal < 10 s).
+a 200 000-point survey of a 5.5 km open road in projected coordinates, goal < 10 s), `landxml`
+(design files of 1, 4 and 16 MB and one with a 300 000-point surface, goal < 5 s, each loaded in
+a child process: MB, seconds, s/MB, peak RSS; and 100 MB of tiny elements, refused).
 `hil` (4 laps in real time through both drivers, beside the pure simulator) runs only when asked,
 and so does `sweep` (summary-only sweep runs per minute on one core and on all cores, the parallel
 efficiency, the peak memory per worker).
