@@ -90,6 +90,22 @@ def plain_json(value: Any) -> Any:
     return str(value)
 
 
+def first_non_finite(value: Any, where: str = "") -> str | None:
+    """`key.list[i].key = value` of the first number in JSON data (dicts, lists) that is not
+    finite (NaN, Infinity, or 1e400 read as inf), None when every number is: Python's json
+    reads them, JSON itself has none."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else f"{where or 'the value'} = {value!r}"
+    items = (value.items() if isinstance(value, dict)
+             else enumerate(value) if isinstance(value, list) else ())
+    for key, item in items:
+        found = first_non_finite(item, f"{where}[{key}]" if isinstance(key, int) else
+                                 f"{where}.{key}" if where else str(key))
+        if found is not None:
+            return found
+    return None
+
+
 def dumps_json(value: Any, indent: int | None = None) -> str:
     """`value` as JSON text (through `plain_json`), non-ASCII characters kept as they are."""
     return json.dumps(plain_json(value), indent=indent, ensure_ascii=False, allow_nan=False)

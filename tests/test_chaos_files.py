@@ -458,6 +458,25 @@ def test_a_hand_edited_calibration_goes_through_the_config_bounds(calibration_fi
     assert f"calibration file {edited}: {key} = " in err and "out of range" in err
 
 
+@pytest.mark.parametrize("edit, where", [
+    (lambda d: d.__setitem__("effective_gauge_m", float("inf")), "effective_gauge_m = inf"),
+    (lambda d: d["curves"][0].__setitem__("effective_gauge_m", float("nan")),
+     "curves[0].effective_gauge_m = nan"),
+    (lambda d: d["curves"][0]["points"][1].__setitem__("sigma_kappa", float("-inf")),
+     "curves[0].points[1].sigma_kappa = -inf"),
+])
+def test_a_calibration_number_that_is_not_finite_is_refused_naming_it(calibration_file, tmp_path,
+                                                                      edit, where):
+    """Python's json reads NaN and Infinity; these were accepted and a run completed with them."""
+    data = json.loads(calibration_file.read_text())
+    edit(data)
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(data))
+    status, _, err = _cli("calibration", "show", str(edited))
+    assert status == 2, err
+    assert err.strip().endswith(f"calibration file {edited}: {where} is not a finite number"), err
+
+
 def test_calibration_show_of_a_file_creates_no_sessions_folder(calibration_file, tmp_path,
                                                                monkeypatch):
     monkeypatch.chdir(tmp_path)

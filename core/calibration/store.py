@@ -10,7 +10,7 @@ from dataclasses import MISSING
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text, dumps_json, plain_json, read_bounded, utc_stamp
+from ..files import atomic_write_text, dumps_json, first_non_finite, plain_json, read_bounded, utc_stamp
 from ..interfaces import ConfigError
 from .model import Calibration, CalibrationError, CurvePoint, DriveResult, SpeedCurve
 
@@ -169,11 +169,17 @@ def load_calibration(path: str | Path) -> Calibration:
     except RecursionError:
         raise CalibrationError(f"calibration file {path}: values nested too deeply") from None
     try:
-        return _within_config_bounds(calibration_from_dict(data), path)
+        cal = _within_config_bounds(calibration_from_dict(data), path)
+        bad = first_non_finite(data)  # what the bounds do not cover (JSON has no NaN, Python's json reads it)
+        if bad is not None:
+            raise CalibrationError(f"{bad} is not a finite number")
+        return cal
     except KeyError as exc:
         raise CalibrationError(f"calibration file {path}: missing entry {exc}") from None
     except (TypeError, ValueError) as exc:
         raise CalibrationError(f"calibration file {path}: {exc}") from None
+    except RecursionError:
+        raise CalibrationError(f"calibration file {path}: values nested too deeply") from None
     except CalibrationError as exc:
         raise CalibrationError(f"calibration file {path}: {exc}") from None
 
