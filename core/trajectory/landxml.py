@@ -110,10 +110,6 @@ class _Node:
         return [c for c in self.children if c.tag == tag]
 
 
-def _local(tag: str) -> str:
-    return tag.rsplit(":", 1)[-1]
-
-
 class _TreeBuilder:
     """The expat handlers that build the `_Node`s of what the reader uses, and nothing else.
 
@@ -189,7 +185,7 @@ class _TreeBuilder:
         return tag in _POINT_TAGS and parent.find(tag) is None  # in an element: its points
 
     def start(self, tag, attrib) -> None:
-        tag = _local(tag)
+        tag = tag.rsplit(":", 1)[-1]  # the local name
         if self.root is None:
             if tag != "LandXML":
                 self.fail(f"the root element is <{tag}>, not <LandXML>")
@@ -253,9 +249,7 @@ def _parse(path: Path, wanted: str | None = None) -> _TreeBuilder:
         raise LandXMLError(f"cannot read LandXML file {path}: {exc.strerror}") from None
     except expat.ExpatError as exc:
         raise LandXMLError(f"{path}:{exc.lineno}: not well-formed XML ({expat.ErrorString(exc.code)})") from None
-    if tree.root is None:
-        raise LandXMLError(f"{path}: no XML element in the file")
-    return tree
+    return tree  # expat refuses a file without an element: the root is there
 
 
 # --------------------------------------------------------------------------------------------------
@@ -351,7 +345,6 @@ def _heading_from_direction(d: float, convention: str) -> float:
     if convention == "cw-from-north":
         return math.pi / 2.0 - d
     return d
-
 
 
 def _element(rd: _Reader, node: _Node):
