@@ -324,7 +324,9 @@ def test_a_device_that_never_ends_is_refused_at_the_byte_limit(tmp_path, what):
     status, rss_mib, err, _ = _peak_rss_mib(args)
     assert status == 2, err
     assert len(err.splitlines()) == 1 and "internal error" not in err
-    assert ("more than" in err or "a line longer than" in err) and Path(zero).name in err, err
+    # LandXML is parsed while it is read: zeros are no XML at the first byte
+    bounded = "not well-formed" if what == "landxml-link" else "more than"
+    assert (bounded in err or "a line longer than" in err) and Path(zero).name in err, err
     assert rss_mib < 300, f"peak RSS {rss_mib:.0f} MiB"
 
 
@@ -454,6 +456,25 @@ def test_a_hand_edited_calibration_goes_through_the_config_bounds(calibration_fi
     assert status == 2, err
     assert len(err.splitlines()) == 1
     assert f"calibration file {edited}: {key} = " in err and "out of range" in err
+
+
+@pytest.mark.parametrize("edit, where", [
+    (lambda d: d.__setitem__("effective_gauge_m", float("inf")), "effective_gauge_m = inf"),
+    (lambda d: d["curves"][0].__setitem__("effective_gauge_m", float("nan")),
+     "curves[0].effective_gauge_m = nan"),
+    (lambda d: d["curves"][0]["points"][1].__setitem__("sigma_kappa", float("-inf")),
+     "curves[0].points[1].sigma_kappa = -inf"),
+])
+def test_a_calibration_number_that_is_not_finite_is_refused_naming_it(calibration_file, tmp_path,
+                                                                      edit, where):
+    """Python's json reads NaN and Infinity; these were accepted and a run completed with them."""
+    data = json.loads(calibration_file.read_text())
+    edit(data)
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(data))
+    status, _, err = _cli("calibration", "show", str(edited))
+    assert status == 2, err
+    assert err.strip().endswith(f"calibration file {edited}: {where} is not a finite number"), err
 
 
 def test_calibration_show_of_a_file_creates_no_sessions_folder(calibration_file, tmp_path,
