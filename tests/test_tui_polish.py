@@ -25,7 +25,7 @@ from dozer_tui.tui.widgets.plot import PlotView, Series, StickyRange, nice_step,
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 
-SCREENS = {"f2": ("ConnectScreen", "t"), "f3": ("CalibrationScreen", "r"),
+SCREENS = {"f2": ("ConnectScreen", "t"), "f3": ("CalibrationScreen", "l"),
            "f4": ("TrajectoryScreen", "l"), "f5": ("LiveScreen", "s"),
            "f6": ("SummaryScreen", "e"), "f7": ("SessionsScreen", "o")}
 

@@ -113,8 +113,8 @@ class DozerApp(App):
                "trajectory": TrajectoryScreen, "live": LiveScreen, "summary": SummaryScreen,
                "sessions": SessionsScreen}
 
-    # The footer lists the screen's keys first, then these in this order: E-STOP and Quit come
-    # before help and the screen keys so that an 80-column footer never cuts them off.
+    # The footer lists the screen's keys first, then the shown ones of these, pinned at the right
+    # edge (widgets.footer.PINNED_ACTIONS): an 80-column footer never cuts them off.
     BINDINGS = [
         Binding("ctrl+e", "estop", "E-STOP", priority=True),
         Binding("q", "quit", "Quit"),

@@ -18,7 +18,8 @@ from ..widgets.footer import KeysFooter
 from ..widgets.panels import StatusBar
 
 PARTIAL = "*"  # after an RMS: the run did not complete its laps, the RMS holds a partial lap
-LEGEND = f"{PARTIAL} RMS of an unfinished run (partial lap)   crashed?: running, its process gone"
+LEGEND = (f"{PARTIAL} RMS of an unfinished run (partial lap); crashed?: running, its process "
+          "gone (r closes it)")
 
 
 def short_reason(row: dict) -> str:
@@ -77,9 +78,12 @@ def _cell(text: str) -> str:
 
 
 class SessionsScreen(Screen):
+    # r (recover) is named in the legend line, not the footer: at 80 columns the footer keeps
+    # its room for the app's keys (widgets.footer)
     BINDINGS = [Binding("enter", "open", "Open", show=False), Binding("o", "open", "Open"),
-                Binding("space", "mark", "Mark"), Binding("c", "compare", "Compare"),
-                Binding("r", "recover", "Recover"), Binding("x", "export", "Zip"),
+                Binding("space", "mark", "Mark", key_display="spc"),
+                Binding("c", "compare", "Compare"),
+                Binding("r", "recover", "Recover", show=False), Binding("x", "export", "Zip"),
                 Binding("g", "reload", "Reload", show=False)]
 
     DEFAULT_CSS = """

@@ -65,7 +65,7 @@ def comparison_label(manifest: dict, name: str, seconds: bool = False) -> str:
 class SummaryScreen(Screen):
     BINDINGS = [Binding("e", "toggle_exclude", "Lap 1 in/out"),
                 Binding("p", "report", "Report"),
-                Binding("o", "sessions", "Sessions")]
+                Binding("o", "sessions", "Sessions", show=False)]  # F7 in the footer
 
     DEFAULT_CSS = """
     SummaryScreen #tables { width: 3fr; max-width: 64; overflow-x: auto; overflow-y: auto;

@@ -80,8 +80,11 @@ class ThrottledProgress:
 
 
 class CalibrationScreen(Screen):
-    BINDINGS = [Binding("r", "run", "Run"), Binding("x", "abort", "Abort"),
-                Binding("s", "save", "Save"), Binding("d", "discard", "Discard"),
+    # r, x, s and d are named on their buttons ("Run (r)"): the footer keeps its room for the
+    # app's keys at 80 columns (widgets.footer)
+    BINDINGS = [Binding("r", "run", "Run", show=False), Binding("x", "abort", "Abort", show=False),
+                Binding("s", "save", "Save", show=False),
+                Binding("d", "discard", "Discard", show=False),
                 Binding("l", "library", "Library"), Binding("a", "accept", "Use"),
                 Binding("v", "next_view", "View"),
                 Binding("g", "reload", "Reload", show=False)]
