@@ -280,24 +280,23 @@ async def test_sessions_columns_partial_rms_and_a_dead_writer(tmp_path):
         await wait_until(pilot, lambda: type(app.screen).__name__ == "SessionsScreen")
         table = app.screen.query_one("DataTable")
         labels = [str(c.label).strip() for c in table.columns.values()]
-        assert {"calib.", "exit", "true"} <= set(labels)
-        rows = {str(table.get_row(r["name"])[-1]).strip():
-                [str(v).strip() for v in table.get_row(r["name"])] for r in app.screen.rows}
+        assert {"calib.", "outcome", "true"} <= set(labels)
         col = {label: i for i, label in enumerate(labels)}
-        by_label = {Path(k).name.split("_")[-1]: v for k, v in rows.items()}
+        by_label = {str(table.get_row(r["name"])[col["session"]]).strip():
+                    [str(v).strip() for v in table.get_row(r["name"])] for r in app.screen.rows}
         assert by_label["done"][col["calib."]] == "lab2"
-        assert by_label["done"][col["exit"]] == "done"
-        assert by_label["cut"][col["exit"]] == "e-stop"
+        assert by_label["done"][col["outcome"]] == "done"
+        assert by_label["cut"][col["outcome"]] == "e-stop"
         assert by_label["cut"][col["RMS"]].endswith("*")  # a partial lap's RMS, marked
         assert not by_label["done"][col["RMS"]].endswith("*")
-        assert by_label["dead"][col["status"]] == "crashed?"
+        assert by_label["dead"][col["outcome"]] == "crashed?"
         assert "* RMS of an unfinished run" in text_of(app, "#legend")
-        # the whole row but the name fits 80 columns: the true column is not cut
+        # the whole row fits 80 columns, a scroll bar beside it: the true column is not cut
         widths = [c.get_render_width(table) for c in table.columns.values()]
-        assert sum(widths[:-1]) <= 78
-    # a default library name in 12 columns, another cut visibly
-    assert short_calibration("/x/calibrations/sim-nominal-20261215T101112Z.json") == "n 1215 10:11"
-    assert short_calibration("floor-B-after-track-change") == "floor-B-aft…"
+        assert sum(widths) <= 78
+    # a default library name in 13 columns, another cut visibly
+    assert short_calibration("/x/calibrations/sim-nominal-20261215T101112Z.json") == "n 12-15 10:11"
+    assert short_calibration("floor-B-after-track-change") == "floor-B-afte…"
     assert short_calibration("lab2") == "lab2"
 
 

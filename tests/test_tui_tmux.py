@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -206,9 +207,9 @@ def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
         tmux.wait_for(" calib. ")
         screen = _wait_footer(tmux, "o Open")
         header = next(line for line in screen.splitlines() if " calib. " in line)
-        for label in ("date", "traj.", "ctrl", "status", "exit", "laps", "RMS", "true"):
+        for label in ("date", "session", "outcome", "laps", "RMS", "true"):
             assert f" {label} " in header + " ", (label, header)
-        assert "ideal" in screen and "completed done" in screen
+        assert re.search(r" oval_nominal_ff_kf_s1 +ideal +done +1 ", screen), screen
         assert "q Quit" in _footer(screen)
         tmux.keys("q")
         tmux.wait_for("EXIT=0", timeout=10)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.screen import Screen
@@ -18,34 +19,49 @@ from ..widgets.footer import KeysFooter
 from ..widgets.panels import StatusBar
 
 PARTIAL = "*"  # after an RMS: the run did not complete its laps, the RMS holds a partial lap
-LEGEND = (f"{PARTIAL} RMS of an unfinished run (partial lap); crashed?: running, its process "
-          "gone (r closes it)")
+LEGEND = (f"{PARTIAL} RMS of an unfinished run (partial lap); crashed?: its process gone, r "
+          "closes it; calib.: ideal eq. (9) or the library's (n 12-24 08:14: nominal sim., UTC)")
 
 
-def short_reason(row: dict) -> str:
-    """The exit reason in a word or two (the Summary shows it whole)."""
+# (words in the exit reason, the outcome word), first match wins; a completed run is "done"
+OUTCOME_WORDS = (("emergency", "e-stop"), ("quit", "quit"), ("sighup", "hang-up"),
+                 ("signal", "signal"), ("lost the prism", "lost lock"), ("stale", "stale"),
+                 ("by the operator", "stopped"), ("cannot be written", "disk"),
+                 ("process ended without closing", "crashed"), ("crash", "crashed"),
+                 ("lateral deviation", "deviation"), ("heading error", "heading"),
+                 ("left the", "off floor"), ("took longer than", "too long"))
+OUTCOME_WIDTH = 9
+
+
+def outcome(row: dict) -> str:
+    """How the session ended, in one word that fits its column: "done" for a completed one (its
+    laps, an open path's end, a calibration's drives), the cause of any other end ("e-stop",
+    "quit", "lost lock", "crashed", ...), else its status; the detail line holds the reason whole."""
+    status = status_cell(row)
+    if status == "completed":
+        return "done"
+    if status.endswith("(samples.csv cut short)"):
+        return "cut short"
+    if status in ("running", "crashed?", "damaged"):
+        return status
     reason = str(row.get("exit_reason") or "").lower()
-    if row.get("status") == "running":
-        return "-"
-    for words, short in (("laps driven", "done"), ("emergency", "e-stop"), ("quit", "quit"),
-                         ("sighup", "hang-up"), ("signal", "signal"),
-                         ("lost the prism", "lost lock"), ("stale", "stale"),
-                         ("by the operator", "stopped"), ("cannot be written", "disk"),
-                         ("crash", "crashed")):
+    for words, word in OUTCOME_WORDS:
         if words in reason:
-            return short
-    return reason.split(":")[0][:9] or "-"
+            return word
+    return status[:OUTCOME_WIDTH]
 
 
-CALIBRATION_WIDTH = 12  # the calib. column: with the others, a row fits 80 columns
+CALIBRATION_WIDTH = 13  # the calib. column: with the others, a row fits 80 columns
 # a default library name (core.calibration.store): sim-<profile>-<UTC yyyymmddTHHMMSS>Z
-DEFAULT_CALIBRATION_NAME = re.compile(r"sim-(\w)\w*-\d{4}(\d{4})T(\d\d)(\d\d)\d\dZ")
+DEFAULT_CALIBRATION_NAME = re.compile(r"sim-(\w)\w*-\d{4}(\d\d)(\d\d)T(\d\d)(\d\d)\d\dZ")
+CALIBRATION_KIND = "(calibration)"  # core.session.catalog's trajectory of a calibration session
 
 
 def short_calibration(desc) -> str:
-    """The calibration a session used, short: "ideal" for eq. (9), else the library name; a
-    default name as profile initial, date and time ("n 1217 08:39"), any other cut to the
-    column with an ellipsis (the Summary names it whole)."""
+    """The calibration a session used (or made), short: "ideal" for eq. (9), else the library
+    name; a default name as profile initial and UTC date and time ("n 12-17 08:39", as the date
+    column writes it), any other cut to the column with an ellipsis (the detail line names it
+    whole)."""
     if not desc:
         return "-"
     desc = str(desc)
@@ -54,9 +70,48 @@ def short_calibration(desc) -> str:
     name = Path(desc).stem
     default = DEFAULT_CALIBRATION_NAME.fullmatch(name)
     if default:
-        profile, day, hh, mm = default.groups()
-        return f"{profile} {day} {hh}:{mm}"
+        profile, month, day, hh, mm = default.groups()
+        return f"{profile} {month}-{day} {hh}:{mm}"
     return name if len(name) <= CALIBRATION_WIDTH else name[:CALIBRATION_WIDTH - 1] + "…"
+
+
+NAME_WIDTH = 23  # the session column: with the others and a scroll bar, 80 columns
+STAMP = re.compile(r"\d{8}T\d{6}Z_?")  # a session folder's name starts with its UTC stamp
+
+
+def short_name(row: dict) -> str:
+    """A session's name without its stamp (the date column) and the simulator's "sim-" prefix:
+    "oval_nominal_ff_kf_s1", a label as given, "calibration" for a calibration session; cut in
+    the middle when longer than the column, so that its start (trajectory or label) and its end
+    (seed, a folder's _2) both stay."""
+    if row.get("trajectory") == CALIBRATION_KIND:
+        return "calibration"
+    name = str(row.get("name") or "")
+    stamp = STAMP.match(name)
+    rest = (name[stamp.end():] if stamp else name).replace("_sim-", "_") or name
+    if len(rest) <= NAME_WIDTH:
+        return rest
+    head = (NAME_WIDTH - 1) // 2 + 1
+    return rest[:head] + "…" + rest[len(rest) - (NAME_WIDTH - 1 - head):]
+
+
+def laps_cell(row: dict) -> str:
+    """Laps driven, or a calibration session's drives ("44 dr")."""
+    laps = _fmt(row.get("laps"))
+    return f"{laps} dr" if row.get("trajectory") == CALIBRATION_KIND and laps != "-" else laps
+
+
+def detail(row: dict) -> str:
+    """Everything the columns shorten, whole: the folder's name, how and why it ended, what ran
+    and the calibration (the line under the table, for the highlighted session)."""
+    if row.get("trajectory") == CALIBRATION_KIND:
+        what = f"made calibration {row.get('calibration') or '-'}"
+    else:
+        ctrl = ", ".join(("pre-control" if row.get("precontrol") else "no pre-control",
+                          "filter" if row.get("filter") else "no filter"))
+        what = (f"{_fmt(row.get('trajectory'))}, {ctrl}, calibration "
+                f"{row.get('calibration') or '-'}")
+    return (f"{row.get('name')}: {status_cell(row)}, {row.get('exit_reason') or '-'}; {what}")
 
 
 def rms_cell(row: dict, key: str) -> str:
@@ -88,6 +143,7 @@ class SessionsScreen(Screen):
 
     DEFAULT_CSS = """
     SessionsScreen #where { height: auto; padding: 0 1; }
+    SessionsScreen #detail { height: auto; padding: 0 1; }
     SessionsScreen #legend { height: auto; padding: 0 1; color: $text-muted; }
     SessionsScreen DataTable { height: 1fr; }
     SessionsScreen DataTable > .datatable--cursor { background: $accent; color: $text;
@@ -103,8 +159,9 @@ class SessionsScreen(Screen):
     def compose(self) -> ComposeResult:
         yield Static("", id="where")
         # one space between columns (each cell starts with it, see _cell), not DataTable's two:
-        # every column but the name, with a calibration's name, fits 80 columns
+        # every column fits 80 columns, a scroll bar beside them
         yield DataTable(id="table", cursor_type="row", zebra_stripes=True, cell_padding=0)
+        yield Static("", id="detail")
         yield Static(LEGEND, id="legend")
         yield StatusBar(id="status-bar")
         yield KeysFooter()
@@ -112,9 +169,9 @@ class SessionsScreen(Screen):
     def on_mount(self) -> None:
         t = self.query_one(DataTable)
         t.add_column(_cell("*"), key="mark")
-        # narrow: all but the name fit 80 columns (the date is UTC, RMS in mm)
-        t.add_columns(*map(_cell, ("date", "traj.", "ctrl", "calib.", "status", "exit", "laps",
-                                   "RMS", "true", "name")))
+        # narrow, to fit 80 columns (the date is UTC, RMS in mm); the detail line has the rest
+        t.add_columns(*map(_cell, ("date", "session", "calib.", "outcome", "laps", "RMS",
+                                   "true")))
         self.action_reload()
 
     def on_screen_resume(self) -> None:
@@ -135,15 +192,12 @@ class SessionsScreen(Screen):
         cursor = t.cursor_row
         t.clear()
         for r in self.rows:
-            settings = (f"{'ff' if r.get('precontrol') else '--'} "
-                        f"{'kf' if r.get('filter') else '--'}")
             created = str(r.get("created_utc") or "")[5:16].replace("T", " ")
             t.add_row(*map(_cell, ("*" if r["name"] in self.marked else "", created,
-                                   _fmt(r.get("trajectory"))[:8], settings,
-                                   short_calibration(r.get("calibration")), status_cell(r),
-                                   short_reason(r), _fmt(r.get("laps")),
+                                   short_name(r), short_calibration(r.get("calibration")),
+                                   outcome(r), laps_cell(r),
                                    rms_cell(r, "total_rms_mm"),
-                                   rms_cell(r, "true_total_rms_mm"), r["name"])), key=r["name"])
+                                   rms_cell(r, "true_total_rms_mm"))), key=r["name"])
         if self.rows:
             t.move_cursor(row=min(max(cursor, 0), len(self.rows) - 1))
         compared = len(self.app.compare_paths)
@@ -152,6 +206,14 @@ class SessionsScreen(Screen):
         self.query_one("#where", Static).update(
             f"[b]Sessions[/b] in {directory}: {len(self.rows)}  (UTC, mm; "
             f"ff pre-control, kf filter{marks})")
+        self._show_detail()
+
+    def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
+        self._show_detail()
+
+    def _show_detail(self) -> None:
+        row = self._current()
+        self.query_one("#detail", Static).update(Text(detail(row)) if row else "")
 
     def _current(self) -> dict | None:
         t = self.query_one(DataTable)
