@@ -19,7 +19,8 @@ class NodeGeometry:
     Between nodes i and i+1 each coordinate is the quintic that matches position, first derivative
     (cos th, sin th) and second derivative kappa (-sin th, cos th) at both ends, so heading and
     curvature are continuous and exactly the given values at the nodes. The labels are the nodes'
-    labels, each holding from its node to the next.
+    labels, each holding from its node to the next (`interval_labels`), except where a clothoid
+    starts or ends between two nodes.
     """
 
     def __init__(self, s, x, y, th, k, labels, closed: bool, length: float) -> None:
@@ -45,6 +46,7 @@ class NodeGeometry:
         self._cx = self._coeffs(X, np.cos(TH), -K * np.sin(TH))
         self._cy = self._coeffs(Y, np.sin(TH), K * np.cos(TH))
         self.end_pose = (float(X[-1]), float(Y[-1]), float(TH[-1]), float(K[-1]))
+        self.interval_labels = _interval_labels(self.node_labels, K)
 
     def _coeffs(self, pos, vel, acc):
         """Quintic coefficients per interval in t = (s - s_i) / h_i, from the end values of a
@@ -97,20 +99,26 @@ class NodeGeometry:
         return np.clip(i, 0, len(self.s) - 1)
 
     def labels(self, s: np.ndarray) -> np.ndarray:
-        return np.array(self.node_labels, dtype=object)[self._label_index(s)]
+        """On a point its own label (the file's, as read), between points the interval's."""
+        s = np.asarray(s, float)
+        i = self._label_index(s)
+        on_node = np.abs(s - self.s[i]) <= NODE_TOL_M
+        return np.where(on_node, np.array(self.node_labels, dtype=object)[i],
+                        np.array(self.interval_labels, dtype=object)[i])
 
     def kappa_label(self, s: float) -> tuple[float, str]:
         k = float(self.eval(np.array([s]))[3][0])
-        return k, self.node_labels[int(self._label_index(s))]
+        return k, str(self.labels(np.array([s]))[0])
 
     def segment_table(self) -> list[dict]:
+        labels = self.interval_labels
         rows = []
-        starts = [0] + [i for i in range(1, len(self.s)) if self.node_labels[i] != self.node_labels[i - 1]]
+        starts = [0] + [i for i in range(1, len(self.s)) if labels[i] != labels[i - 1]]
         for r, i in enumerate(starts):
             s0 = float(self.s[i])
             s1 = float(self.s[starts[r + 1]]) if r + 1 < len(starts) else self.length
             k_end = float(self.eval(np.array([min(s1, self.length)]))[3][0])
-            rows.append({"kind": self.node_labels[i], "start_m": s0, "length_m": s1 - s0,
+            rows.append({"kind": labels[i], "start_m": s0, "length_m": s1 - s0,
                          "kappa_start": float(self.k[i]), "kappa_end": k_end})
         return rows
 
@@ -120,3 +128,23 @@ class NodeGeometry:
     def translated(self, de_m: float, dn_m: float) -> NodeGeometry:
         return NodeGeometry(self.s, self.x + de_m, self.y + dn_m, self.th, self.k, self.node_labels,
                             self.closed, self.length)
+
+
+KAPPA_CHANGE_TOL_1PM = 1e-9  # equal curvatures at two nodes (the export writes 9 decimals)
+
+
+def _interval_labels(node_labels: list[str], k_ends: np.ndarray) -> list[str]:
+    """The label of each interval from node i to the next: the node's, except where it and the
+    next node's differ, one of them a clothoid, and the curvature changes between them. Then a
+    clothoid starts or ends inside the interval (a file's labels are its points' segments, and a
+    straight or arc ends between two points), and the interval is the clothoid's: a straight or
+    an arc never ends at another curvature than it started with. `k_ends`: the curvature at each
+    interval's ends (one more value than intervals; a closed path's last is the first node's)."""
+    out = list(node_labels)
+    n_next = len(k_ends) - 1  # intervals with a node after them
+    for i in range(min(len(out), n_next)):
+        here, after = node_labels[i], node_labels[(i + 1) % len(node_labels)]
+        if (here != after and "clothoid" in (here, after)
+                and abs(float(k_ends[i + 1]) - float(k_ends[i])) > KAPPA_CHANGE_TOL_1PM):
+            out[i] = "clothoid"
+    return out
