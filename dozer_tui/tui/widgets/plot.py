@@ -302,26 +302,40 @@ class PlotView(Widget):
 
     def _header(self, w: int, h: int,
                 entries: list[tuple[str, str, str]]) -> tuple[list[Text], bool]:
-        """The title line, with the legend beside the title or on a line of its own when the
+        """The title line, with the legend beside the title or on lines of their own when the
         canvas is too small to hold the legend without covering the data (plotext draws it
-        over the top left of the canvas); and whether the legend is left to plotext."""
+        over the top left of the canvas); and whether the legend is left to plotext. Legend
+        lines hold whole entries (glyph and label); only past a third of the rows is the last
+        one cut, with an ellipsis."""
         title = self.fitted_title(w)
         canvas_rows = h - 1 - 3  # the title, the frame's two lines, the x ticks
         if not entries or canvas_rows >= 3 * len(entries) + 2:
             return [Text(title.center(w - 2).rstrip(), style="bold")], bool(entries)
-        legend = Text(no_wrap=True, overflow="ellipsis")
-        for i, (marker, colour, label) in enumerate(entries):
+        parts = []
+        for marker, colour, label in entries:
             glyph = {"braille": "━", "sd": "█", "dot": "•"}.get(marker, marker)
-            if i:
-                legend.append("  ")
+            part = Text(no_wrap=True, overflow="ellipsis")
             if glyph.strip():
-                legend.append(glyph + " ", style=colour)
-            legend.append(label)
+                part.append(glyph + " ", style=colour)
+            part.append(label)
+            parts.append(part)
+        legend = Text("  ").join(parts)
         for candidate in (self.title, self.short_title):  # one line if both fit: a canvas row
             if candidate and len(candidate) + 2 + legend.cell_len <= w:
                 return [Text.assemble((candidate, "bold"), "  ", legend)], False
-        legend.truncate(w, overflow="ellipsis")
-        return [Text(title.center(w - 2).rstrip(), style="bold"), legend], False
+        lines = [Text(no_wrap=True, overflow="ellipsis")]
+        for part in parts:
+            if lines[-1].cell_len and lines[-1].cell_len + 2 + part.cell_len > w:
+                lines.append(Text(no_wrap=True, overflow="ellipsis"))
+            if lines[-1].cell_len:
+                lines[-1].append("  ")
+            lines[-1].append_text(part)
+        keep = max(1, h // 3)
+        if len(lines) > keep:  # the rest of the entries after an ellipsis on the last kept line
+            lines = lines[:keep - 1] + [Text("  ").join(lines[keep - 1:])]
+        for line in lines:
+            line.truncate(w, overflow="ellipsis")
+        return [Text(title.center(w - 2).rstrip(), style="bold"), *lines], False
 
     @staticmethod
     def _data_range(values: list, from_zero: bool = False) -> tuple[float, float] | None:

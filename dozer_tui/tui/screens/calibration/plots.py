@@ -7,28 +7,36 @@ import math
 
 from core.calibration import Calibration, DriveResult
 from core.config import CalibrationConfig
+from core.palette import OKABE_ITO, OTHER_SEGMENT_COLOUR
 
 from ...widgets.plot import Series
 
-COLOURS = ("red", "blue", "green", "magenta", "cyan")
+# per speed (pchip and points, spline): Okabe and Ito's colour-blind safe colours, a dark and a
+# light one of a hue, so that no two curves share a colour up to four speeds (the plan's usual
+# two); the glyphs differ too (line, dots, crosses), so that the two curves read apart in grey
+SPEED_COLOURS = tuple((OKABE_ITO[a], OKABE_ITO[b]) for a, b in (
+    ("blue", "sky blue"), ("vermillion", "orange"), ("bluish green", "yellow"))) + (
+    (OKABE_ITO["reddish purple"], OTHER_SEGMENT_COLOUR),)
 
 
 def curve_series(cal: Calibration, samples: int = 120) -> list[Series]:
-    """Points, PCHIP and spline of every speed table (values from core.calibration): one colour
-    per speed; the PCHIP a line, the spline dots, the points crosses, so that the two curves of
-    one speed never look alike. Labels are short (the speed in cm/s), so that the legend of two
-    speeds fits beside the plot at 80 columns."""
+    """Points, PCHIP and spline of every speed table (values from core.calibration): each curve
+    its own colour (SPEED_COLOURS); the PCHIP a line, the spline dots, the points crosses.
+    Labels are short and name the speed's unit, so that the legend's entries stay whole on the
+    lines above the plot at 80 columns."""
     out = []
     for i, c in enumerate(cal.curves):
-        col = COLOURS[i % len(COLOURS)]
+        pchip_colour, spline_colour = SPEED_COLOURS[i % len(SPEED_COLOURS)]
         k0, k1 = c.kappa_range
         grid = [k0 + (k1 - k0) * j / (samples - 1) for j in range(samples)]
-        v = f"{c.speed_mps * 100:.0f}"
-        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} pchip", col, "line"))
+        v = f"{c.speed_mps * 100:.0f}cm/s"
+        out.append(Series(grid, [float(p) for p in c.p_of_kappa(grid)], f"{v} pchip",
+                          pchip_colour, "line"))
         spline = [float(p) for p in c.spline_p_of_kappa(grid)]
-        out.append(Series(grid[::3], spline[::3], f"{v} spline", col, "scatter", marker="dot"))
+        out.append(Series(grid[::3], spline[::3], f"{v} spline", spline_colour, "scatter",
+                          marker="dot"))
         out.append(Series([float(k) for k in c.kappas], [float(p) for p in c.ps], f"{v} pts",
-                          col, "marker"))
+                          pchip_colour, "marker"))
     return out
 
 
