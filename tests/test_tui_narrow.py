@@ -31,12 +31,13 @@ async def test_footer_keeps_estop_and_quit_at_60_columns(tmp_path):
                           ("f5", "LiveScreen"), ("f6", "SummaryScreen")):
             await pilot.press(key)
             await wait_until(pilot, lambda name=name: type(app.screen).__name__ == name)
-            keys = {}
-            await wait_until(pilot, lambda keys=keys: keys.update(
-                {fk.key: fk for fk in app.screen.query("FooterKey")}) or "q" in keys)
+            # the footer as laid out: a group queried before a recompose is replaced, never drawn
+            await wait_until(pilot, lambda: any(
+                g.region.width > 0 for g in app.screen.query("KeysFooter .pinned")) and any(
+                fk.key == "q" and fk.region.width > 0 for fk in app.screen.query("FooterKey")))
+            keys = {fk.key: fk for fk in app.screen.query("FooterKey")}
             group = app.screen.query_one("KeysFooter .pinned")
             assert len(app.screen.query("KeysFooter .pinned")) == 1, name  # one set of keys
-            await wait_until(pilot, lambda group=group: group.region.width > 0)
             assert group.region.right == 60 and group.region.y == 19, name  # docked right
             assert app.screen.query_one("KeysFooter").query("FooterKey").first().key != "q"
             for pinned in ("q", "ctrl+e"):  # whole, in the docked group: never cut
