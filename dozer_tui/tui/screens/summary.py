@@ -101,7 +101,10 @@ class SummaryScreen(Screen):
         yield KeysFooter()
 
     def on_screen_resume(self) -> None:
-        self._sync()
+        # a screen pushed for the first time resumes before its children are mounted; on_mount
+        # syncs it then
+        if self.query("#head"):
+            self._sync()
 
     def on_mount(self) -> None:
         self._sync()
