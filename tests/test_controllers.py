@@ -139,3 +139,39 @@ def test_the_tuning_tool_routes_filter_keys_to_the_filter():
                                                          seed=1, laps=2, extra={}))
     assert pid.controller.gains_precontrol.kp == 9000.0
     assert pid.filter == build_config("nominal").filter
+
+
+def test_pure_pursuits_arc_carries_the_guided_point_through_the_target():
+    """The CG curvature of `arc_curvature` turns the body about a centre on the CG's normal such
+    that the point d ahead on the axis passes through the target: checked on circles of either
+    hand and on the textbook form at d = 0; the former law (bearing from the guided point with
+    the body's heading) was off by the guided point's slant atan(kappa d)."""
+    from core.controllers.pure_pursuit import arc_curvature
+
+    d = 0.07
+    for kappa in (1.0 / 0.75, -2.0, 0.3):
+        r = 1.0 / kappa
+        # the guided point's circle about (0, r): rotate the point (d, 0) by the angle phi
+        for phi in (0.05, 0.2, 0.6):
+            phi = math.copysign(phi, kappa)
+            tx = d * math.cos(phi) + r * math.sin(phi)
+            ty = r + d * math.sin(phi) - r * math.cos(phi)
+            assert arc_curvature(tx, ty, d) == pytest.approx(kappa, rel=1e-9)
+    alpha, length = 0.3, 0.2
+    assert arc_curvature(length * math.cos(alpha), length * math.sin(alpha), 0.0) == pytest.approx(
+        2.0 * math.sin(alpha) / length)
+    assert arc_curvature(0.01, 0.0, d) == 0.0  # the target inside the guided point's reach
+
+
+def test_pure_pursuit_tracks_through_a_calibration_with_a_longer_look_ahead(tmp_path):
+    """Through the calibration the plant's map is right: the geometric law no longer needs a
+    look-ahead of a few cm (it gave 5.8 mm true at 0.10 m before the arc was the guided point's)."""
+    from dozer_tui.benchmarks.accuracy import fitted_calibration
+
+    cal, _ = fitted_calibration("nominal")
+    cfg = build_config("nominal", overrides={
+        "run": {"laps": 2, "seed": 1},
+        "controller": {"name": "pure-pursuit", "pure_pursuit": {"lookahead_m": 0.10}}})
+    result, summary, _ = run_simulated(cfg, tmp_path, calibration=cal, per_cycle_files=False)
+    assert result.status == "completed", result.reason
+    assert summary["true_rms_mm"]["all"]["total"] < 1.5

@@ -273,6 +273,109 @@ def test_tune_moves_every_controllers_gains_and_runs_that_controller(controller,
     assert tuple(value_at(cfg, k) for k in keys) == result.best
 
 
+def test_the_joint_space_holds_the_filters_process_noise_and_searches_a_zero_linearly():
+    from core.config import BOUNDS, value_at
+    from dozer_tui.experiments.tune import FILTER_TUNABLES, TUNABLES, search_space
+
+    space = search_space("lqr")
+    assert [t.key for t in space] == [t.key for t in TUNABLES["lqr"] + FILTER_TUNABLES]
+    assert search_space("lqr", with_filter=False) == TUNABLES["lqr"]
+    defaults = [build_config(profile) for profile in ("nominal", "stress")]
+    for t in FILTER_TUNABLES:
+        assert BOUNDS[t.key].admits(t.low) and BOUNDS[t.key].admits(t.high)
+        assert all(t.low <= value_at(cfg, t.key) <= t.high for cfg in defaults)
+    rel = {t.key: t for t in FILTER_TUNABLES}["filter.sigma_omega_rel"]
+    assert rel.linear and rel.from_search(rel.to_search(0.0)) == 0.0  # 0 is reachable
+    # any filter.* / controller.* key; a preset's bounds where it has them, else BOUNDS'
+    (lag,) = search_space("pid", ["filter.model_lag_s"])
+    assert (lag.low, lag.high, lag.linear) == (0.0, 5.0, True)
+    (q,) = search_space("lqr", ["controller.lqr.q_dev"])
+    assert q == {t.key: t for t in TUNABLES["lqr"]}["controller.lqr.q_dev"]
+    for bad, why in ((["run.speed_mps"], "only filter"), (["filter.no_such"], "unknown config key"),
+                     (["filter.enabled"], "not a number"),
+                     (["filter.sigma_meas_m", "filter.sigma_meas_m"], "twice")):
+        with pytest.raises(ConfigError, match=why):
+            search_space("lqr", bad)
+
+
+def test_joint_tune_moves_gains_and_filter_together_and_reaches_a_zero_noise(tmp_path):
+    """A bowl whose optimum has sigma_omega_rel at 0 (a log search never gets there) and a
+    gain at twice its default: both are found, and the snippet's [filter] table carries the
+    filter's values to --config."""
+    from core.config import value_at
+    from dozer_tui.experiments.tune import search_space
+
+    base = build_config()
+    space = search_space("lqr", ["controller.lqr.q_dev", "filter.sigma_omega_rel"])
+
+    class Pool:
+        def map_completed(self, fn, jobs):
+            for i, job in enumerate(jobs):
+                q = value_at(job.cfg, "controller.lqr.q_dev")
+                rel = value_at(job.cfg, "filter.sigma_omega_rel")
+                bowl = math.log(q / 2.0e6) ** 2 + (rel / 0.05) ** 2
+                yield i, {"status": "completed", "true_rms_total_mm": 1.0 + bowl,
+                          "clipped_fraction": 0.0}
+
+    result = tune_gains(base, "lqr", [1], [2], Pool(), budget=60, objective="true",
+                        tunables=space)
+    q, rel = result.best
+    assert abs(math.log(q / 2.0e6)) < 0.1 and rel < 0.005
+    assert result.train_mm < result.start_train_mm - 0.5
+    snippet = tmp_path / "tuned.toml"
+    snippet.write_text(tuned_toml(result))
+    cfg = build_config(config_file=snippet)
+    assert (cfg.controller.lqr.q_dev, cfg.filter.sigma_omega_rel) == result.best
+
+
+def test_the_measured_objective_weighs_the_innovations_likelihood():
+    """Two points with the same measured RMS: the one whose innovations are less likely scores
+    the weight times the NLL difference more; weight 0 (or the true objective) ignores it."""
+    from dozer_tui.experiments.tune import GainsObjective, run_with_likelihood
+
+    class Pool:
+        def __init__(self):
+            self.fns = []
+
+        def map_completed(self, fn, jobs):
+            self.fns.append(fn)
+            for i, job in enumerate(jobs):
+                nll = -10.0 + 20.0 * job.cfg.filter.sigma_omega_rel  # worse with more noise
+                yield i, {"status": "completed", "rms_total_mm": 1.2, "true_rms_total_mm": 0.5,
+                          "clipped_fraction": 0.0, "nll_per_update": nll}
+
+    base, keys = build_config(), ["filter.sigma_omega_rel"]
+    pool = Pool()
+    fn = GainsObjective(base, keys, [1, 2], pool, "measured", likelihood_weight=0.1)
+    assert fn.evaluate([0.05]) == (1.2, 0)  # the first evaluation is the reference
+    assert fn.evaluate([0.10])[0] == pytest.approx(1.2 + 0.1 * 20.0 * 0.05)
+    assert pool.fns == [run_with_likelihood, run_with_likelihood]
+    for objective, weight, expected in (("measured", 0.0, 1.2), ("true", 0.1, 0.5)):
+        fn = GainsObjective(base, keys, [1], Pool(), objective, likelihood_weight=weight)
+        fn.evaluate([0.05])
+        assert fn.evaluate([0.10])[0] == expected
+
+
+def test_a_run_with_likelihood_replays_its_own_innovations():
+    from dozer_tui.experiments.run import RunJob
+    from dozer_tui.experiments.tune import run_with_likelihood
+
+    rows = [run_with_likelihood(RunJob(build_config(overrides={
+        "run": {"laps": 2, "seed": 1}, "filter": {"sigma_omega_base_radps": w}}), None, True))
+        for w in (0.05, 2.0)]
+    assert all(r["status"] == "completed" and r["session"] == "" for r in rows)
+    # per update, a 2-D Gaussian at mm scale: about 2 log(1 mm) = -13.8 nats plus the NIS term
+    assert -16.0 < rows[0]["nll_per_update"] < -8.0
+    assert rows[1]["nll_per_update"] > rows[0]["nll_per_update"]  # a far too loose model
+
+
+def test_tune_refuses_unknown_keys_in_one_line(tmp_path, capsys):
+    assert main(["tune", "--controller", "lqr", "--keys", "filter.no_such", "--budget", "2",
+                 "--out", str(tmp_path / "t.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "filter.no_such" in err and "Traceback" not in err and not (tmp_path / "t.toml").exists()
+
+
 def test_a_sweep_with_a_controller_gives_the_batch_numbers(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert main(["sweep", "--controller", "lqr", "--param", "prism_offset_m=0.07", "--seeds", "3",

@@ -145,6 +145,26 @@ def bench_calibration(tmp: Path, seeds) -> dict:
 
 CONTROLLER_SEEDS = (11, 12, 13)  # held out: the gains were tuned on seeds 1-3
 
+# What a perfectly identified estimator does with this sensor (an EKF given the plant's hidden
+# step model, speed-noise states and map, with a law tuned for it; issue 23): true total RMS [mm]
+# through the seed-99 calibration, seeds 11-13, 4 laps, lap 1 out. Each law's true total is
+# shown as a ratio to it.
+PERFECTLY_IDENTIFIED_MM = {"nominal": 0.470, "stress": 1.064}
+
+
+def estimate_error_at_command_mm(session_path: Path) -> float | None:
+    """The estimate's lateral error at the command time [mm, RMS across the path]: the filter's
+    pose predicted to each cycle's command time (what the law acted on) against the plant's
+    true prism there, over the counted laps, from a replay of the session with its own settings
+    (core.estimation.truth_errors). None without truth or filter."""
+    from core.estimation import load_recording, replay, truth_errors
+
+    rec = load_recording(session_path, require_filter=False)
+    if not rec.had_filter:
+        return None
+    errors = truth_errors(replay(rec))
+    return errors["command"]["rms_across_mm"] if errors else None
+
 
 SEGMENTS = ("straight", "clothoid", "circle", "total")
 
@@ -160,7 +180,10 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
     (`fitted_calibration`: its map, lag and gauge, as a lab run would have them; the defaults
     know none of the plant's hidden values). Measured and true RMS
     per segment, the mean over the seeds, each seed's true total, per-cycle compute p99; a
-    table on stderr. `goal`: the default controller's true total against the best baseline."""
+    table on stderr, with the estimate's lateral error at the command time (RMS across the
+    path, `estimate_error_at_command_mm`) and the true total as a ratio to the perfectly
+    identified estimator's (PERFECTLY_IDENTIFIED_MM). `goal`: the default controller's true
+    total against the best baseline, and against the perfectly identified figure."""
     from core.config import ControllerConfig
     from core.controllers import CONTROLLERS
 
@@ -170,16 +193,16 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
                  ("pid-cg-guided", {"name": "pid", "guided_point": "cg"})]
     out: dict = {"seeds": list(seeds), "laps": laps, "default": ControllerConfig().name}
     lines = [f"{'controller':<18} {'profile':<8} {'measured str/clo/arc/total mm':>31}  "
-             f"{'true str/clo/arc/total mm':>27}  p99 ms"]
+             f"{'true str/clo/arc/total mm':>27}  {'est@cmd mm':>10}  {'true/ideal':>10}  p99 ms"]
     for profile in ("nominal", "stress"):
         rows = {}
         cal, _ = fitted_calibration(profile)
         for label, ctl in variants:
-            measured, true, compute, per_seed = [], [], [], []
+            measured, true, compute, per_seed, estimate = [], [], [], [], []
             for seed in seeds:
                 cfg = build_config(profile, overrides={"run": {"seed": seed, "laps": laps},
                                                        "controller": ctl})
-                result, summary, _ = run_simulated(cfg, tmp / "controllers", calibration=cal)
+                result, summary, path = run_simulated(cfg, tmp / "controllers", calibration=cal)
                 if result.status != "completed":
                     rows[label] = {"status": result.status, "reason": result.reason}
                     break
@@ -187,16 +210,26 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
                 true.append(_cells(summary["true_rms_mm"]))
                 per_seed.append(true[-1]["total"])
                 compute.extend(result.cycle_compute_s)
+                estimate.append(estimate_error_at_command_mm(path))
             else:
+                known = [e for e in estimate if e is not None]
+                t_total = _mean_cells(true)["total"]
                 rows[label] = {"measured_mm": _mean_cells(measured), "true_mm": _mean_cells(true),
                                "true_total_per_seed_mm": per_seed,
+                               "estimate_error_at_command_mm": (
+                                   round(sum(known) / len(known), 3) if known else None),
+                               "true_total_vs_perfectly_identified": round(
+                                   t_total / PERFECTLY_IDENTIFIED_MM[profile], 3),
                                "cycle_compute_ms_p99": _ms(compute, 99)}
             r = rows[label]
             if "true_mm" in r:
                 m, t = r["measured_mm"], r["true_mm"]
+                est = r["estimate_error_at_command_mm"]
                 lines.append(f"{label:<18} {profile:<8} "
                              + " ".join(f"{m[k]:7.2f}" for k in SEGMENTS) + "  "
                              + " ".join(f"{t[k]:6.2f}" for k in SEGMENTS)
+                             + f"  {est if est is not None else float('nan'):10.2f}"
+                             + f"  {r['true_total_vs_perfectly_identified']:10.2f}"
                              + f"  {r['cycle_compute_ms_p99']:.3f}")
             else:
                 lines.append(f"{label:<18} {profile:<8} {r['status']}: {r['reason']}")
@@ -208,7 +241,11 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
         rows["goal"] = {"default_true_total_mm": default, "best_baseline": best,
                         "best_baseline_true_total_mm": baselines.get(best),
                         "reduction": (round(1 - default / baselines[best], 3)
-                                      if default and best else None)}
+                                      if default and best else None),
+                        "perfectly_identified_true_total_mm": PERFECTLY_IDENTIFIED_MM[profile],
+                        "default_vs_perfectly_identified": (
+                            round(default / PERFECTLY_IDENTIFIED_MM[profile], 3)
+                            if default else None)}
         out[profile] = rows
     print("\n".join(lines), file=sys.stderr, flush=True)
     return out
