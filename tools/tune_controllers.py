@@ -1,7 +1,7 @@
 """A small scripted grid search of one controller's gains on the simulator's training seeds.
 
     python -m tools.tune_controllers CONTROLLER PROFILE '{"key": [v1, v2], ...}' \
-        [--seeds 1,2,3] [--laps 3] [--calibrated]
+        [--seeds 1,2,3] [--laps 3] [--calibrated] [--config FILE.toml]
         [--extra '{...}'] [--override '{"table": {...}}']
 
 Keys are those of the `[controller.TABLE]` table (for `pid`: `gains_precontrol.kp` and the like,
@@ -11,7 +11,9 @@ them. Every combination runs on every seed (summary only, no per-cycle files); l
 excluded. Prints one line per combination (true and measured total), then the best three
 (lowest mean true total RMS) per segment, best last. `--override` changes any other table
 (the plant, the station) for a diagnostic run, e.g. the station's latency at zero to see what
-it costs; an empty grid `{}` runs once.
+it costs; an empty grid `{}` runs once. `--config` starts from a config file (a snippet of
+`dozer-tui tune`), so `'{}' --config tuned.toml --seeds 11,12,13,21,22 --laps 4 --calibrated`
+checks tuned settings on held-out seeds.
 """
 
 from __future__ import annotations
@@ -47,12 +49,13 @@ def run_overrides(controller: str, point: dict, seed: int, laps: int, extra: dic
 
 
 def evaluate(controller: str, profile: str, point: dict, seeds, laps: int, extra: dict,
-             tmp: Path, calibration=None, override: dict | None = None) -> tuple[dict, dict]:
+             tmp: Path, calibration=None, override: dict | None = None,
+             config_file: str | None = None) -> tuple[dict, dict]:
     """Mean true and measured RMS [mm] per segment over the seeds; inf if a run did not complete."""
     trues, meas = [], []
     for seed in seeds:
-        cfg = build_config(profile, overrides=run_overrides(controller, point, seed, laps, extra,
-                                                            override))
+        cfg = build_config(profile, config_file=config_file,
+                           overrides=run_overrides(controller, point, seed, laps, extra, override))
         result, summary, path = run_simulated(cfg, tmp, calibration=calibration,
                                               per_cycle_files=False)
         if result.status != "completed":
@@ -61,7 +64,7 @@ def evaluate(controller: str, profile: str, point: dict, seeds, laps: int, extra
         trues.append(summary["true_rms_mm"]["all"])
         meas.append(summary["rms_mm"]["all"])
     mean = lambda rows: {k: sum(r[k] for r in rows) / len(rows) for k in SEGMENTS}  # noqa: E731
-    return mean(trues), mean(meas)
+    return {**mean(trues), "per_seed": [t["total"] for t in trues]}, mean(meas)
 
 
 def _cells(rms: dict) -> str:
@@ -79,6 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrated", action="store_true",
                     help="through the calibration bench fits on the simulator (seed 99), as "
                          "`dozer-tui bench --only controllers` runs; else the ideal map")
+    ap.add_argument("--config", metavar="FILE.toml",
+                    help="a config file under the grid (e.g. a `dozer-tui tune` snippet)")
     ap.add_argument("--override", default="{}",
                     help="JSON: other tables' values (plant, total_station, filter), fixed")
     args = ap.parse_args(argv)
@@ -95,7 +100,7 @@ def main(argv=None) -> int:
             point = dict(zip(keys, values))
             true, meas = evaluate(args.controller, args.profile, point, seeds, args.laps,
                                   json.loads(args.extra), Path(tmp), calibration,
-                                  json.loads(args.override))
+                                  json.loads(args.override), args.config)
             rows.append((true, meas, point))
             print(f"{true['total']:8.3f} {meas['total']:8.3f}  {json.dumps(point)}",
                   file=sys.stderr, flush=True)
@@ -103,6 +108,8 @@ def main(argv=None) -> int:
     print("best (str / clo / arc / total mm):")
     for true, meas, point in rows[:3][::-1]:
         print(f"true {_cells(true)}  measured {_cells(meas)}  {json.dumps(point)}")
+        if len(seeds) > 1 and "per_seed" in true:
+            print(f"  true total per seed {', '.join(f'{v:.3f}' for v in true['per_seed'])}")
     return 0
 
 

@@ -9,6 +9,7 @@ alone), or `--keys`. Never imports textual.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -101,7 +102,8 @@ def handler(args) -> int:
               f"evaluations, on {pool.describe()}", file=sys.stderr, flush=True)
         result = tune_gains(base, args.controller, train, test, pool, args.budget,
                             args.objective, on_evaluation=bar.update, calibration=calibration,
-                            tunables=tunables, likelihood_weight=args.likelihood_weight)
+                            tunables=tunables, likelihood_weight=args.likelihood_weight,
+                            log=_log_evaluation)
     finally:
         bar.finish()
         pool.close()
@@ -131,6 +133,11 @@ def handler(args) -> int:
           f"{result.evaluations} evaluations")
     print(f"snippet: {out} (use with --config {out})")
     return 0
+
+
+def _log_evaluation(entry: dict) -> None:
+    """One line per evaluation on stderr (JSON), so a search cut short still says what it found."""
+    print("evaluation " + json.dumps(entry), file=sys.stderr, flush=True)
 
 
 def _evaluations_line(bar: ProgressBar):

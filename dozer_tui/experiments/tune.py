@@ -196,6 +196,7 @@ class GainsObjective:
         self.nll_ref: float | None = None
         self.cache: dict[tuple, tuple[float, int]] = {}
         self.nll: dict[tuple, float] = {}
+        self.log: Callable[[dict], None] | None = None  # each evaluation's values and score
 
     def config(self, values: Sequence[float], seed: int | None = None) -> Config:
         keys = {key: float(value) for key, value in zip(self.keys, values)}
@@ -235,6 +236,10 @@ class GainsObjective:
         out = (score, failed)
         self.cache[memo] = out
         self.on_evaluation()
+        if self.log is not None:
+            self.log({"values": dict(zip(self.keys, values)), "seeds": list(seeds),
+                      "score_mm": round(score, 4), "failed": failed,
+                      **({"nll_per_update": round(self.nll[memo], 5)} if memo in self.nll else {})})
         return out
 
 
@@ -243,10 +248,12 @@ def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
                on_evaluation: Callable[[], None] | None = None,
                calibration: Calibration | None = None,
                tunables: Sequence[Tunable] | None = None,
-               likelihood_weight: float = LIKELIHOOD_WEIGHT_MM) -> TuneResult:
+               likelihood_weight: float = LIKELIHOOD_WEIGHT_MM,
+               log: Callable[[dict], None] | None = None) -> TuneResult:
     """Nelder-Mead on `tunables` (default: `controller`'s TUNABLES; log-values, or the values
     of a key from 0) from the config's own values, at most `budget` evaluations (each one run
-    per training seed, through `calibration` if given); the best on the held-out seeds too."""
+    per training seed, through `calibration` if given); the best on the held-out seeds too.
+    `log` is given each evaluation (values, seeds, score), so a search cut short is not lost."""
     import numpy as np
     from scipy.optimize import minimize
 
@@ -266,6 +273,7 @@ def tune_gains(base: Config, controller: str, train_seeds: Sequence[int],
     x0 = np.clip([t.to_search(v) for t, v in zip(tunables, start)], low, high)
     fn = GainsObjective(base, keys, train_seeds, pool, objective, on_evaluation, calibration,
                         likelihood_weight)
+    fn.log = log
 
     def values(x) -> tuple[float, ...]:
         return tuple(t.from_search(float(u)) for t, u in zip(tunables, x))
