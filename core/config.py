@@ -121,10 +121,11 @@ class LqrWeights:
     """`lqr` and `preview`: state weights on (integral of the deviation [m s], deviation [m],
     heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
     `horizon_s` is the preview horizon (`preview` only). Defaults tuned on the nominal profile
-    (tools/tune_controllers.py, seeds 1-3); the stress profile has its own."""
+    with the filter's process noise (`dozer-tui tune`, seeds 1-3, through a calibration; were
+    1e5 and 1e6); the stress profile has its own."""
 
-    q_integral: float = 1.0e5
-    q_dev: float = 1.0e6
+    q_integral: float = 4.0e6
+    q_dev: float = 1.0e8
     q_heading: float = 1.0e3
     q_lag: float = 0.0
     r_kappa: float = 1.0
@@ -162,8 +163,9 @@ class ControllerConfig:
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
     # `dozer-tui tune --controller pid` through a simulator calibration, training seeds 1-3,
-    # true RMS (docs/controllers.md); were 8000 / 400 / 800
-    gains_precontrol: PidGains = PidGains(kp=8260.0, ki=466.0, kd=2230.0)
+    # true RMS (docs/controllers.md); were 8000 / 400 / 800, then kd 2230 before the filter's
+    # smoother process noise (0.01 rad/s), which wants more derivative
+    gains_precontrol: PidGains = PidGains(kp=8260.0, ki=466.0, kd=3677.0)
     # without pre-control the CG is guided: no prism offset to damp the loop, so the damping is
     # kd's (tools/tune_controllers.py on seeds 1-3, see docs/precontrol.md)
     gains_feedback_only: PidGains = PidGains(kp=6000.0, ki=8000.0, kd=8000.0)
@@ -191,8 +193,11 @@ class FilterConfig:
     sigma_meas_m: float = 0.0015
     sigma_cross_m: float = 0.0005
     sigma_speed_rel: float = 0.03  # process noise on the mean speed, fraction of v
-    sigma_omega_base_radps: float = 0.05  # tuned on the simulator: floor and slip variability
-    sigma_omega_rel: float = 0.05  # plus this fraction of |omega|
+    # the turn rate's process noise: a floor plus a fraction of |omega|. Tuned with the laws'
+    # gains (`dozer-tui tune`, docs/controllers.md): were 0.05 and 0.05; a smoother estimate
+    # lets the LQR take its stiffer weights (the innovations' likelihood is higher too)
+    sigma_omega_base_radps: float = 0.01
+    sigma_omega_rel: float = 0.0
     # first-order lag of the commanded speeds in the model (and the LQR forms'). Without a
     # calibration this documented default, a hobby drive's typical response, not the plant's;
     # a loaded calibration replaces it with the lag identified from its drives' starts
@@ -308,7 +313,9 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08},
+        # the joint tuning found nothing better under stress (docs/controllers.md)
+        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08,
+                   "sigma_omega_rel": 0.05},
         "controller": {
             "gains_precontrol": {"kp": 9160.0, "ki": 743.0, "kd": 5580.0},  # tuned the same way
             "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
