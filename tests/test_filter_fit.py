@@ -27,7 +27,10 @@ def session(tmp_path_factory) -> Path:
 
 
 def test_the_fit_mends_a_measurement_noise_five_times_too_large(session):
-    wrong = load_recording(session).with_filter(sigma_meas_m=0.0075, sigma_cross_m=0.0015)
+    # the turn-rate noise the test was written with (the shipped 0.01 / 0, tuned for tracking,
+    # leaves the fit's curvature in sigma_meas_m undetermined within its 12 iterations)
+    wrong = load_recording(session).with_filter(sigma_meas_m=0.0075, sigma_cross_m=0.0015,
+                                                sigma_omega_base_radps=0.05, sigma_omega_rel=0.05)
     keys = ("sigma_meas_m", "sigma_cross_m", "sigma_omega_base_radps")
     fit = fit_noise([wrong], keys, try_lag=False, max_iter=12)
     before, after = fit.stats_before, fit.stats_after
