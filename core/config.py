@@ -2,8 +2,9 @@
 
 A TOML file mirrors the dataclass tree: top-level tables `[vehicle]`, `[plant]`,
 `[total_station]`, `[controller]`, `[controller.gains_precontrol]`, `[filter]`, `[voltage]`,
-`[run]`, `[calibration]`, `[sps930]`. Unknown tables or keys and values of the wrong type are errors that name
-the file and the key. Precedence: CLI > config file > simulator profile > defaults.
+`[run]`, `[trajectory]`, `[lab]`, `[calibration]`, `[sps930]`. Unknown tables or keys and values
+of the wrong type are errors that name the file and the key. Precedence: CLI > config file >
+simulator profile > defaults.
 `overrides_at` and `value_at` are the one way between a dotted key (`run.laps`) and the tree.
 
 Longer than 600 lines: the dataclasses and BOUNDS, the range of every key, belong together.
@@ -21,6 +22,7 @@ from typing import Any
 
 from .files import read_bounded
 from .interfaces import ConfigError
+from .lab import MIN_SIDE_M
 
 
 @dataclass(frozen=True)
@@ -266,8 +268,27 @@ class CalibrationConfig:
     stop_at_target: bool = True  # end each drive once its share of that target is reached
     planning_noise_rel: float = 0.03  # track-speed noise the full circles' length is planned for
     max_drive_s: float = 3600.0  # no planned drive is longer
-    floor_min_e_m: float = -2.0
-    floor_max_e_m: float = 5.0
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """From road to model (core.trajectory.transform): a section of the design by its own
+    stationing, the model scale and the placement on the lab floor. All empty / 1:1: the path
+    as the file has it."""
+
+    stations: str = ""  # "FROM:TO" [m] of the design's stationing (LandXML staStart); "" = all
+    scale: str = "1:1"  # "1:N": lengths and radii / N, curvature x N
+    place: str = ""  # "" (centred when a section or scale is given), "centre", or "E,N,ROT_DEG"
+
+
+@dataclass(frozen=True)
+class LabConfig:
+    """The lab floor (core.lab.Floor), in the local frame: the calibration plan, trajectory
+    loading and the run's floor guard keep to it. The default is the simulator's: it holds the
+    built-ins (the eight reaches E -3.63 m), the calibration circles and the station at E -3 m."""
+
+    floor_min_e_m: float = -4.5
+    floor_max_e_m: float = 7.5
     floor_min_n_m: float = -2.0
     floor_max_n_m: float = 3.0
 
@@ -281,6 +302,8 @@ class Config:
     filter: FilterConfig = FilterConfig()
     voltage: VoltageConfig = VoltageConfig()
     run: RunConfig = RunConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+    lab: LabConfig = LabConfig()
     calibration: CalibrationConfig = CalibrationConfig()
     sps930: Sps930Config = Sps930Config()
 
@@ -495,11 +518,18 @@ BOUNDS: dict[str, Bound] = {
     "calibration.stop_at_target": FLAG,
     "calibration.planning_noise_rel": _in(0.0, 1.0),
     "calibration.max_drive_s": _above(0.0, 86400.0),
-    "calibration.floor_min_e_m": METRES_ON_THE_FLOOR,
-    "calibration.floor_max_e_m": METRES_ON_THE_FLOOR,
-    "calibration.floor_min_n_m": METRES_ON_THE_FLOOR,
-    "calibration.floor_max_n_m": METRES_ON_THE_FLOOR,
+    **{f"lab.floor_{side}_{axis}_m": METRES_ON_THE_FLOOR for side in ("min", "max") for axis in "en"},
+    "trajectory.stations": Bound(pattern=r"|\s*[-+]?[0-9.]+(e[-+]?[0-9]+)?\s*:\s*[-+]?[0-9.]+(e[-+]?[0-9]+)?\s*",
+                                 what="empty (the whole design) or FROM:TO, two stations in metres"),
+    "trajectory.scale": Bound(pattern=r"\s*1\s*:\s*[0-9.]+(e[-+]?[0-9]+)?\s*",
+                              what="1:N, the model's scale (1:1, 1:14)"),
+    "trajectory.place": Bound(pattern=r"|centre|center|\s*[-+]?[0-9.]+\s*,\s*[-+]?[0-9.]+\s*,\s*[-+]?[0-9.]+\s*",
+                              what="empty, centre, or E,N,ROT_DEG (metres, metres, degrees)"),
 }
+
+# Keys that moved, with where they are now: a config that still sets one is refused naming it.
+MOVED_KEYS = {f"calibration.floor_{side}_{axis}_m": f"[lab] floor_{side}_{axis}_m"
+              for side in ("min", "max") for axis in "en"}
 
 
 def config_leaves(obj, prefix: str = ""):
@@ -580,6 +610,10 @@ def apply_overrides(obj, data: dict, where: str):
     names = {f.name for f in fields(obj)}
     changes = {}
     for key, value in data.items():
+        moved = MOVED_KEYS.get(f"{where.rsplit(' ', 1)[-1].rsplit('.', 1)[-1]}.{key}")
+        if key not in names and moved:
+            raise ConfigError(f"{where}: '{key}' has moved to {moved}: one lab floor now serves "
+                              f"the calibration, the trajectories and the run's floor guard")
         if key not in names:
             raise ConfigError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(names))})")
         current = getattr(obj, key)
@@ -706,6 +740,11 @@ def validate(cfg: Config) -> None:
     positive("run.command_keepalive_s", cfg.run.command_keepalive_s)
     if cfg.run.laps < 1:
         raise ConfigError(f"run.laps must be at least 1, got {cfg.run.laps}")
+    lab = cfg.lab
+    for axis, lo, hi in (("e", lab.floor_min_e_m, lab.floor_max_e_m), ("n", lab.floor_min_n_m, lab.floor_max_n_m)):
+        if not hi - lo >= MIN_SIDE_M:
+            raise ConfigError(f"lab.floor_max_{axis}_m ({hi:g} m) must be at least {MIN_SIDE_M:g} m "
+                              f"above lab.floor_min_{axis}_m ({lo:g} m): the floor holds no drive")
     period = 1.0 / cfg.total_station.rate_hz
     if period >= cfg.run.max_measurement_age_s:  # every gap between positions would stop the run
         raise ConfigError(f"total_station.rate_hz {cfg.total_station.rate_hz:g} Hz gives a position "

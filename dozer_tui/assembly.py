@@ -17,6 +17,7 @@ from core.controllers import build_controller, law_record, resolve_law
 from core.interfaces import Clock, VirtualClock
 from core.session import SessionWriter, recover_crashed, software_version
 from core.trajectory import export_csv, load_for_run
+from core.trajectory.transform import transform_of
 from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
 
 from .instruments import Instruments, open_instruments
@@ -38,6 +39,7 @@ def calibration_description(setup: Setup) -> str:
 
 def manifest_for(setup: Setup, calibration_desc: str) -> dict:
     traj = setup.trajectory
+    transform = transform_of(traj)  # a road design brought onto the floor: how, to map back
     c = setup.cfg
     return {
         "label": setup.label,
@@ -48,7 +50,8 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
         "sim_profile": c.run.sim_profile if setup.simulated else None,
         "trajectory": {"name": traj.name, "source": traj.source, "length_m": traj.length_m,
                        "closed": traj.closed, "guided_point": traj.guided_point,
-                       "digest": traj.digest()},
+                       "digest": traj.digest(),
+                       **({"transform": transform.record()} if transform is not None else {})},
         "calibration": calibration_desc,
         "laps": c.run.laps,
         "speed_mps": c.run.speed_mps,

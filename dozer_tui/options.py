@@ -24,6 +24,7 @@ from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
 from core.trajectory import check_drivable, load_for_run
+from core.trajectory.transform import parse_place, parse_scale, parse_stations
 
 if TYPE_CHECKING:
     from core.calibration import Calibration
@@ -71,17 +72,49 @@ SOURCES = ("sim", "geocom", "sps930")
 # The run arguments that set a config key: (argparse dest, dotted key), given when not None;
 # and the flags that switch a key off.
 ARGUMENT_KEYS = (("trajectory", "run.trajectory"), ("alignment", "run.alignment"),
+                 ("stations", "trajectory.stations"), ("scale", "trajectory.scale"),
+                 ("place", "trajectory.place"),
                  ("laps", "run.laps"), ("speed", "run.speed_mps"), ("seed", "run.seed"),
                  ("guided_point", "controller.guided_point"), ("controller", "controller.name"))
 OFF_FLAGS = (("no_precontrol", "controller.precontrol"), ("no_feedforward", "controller.feedforward"),
              ("no_filter", "filter.enabled"))
 # The RunOptions fields that are config choices (the screens edit them), by dotted key; the
 # profile is build_config's own argument.
-CHOICE_KEYS = {"trajectory": "run.trajectory", "alignment": "run.alignment", "laps": "run.laps",
+CHOICE_KEYS = {"trajectory": "run.trajectory", "alignment": "run.alignment",
+               "stations": "trajectory.stations", "scale": "trajectory.scale", "place": "trajectory.place",
+               "laps": "run.laps",
                "speed_mps": "run.speed_mps", "seed": "run.seed",
                "precontrol": "controller.precontrol", "feedforward": "controller.feedforward",
                "guided_point": "controller.guided_point", "controller": "controller.name",
                "filter": "filter.enabled"}
+
+
+def _checked(parse):
+    """An argparse type: the text as it is, once `parse` (a transform parser) accepts it."""
+    def check(text: str) -> str:
+        try:
+            parse(text)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text
+
+    check.__name__ = "text"
+    return check
+
+
+def add_transform_arguments(g) -> None:
+    """From road to model: --stations, --scale, --place (core.trajectory.transform), for a run
+    and for `trajectory show | export`."""
+    g.add_argument("--stations", metavar="FROM:TO", type=_checked(parse_stations),
+                   help="drive a section of the design, by its own stationing in metres "
+                        "(LandXML staStart): the elements are cut there")
+    g.add_argument("--scale", metavar="1:N", type=_checked(parse_scale),
+                   help="model scale (default 1:1; the lab's dozer is 1:14): lengths and radii / N, "
+                        "curvature x N")
+    g.add_argument("--place", metavar="centre|E,N,ROT_DEG", type=_checked(parse_place),
+                   help="where the path goes on the lab floor ([lab]): its centre on the floor's "
+                        "centre along the floor's long side (the default with --stations or "
+                        "--scale), or its centre at E,N [m] turned ROT_DEG counter-clockwise")
 
 
 def add_config_arguments(g, *, controller: bool = True) -> None:
@@ -90,6 +123,7 @@ def add_config_arguments(g, *, controller: bool = True) -> None:
     g.add_argument("--trajectory", metavar="NAME|FILE", help="oval (default), eight, kidney, a point file "
                    "or a LandXML file (.xml)")
     g.add_argument("--alignment", metavar="NAME", help="the alignment of a LandXML file that holds several")
+    add_transform_arguments(g)
     g.add_argument("--laps", type=int, help="laps to drive (default 4)")
     g.add_argument("--speed", type=float, metavar="M_PER_S", help="mean speed in m/s (default 0.10)")
     g.add_argument("--no-precontrol", action="store_true",
@@ -178,6 +212,9 @@ class RunOptions:
     paced_batch: bool = False  # --speed-factor given: --batch paces the simulation too
     trajectory: str = "oval"  # builtin name, a point-file or LandXML path
     alignment: str = ""  # the alignment of a LandXML file holding several
+    stations: str = ""  # "FROM:TO": a section of the design ([trajectory] stations)
+    scale: str = "1:1"  # the model's scale
+    place: str = ""  # "", "centre" or "E,N,ROT_DEG" on the lab floor
     laps: int = 4
     speed_mps: float = 0.10
     precontrol: bool = True

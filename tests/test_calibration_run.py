@@ -11,13 +11,13 @@ import pytest
 from core.calibration.drives import (
     FLOOR_MARGIN_M,
     PLANNING_GAUGE_FACTOR,
-    inside_floor,
     plan_calibration,
     true_curvature_response,
 )
 from core.calibration.store import load_calibration, save_to_library
 from core.config import build_config
 from core.interfaces import VirtualClock
+from core.lab import Floor
 from core.session import load_session
 from core.vehicle import curvature_from_p
 from dozer_tui.services import CalibrationJob, calibrate_simulated, simulated_calibration_rig
@@ -60,7 +60,7 @@ def test_plan_keeps_circles_on_the_floor_and_covers_the_library():
             e, n, _ = d.start_pose
             cy = n + r if d.p > 100 else n - r
             for ang in np.linspace(0, 2 * np.pi, 24):
-                assert inside_floor(c, e + r * np.cos(ang), cy + r * np.sin(ang), FLOOR_MARGIN_M / 2)
+                assert Floor.of(cfg).contains(e + r * np.cos(ang), cy + r * np.sin(ang), FLOOR_MARGIN_M / 2)
 
 
 def test_drives_stay_on_the_floor(tmp_path):
@@ -69,7 +69,7 @@ def test_drives_stay_on_the_floor(tmp_path):
     calibrate_simulated(cfg, "t", None, progress=lambda info: None, sessions_dir=tmp_path)
     (folder,) = [f for f in tmp_path.iterdir() if f.name != "calibrations"]
     pts = load_session(folder).measurements
-    c = cfg.calibration
+    c = cfg.lab
     assert pts["e_m"].min() >= c.floor_min_e_m and pts["e_m"].max() <= c.floor_max_e_m
     assert pts["n_m"].min() >= c.floor_min_n_m and pts["n_m"].max() <= c.floor_max_n_m
 

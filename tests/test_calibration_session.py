@@ -46,7 +46,7 @@ def test_a_simulated_calibration_is_a_session_that_sessions_show_reads(tmp_path,
     assert in_session.drives == cal.drives
     # the samples of the drives hold the fitted positions: each drive's within the floor
     driving = s["phase"] == "drive"
-    c = cfg.calibration
+    c = cfg.lab
     assert np.all((c.floor_min_e_m <= s["meas_e_m"][driving]) & (s["meas_e_m"][driving] <= c.floor_max_e_m))
     capsys.readouterr()
     assert main(["sessions", "show", str(folder)]) == 0
@@ -112,7 +112,7 @@ def test_an_operator_stop_mid_drive_is_a_stopped_session(tmp_path):
 
 def test_the_prism_off_the_calibration_floor_is_a_safety_stop():
     cfg = build_config("nominal", overrides=QUICK)
-    c = cfg.calibration
+    c = cfg.lab
     run = CalibrationRun(cfg, plan_calibration(cfg), None, None, None, None, "t")
     inside = Measurement(1.0, 1.1, (c.floor_min_e_m + c.floor_max_e_m) / 2, c.floor_max_n_m - 0.01)
     outside = Measurement(1.1, 1.2, inside.e_m, c.floor_max_n_m + 0.01)

@@ -33,6 +33,8 @@ def _oval(tmp_path, origin):
 def _run(tmp_path, trajectory, name, wrap_source=None, **filter_settings):
     cfg = build_config(overrides={"run": {"trajectory": str(trajectory), "laps": 1,
                                           "excluded_laps": [], "seed": 3},
+                                  # the oval turned by 0.7 rad reaches N 3.2 m: a deeper floor
+                                  "lab": {"floor_max_n_m": 4.0},
                                   "filter": filter_settings})
     result, summary, path = run_to_end(cfg, tmp_path / name, wrap_source=wrap_source)
     assert result.status == "completed", result.reason

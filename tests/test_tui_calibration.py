@@ -60,7 +60,7 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert sum(widths[:radius + 1]) <= screen.query_one("#views").content_region.width
         # the drive plot spans the floor (and a margin), not the data
         assert screen.query_one("#live", PlotView)._extent == floor_extent(
-            screen._cfg.calibration)
+            screen._cfg.lab)
         # a message is seen by the hook at the screen and again where it bubbles to the app
         progress = list({id(m): m for m in messages
                          if isinstance(m, CalibrationProgress)}.values())

@@ -103,8 +103,7 @@ async def test_plots_clip_and_count_outliers_and_use_one_ascii_glyph_per_series(
 def test_the_drive_plot_spans_the_floor_not_the_data():
     from core.config import Config
 
-    cal = Config().calibration
-    box = floor_extent(cal)
+    box = floor_extent(Config().lab)
     plot = PlotView(equal_aspect=True)
     plot.set_series([Series([-9.0, 12.0], [-2.0, 3.0], "drive", "cyan", "scatter")], extent=box)
     e0, e1, n0, n1 = plot._equal_limits(44, 14)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from ..interfaces import DozerError
+from ..lab import EDGE_MARGIN_M, Floor
 from ..plant import steady_state_curvature
 from ..vehicle import curvature_from_p, p_from_curvature, track_speeds_from_p
 from .fitting import combine_repeats, process_drive
@@ -29,7 +30,7 @@ if TYPE_CHECKING:
 # The map used only to plan drive lengths and start poses: the ideal eq. (9) with a generously
 # expanded gauge, so the real dozer (which turns less than ideal) still completes its circle.
 PLANNING_GAUGE_FACTOR = 1.5
-FLOOR_MARGIN_M = 0.25
+FLOOR_MARGIN_M = EDGE_MARGIN_M  # the circles keep the dozer's body on the floor
 SETTLE_S = 1.0
 PLANNING_NOISE_CORR_S = 1.0  # correlation time of the track-speed noise the plan assumes
 SIGMA_MARGIN = 1.4  # a drive aims at this much below its share of the target (twice the time)
@@ -93,12 +94,13 @@ def drift_duration_s(cfg: Config, speed_mps: float, p: float) -> float:
 
 def plan_calibration(cfg: Config,
                      kappa_range: tuple[float, float] | None = None) -> list[PlannedDrive]:
+    """The drives of a calibration on the lab floor ([lab]), each circle (or arc) within it."""
     cal_cfg = cfg.calibration
     gauge = cfg.vehicle.track_gauge_m
-    floor = (cal_cfg.floor_min_e_m, cal_cfg.floor_min_n_m, cal_cfg.floor_max_e_m,
-             cal_cfg.floor_max_n_m)
+    lab = Floor.of(cfg)
+    floor = (lab.min_e_m, lab.min_n_m, lab.max_e_m, lab.max_n_m)
     if floor[2] - floor[0] < 1.0 or floor[3] - floor[1] < 1.0:
-        raise DozerError(f"calibration floor {floor} is smaller than 1 x 1 m")
+        raise DozerError(f"the lab floor {lab.describe()} is smaller than 1 x 1 m ([lab] floor_*)")
     cx, cy = (floor[0] + floor[2]) / 2, (floor[1] + floor[3]) / 2
     room = min(floor[2] - floor[0], floor[3] - floor[1]) - 2 * FLOOR_MARGIN_M
     drives = []
@@ -124,11 +126,6 @@ def plan_calibration(cfg: Config,
                 drives.append(PlannedDrive(len(drives), speed, p, rep, start, duration, full,
                                            min(check_after_s, duration)))
     return drives
-
-
-def inside_floor(cal_cfg: CalibrationConfig, e: float, n: float, margin: float = 0.0) -> bool:
-    return (cal_cfg.floor_min_e_m + margin <= e <= cal_cfg.floor_max_e_m - margin
-            and cal_cfg.floor_min_n_m + margin <= n <= cal_cfg.floor_max_n_m - margin)
 
 
 class TargetCheck:

@@ -29,6 +29,7 @@ import numpy as np
 from ..config import to_dict
 from ..files import dumps_json
 from ..interfaces import DozerError
+from ..lab import Floor
 from ..runner.guards import FloorRectangle, FrozenStation, OverSpeed, StandingStill
 from ..runner.loop import ControlLoop
 from ..runner.records import Stop
@@ -45,7 +46,7 @@ from ..session import (
 from ..session.schema import CALIBRATION_SAMPLE_COLUMN_INFO, CALIBRATION_SAMPLE_COLUMNS, KIND_CALIBRATION
 from ..trajectory.frame import LocalFrame
 from ..vehicle import track_speeds_from_p
-from .drives import FLOOR_MARGIN_M, REST_S, SETTLE_S, TargetCheck, inside_floor
+from .drives import FLOOR_MARGIN_M, REST_S, SETTLE_S, TargetCheck
 from .fitting import build_calibration, process_drive
 from .model import CalibrationError
 from .store import calibration_to_dict
@@ -88,11 +89,10 @@ class CalibrationRun(ControlLoop):
         self.name = name
         self.progress = progress or (lambda info: None)
         self._rng = np.random.default_rng(seed)
-        c = cfg.calibration
-        self.floor = FloorRectangle((c.floor_min_e_m, c.floor_max_e_m, c.floor_min_n_m,
-                                     c.floor_max_n_m), LocalFrame(), "the prism",
+        self.lab = Floor.of(cfg)
+        self.floor = FloorRectangle(self.lab.bounds, LocalFrame(), "the prism",
                                     "calibration floor rectangle",
-                                    "[calibration] floor_min_e_m .. floor_max_n_m")
+                                    "[lab] floor_min_e_m .. floor_max_n_m")
         self.frozen = FrozenStation()
         self.still = StandingStill(STILL_TOLERANCE_M)
         self.speed = OverSpeed(SPEED_WINDOW_S)
@@ -339,7 +339,7 @@ class CalibrationRun(ControlLoop):
         """The drive's normal ends by position (near the floor edge, the target reached), and
         its progress updates."""
         e, n = self._pts[-1] if self._pts else (None, None)
-        if e is not None and not inside_floor(self.cfg.calibration, e, n, FLOOR_MARGIN_M / 2):
+        if e is not None and not self.lab.contains(e, n, FLOOR_MARGIN_M / 2):
             self._end_drive(now, "floor edge")
         elif self._check is not None and self._check.reached(now, self._times, self._pts):
             self._end_drive(now, "target reached")

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from ..analysis import CELL_KEYS
 from ..session import describe_left_out, mixed_points_note
+from ..trajectory import TrajectoryError
+from ..trajectory.transform import RoadTransform
 from .data import ReportSession
 
 
@@ -109,6 +111,31 @@ def _settings(rs: ReportSession) -> list[tuple[str, object]]:
     ]
 
 
+def design_table(rs: ReportSession) -> list[str]:
+    """A path brought from a road design onto the floor: the transform, and each segment's floor
+    stations beside its design stations and design coordinates, so a result maps back to the
+    road; [] for a path driven as its file has it."""
+    traj = rs.manifest.get("trajectory")
+    rec = traj.get("transform") if isinstance(traj, dict) else None
+    if not rec or rs.trajectory is None:
+        return []
+    try:
+        t = RoadTransform.from_record(rec)
+    except TrajectoryError as exc:
+        return [f"The design transform cannot be read: {exc}."]
+    lines = [f"Brought from the road design: {t.describe()}.", "",
+             "| segment | floor stations [m] | design stations [m] | design E at start [m] | "
+             "design N at start [m] |", "|---|---:|---:|---:|---:|"]
+    for row in rs.trajectory.segment_table():
+        s0, s1 = row["start_m"], row["start_m"] + row["length_m"]
+        e, n, _ = rs.trajectory.pose_at(s0)
+        de, dn = t.to_design(e, n)
+        d0, d1 = t.design_station(s0), t.design_station(s1)
+        lines.append(f"| {row['kind']} | {s0:.3f} .. {s1:.3f} | {d0:.3f} .. {d1:.3f} | "
+                     f"{float(de):.3f} | {float(dn):.3f} |")
+    return lines
+
+
 def _link(target: Path, out_dir: Path) -> str:
     return Path(os.path.relpath(target, out_dir)).as_posix()
 
@@ -137,6 +164,9 @@ def report_text(sessions: list[ReportSession], figures: dict[str, Path], out_dir
         if all(rs.summary.get("true_rms_mm") for rs in sessions):
             out += ["", "True (simulator truth):", ""] + table_3(sessions, "true_rms_mm")
         out.append("")
+    design = design_table(main)
+    if design:
+        out += ["## Trajectory: design stations", ""] + design + [""]
     out += ["## Figures", ""]
     for title, path in figures.items():
         out += [f"### {title}", "", f"![{title}]({_link(path, out_dir)})", ""]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from ..lab import Floor
 from ..trajectory.frame import LocalFrame
 from .guards import DeviationLimit, FloorRectangle, FrozenStation, HeadingLimit
 
@@ -21,7 +22,11 @@ class Envelope:
     the filter is on (less noisy than the measured one, so one outlier does not stop a run; a
     diverging filter is caught by the heading, floor and frozen checks), else the measured one.
     The heading is the filter's; without a filter, the chord of the measured path over the last
-    `CHORD_M`. The floor check uses the measured guided point.
+    `CHORD_M`. The floor check uses the measured guided point: it must stay within the path's
+    extent grown by `[run] floor_margin_m` and, for a path in the lab's coordinates (local origin
+    (0, 0)), on the lab floor (`[lab]`, core.lab), whichever is tighter: a wandering dozer stops
+    near its path and never beyond the floor's edge. A path in a survey's frame has no known place
+    on the lab floor (its size was checked at load).
     """
 
     CHORD_M = 0.05
@@ -34,12 +39,17 @@ class Envelope:
         self.max_heading_rad = r.max_heading_error_rad
         pts = trajectory.points(0.05)
         m = r.floor_margin_m
-        self.floor = (float(pts["e_m"].min()) - m, float(pts["e_m"].max()) + m,
-                      float(pts["n_m"].min()) - m, float(pts["n_m"].max()) + m)
+        box = (float(pts["e_m"].min()) - m, float(pts["e_m"].max()) + m,
+               float(pts["n_m"].min()) - m, float(pts["n_m"].max()) + m)
+        if frame.identity:  # a path in the lab's coordinates: never off the lab floor either
+            lab = Floor.of(cfg)
+            box = (max(box[0], lab.min_e_m), min(box[1], lab.max_e_m),
+                   max(box[2], lab.min_n_m), min(box[3], lab.max_n_m))
+        self.floor = box
         self.deviation = DeviationLimit(self.max_dev_m)
         self.heading = HeadingLimit(self.max_heading_rad)
         self.on_floor = FloorRectangle(self.floor, frame, "the guided point", "floor rectangle",
-                                       "the path's extent plus [run] floor_margin_m")
+                                       "the path's extent plus [run] floor_margin_m, on the [lab] floor")
         self.frozen_station = FrozenStation()
         self._chord_from: tuple[float, float] | None = None
         self._chord_heading: float | None = None

@@ -13,11 +13,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..interfaces import ConfigError
 from .pieces import PieceGeometry, chain
+
+if TYPE_CHECKING:
+    from .transform import RoadTransform
 
 
 class AlignmentError(ConfigError):
@@ -114,9 +118,14 @@ class Design:
     alignment: the elements, with the fit's residuals when fitted (rms_m, max_m, worst_index).
     how: a phrase for `trajectory show` ("fitted to the file's points", "LandXML alignment 'A'").
     worst_line: the file line of the point farthest from a fitted alignment (None for LandXML).
-    units: how the file's lengths were converted ("" when metres)."""
+    units: how the file's lengths were converted ("" when metres).
+    sta_start_m: the design's station at the alignment's start [m] (LandXML staStart).
+    transform: how the design was brought onto the floor (a `transform.RoadTransform`; None: as
+    the file has it)."""
 
     alignment: Alignment
     how: str
     worst_line: int | None = None
     units: str = ""
+    sta_start_m: float = 0.0
+    transform: RoadTransform | None = None

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import TrajectoryError
+from .transform import check_on_floor
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -47,7 +48,9 @@ def curvature_limit_1pm(cfg: Config) -> float:
 
 
 def check_drivable(traj: Trajectory, cfg: Config) -> None:
-    """Raise TrajectoryError naming the station and the reason if the dozer cannot drive traj."""
+    """Raise TrajectoryError naming the station and the reason if the dozer cannot drive traj
+    (or, first, with its size against the floor's if it does not fit on the lab floor)."""
+    check_on_floor(traj, cfg)
     limit = curvature_limit_1pm(cfg)
     s = np.arange(0.0, traj.length_m, _SAMPLE_M)
     k = np.asarray(traj.curvature_at(s))

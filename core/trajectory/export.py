@@ -9,15 +9,37 @@ from typing import TYPE_CHECKING
 
 from ..files import atomic_write_text
 from .geometry import TrajectoryError
+from .transform import transform_of
 
 if TYPE_CHECKING:
     from .path import Trajectory
 
 
+def csv_text_with_design(traj: Trajectory, spacing_m: float = 0.1) -> str:
+    """`traj.csv_text(spacing_m)`, with DESIGN_COLUMNS appended when the path has a transform;
+    the reader of point files ignores the extra columns."""
+    text = traj.csv_text(spacing_m)
+    t = transform_of(traj)
+    if t is None:
+        return text
+    pts = traj.points(spacing_m)
+    ds = t.design_station(pts["s_m"])
+    de, dn = t.to_design(pts["e_m"], pts["n_m"])
+    lines = text.splitlines()
+    out = [lines[0] + "," + ",".join(DESIGN_COLUMNS)]
+    for i, line in enumerate(lines[1:]):
+        out.append(f"{line},{ds[i]:.6f},{de[i]:.6f},{dn[i]:.6f}")
+    return "\n".join(out) + "\n"
+
+
+DESIGN_COLUMNS = ("design_s_m", "design_e_m", "design_n_m")
+
+
 def export_csv(traj: Trajectory, path, spacing_m: float = 0.1) -> None:
     """Write the point list every spacing_m [m] as CSV with the header EXPORT_HEADER (atomically:
-    a reader sees the old file or the new one)."""
-    text = traj.csv_text(spacing_m)
+    a reader sees the old file or the new one). A path brought from a road design onto the floor
+    (`transform`) has DESIGN_COLUMNS too: each point's design station and coordinates [m]."""
+    text = csv_text_with_design(traj, spacing_m)
     try:
         atomic_write_text(path, text)  # a full disk keeps the file it would have replaced
     except OSError as exc:

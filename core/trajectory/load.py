@@ -14,6 +14,7 @@ from .landxml import read_landxml
 from .path import Trajectory
 from .pointfile import DEFAULT_MAX_RESIDUAL_M, load_point_file
 from .shapes import builtin, builtin_names
+from .transform import for_run
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -60,13 +61,17 @@ def _landxml(path: Path, alignment: str | None) -> Trajectory:
     got = read_landxml(path, alignment)
     units = "" if got.metres_per_unit == 1.0 else _UNIT_NOTES.get(
         got.linear_unit, f"{got.linear_unit} (1 unit = {got.metres_per_unit:g} m)")
-    design = Design(got.alignment, how=f"LandXML alignment {got.name!r}", units=units)
+    design = Design(got.alignment, how=f"LandXML alignment {got.name!r}", units=units,
+                    sta_start_m=got.sta_start_m)
     return from_design(got.name or path.stem, design, source=str(path))
 
 
 def load_for_run(cfg: Config) -> Trajectory:
     """The trajectory of a lap session (cfg.run.trajectory, .alignment, .max_fit_residual_m),
-    refused with the station and reason when the configured dozer cannot drive it."""
+    its section scaled and placed on the lab floor as cfg.trajectory says (`transform`); refused
+    with its size against the floor's when it does not fit on it, and with the station and
+    reason when the configured dozer cannot drive it."""
     traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m)
+    traj = for_run(traj, cfg)
     check_drivable(traj, cfg)
     return traj

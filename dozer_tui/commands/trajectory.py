@@ -5,14 +5,16 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from core.config import build_config
+from core.config import build_config, overrides_at
+from core.lab import Floor
 from core.trajectory import Trajectory, TrajectoryError, builtin_names, check_drivable, export_csv, load_trajectory
 from core.trajectory.design import element_size
 from core.trajectory.drivability import curvature_limit_1pm, describe_closure
 from core.trajectory.landxml import write_landxml
 from core.trajectory.pointfile import DEFAULT_MAX_RESIDUAL_M
+from core.trajectory.transform import fit_refusal, for_run, transform_of
 
-from ..options import bounded
+from ..options import add_transform_arguments, bounded
 
 
 def _add_source(parser, names: str) -> None:
@@ -23,6 +25,7 @@ def _add_source(parser, names: str) -> None:
     parser.add_argument("--max-residual", type=bounded("--max-residual"), default=DEFAULT_MAX_RESIDUAL_M,
                         metavar="M", help="a point file's point may lie this far from the fitted "
                                           f"alignment (default {DEFAULT_MAX_RESIDUAL_M} m)")
+    add_transform_arguments(parser)
 
 
 def register(subparsers) -> None:
@@ -49,7 +52,11 @@ def register(subparsers) -> None:
 
 
 def _load(args) -> Trajectory:
-    return load_trajectory(args.trajectory, args.alignment, args.max_residual)
+    """The trajectory, brought onto the default lab floor as --stations, --scale, --place say."""
+    given = {f"trajectory.{k}": getattr(args, k) for k in ("stations", "scale", "place")
+             if getattr(args, k, None) is not None}
+    cfg = build_config(overrides=overrides_at(given))
+    return for_run(load_trajectory(args.trajectory, args.alignment, args.max_residual), cfg)
 
 
 def _export(args) -> int:
@@ -77,6 +84,14 @@ def _drivability(traj: Trajectory) -> str:
     return f"yes ({limit}, default config)"
 
 
+def _on_floor(traj: Trajectory) -> str:
+    floor = Floor.of(build_config())
+    why = fit_refusal(traj, floor)
+    if not why:
+        return f"fits ({floor.describe()}, default config)"
+    return "does not fit: " + why.split(": does not fit on the lab floor: ", 1)[-1]
+
+
 def describe(traj: Trajectory) -> str:
     """The `show` text: summary lines, the fit or file the elements come from, the element table."""
     e0, n0, e1, n1 = traj.bounding_box()
@@ -89,6 +104,7 @@ def describe(traj: Trajectory) -> str:
         f"min radius    {'inf' if math.isinf(r) else f'{r:.4f}'} m",
         f"drivable      {_drivability(traj)}",
         f"bounding box  E {e0:.4f} .. {e1:.4f} m, N {n0:.4f} .. {n1:.4f} m ({e1 - e0:.3f} x {n1 - n0:.3f} m)",
+        f"lab floor     {_on_floor(traj)}",
         f"digest        {traj.digest()}",
     ]
     design = traj.design
@@ -100,10 +116,16 @@ def describe(traj: Trajectory) -> str:
         if a.rms_m is not None:
             lines.append(f"fit residual  RMS {a.rms_m * 1e3:.3f} mm, max {a.max_m * 1e3:.3f} mm at line "
                          f"{design.worst_line} ({a.n_points} points)")
-    lines += ["", f"{'kind':<9} {'start_m':>9} {'length_m':>9} {'kappa_start':>12} {'kappa_end':>10}  size"]
+    t = transform_of(traj)
+    if t is not None:
+        lines.append(f"from design   {t.describe()}")
+    design_head = f" {'design_sta_m':>13}" if t is not None else ""
+    lines += ["", f"{'kind':<9} {'start_m':>9} {'length_m':>9}{design_head} {'kappa_start':>12} "
+                  f"{'kappa_end':>10}  size"]
     for row in traj.segment_table():
         size = element_size(row["kind"], row["length_m"], row["kappa_start"], row["kappa_end"])
-        lines.append(f"{row['kind']:<9} {row['start_m']:9.4f} {row['length_m']:9.4f} "
+        design_sta = f" {float(t.design_station(row['start_m'])):13.3f}" if t is not None else ""
+        lines.append(f"{row['kind']:<9} {row['start_m']:9.4f} {row['length_m']:9.4f}{design_sta} "
                      f"{row['kappa_start']:12.4f} {row['kappa_end']:10.4f}  {size}".rstrip())
     return "\n".join(lines)
 

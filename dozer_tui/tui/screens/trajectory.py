@@ -1,7 +1,9 @@
 """Trajectory: a built-in shape, a point file or a LandXML alignment, loaded as the command line
 loads it (`load_trajectory` with the alignment name and the configured fit residual limit); its
 preview coloured by segment type, length, minimum radius, start pose, the elements and the fit's
-residuals (as `trajectory show`) and the segment table; and the run settings (laps, speed,
+residuals (as `trajectory show`) and the segment table; the road-to-model choices (a section by
+the design's stations, the scale, the placement on the lab floor: `core.trajectory.transform`),
+applied as a run applies them, with the fit on the floor; and the run settings (laps, speed,
 pre-control, filter)."""
 
 from __future__ import annotations
@@ -16,10 +18,12 @@ from textual.containers import Horizontal, Vertical, VerticalScroll
 from textual.screen import Screen
 from textual.widgets import Button, Checkbox, DataTable, Input, Label, Select, Static
 
+from core.lab import Floor
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
+from core.trajectory.transform import fit_refusal, for_run, parse_place, parse_scale, parse_stations, transform_of
 
-from ..widgets.fields import AtMost, FieldErrors, bounded_input
+from ..widgets.fields import AtMost, FieldErrors, ParsedBy, bounded_input
 from ..widgets.footer import KeysFooter
 from ..widgets.panels import StateCheckbox, StatusBar
 from ..widgets.plot import PlotView, Series
@@ -52,7 +56,26 @@ def design_lines(traj) -> list[str]:
         lines.append(f"units: {design.units}")
     if a.rms_m is not None:
         lines.append(f"fit RMS {a.rms_m * 1e3:.2f}, max {a.max_m * 1e3:.2f} mm (line {design.worst_line})")
+    t = transform_of(traj)
+    if t is not None:
+        lines += [f"design sta {t.from_station_m:.3f}..{t.to_station_m:.3f} m, 1:{t.scale:g}",
+                  f"turned {math.degrees(t.rotation_rad):+.2f} deg, centre E {t.floor_pivot[0]:.2f} "
+                  f"N {t.floor_pivot[1]:.2f} m"]
     return lines
+
+
+# the road-to-model fields: (id = the RunOptions field, label, placeholder, parser)
+TRANSFORM_FIELDS = (("stations", "Stations", "FROM:TO (all)", parse_stations),
+                    ("scale", "Scale", "1:N", parse_scale),
+                    ("place", "Place", "centre | E,N,ROT_DEG", parse_place))
+
+
+def _floor_line(traj, floor: Floor) -> str:
+    """Whether the path fits on the lab floor, as the run's load checks it."""
+    why = fit_refusal(traj, floor)
+    if not why:
+        return f"on the lab floor {floor.extent_m[0]:g} x {floor.extent_m[1]:g} m"
+    return "does not fit the floor: " + why.split(": does not fit on the lab floor: ", 1)[-1]
 
 
 class TrajectoryScreen(FieldErrors, Screen):
@@ -60,7 +83,8 @@ class TrajectoryScreen(FieldErrors, Screen):
                 Binding("escape", "leave_field", "Leave field", show=False)]
 
     # the fields a run must not change under it (locked while a run is active)
-    SETTINGS = ("#shape", "#path", "#alignment", "#load", "#laps", "#speed", "#precontrol", "#filter")
+    SETTINGS = ("#shape", "#path", "#alignment", "#stations", "#scale", "#place", "#load", "#laps",
+                "#speed", "#precontrol", "#filter")
     locked = False
     load_failed = False  # the info box shows a load's error (cleared by a load that works)
     FIELDS_OF = "Trajectory (F4)"
@@ -100,6 +124,11 @@ class TrajectoryScreen(FieldErrors, Screen):
                     yield Label("Alignment")
                     yield Input(ch.alignment, placeholder="of a LandXML file", id="alignment",
                                 compact=True)
+                for name, label, hint, parse in TRANSFORM_FIELDS:
+                    with Horizontal(classes="row"):
+                        yield Label(label)
+                        yield Input(getattr(ch, name), placeholder=hint, id=name, compact=True,
+                                    validators=[ParsedBy(parse, label.lower())])
                 yield Button("Load file (enter)", id="load", compact=True)
                 with Horizontal(classes="row"):
                     yield Label("Laps")
@@ -173,8 +202,8 @@ class TrajectoryScreen(FieldErrors, Screen):
         is_xml = name_or_path.strip().lower().endswith(".xml")
         alignment = (ch.alignment if alignment is None else alignment.strip()) if is_xml else ""
         try:
-            max_residual_m = ch.to_config().run.max_fit_residual_m
-            traj = load_trajectory(name_or_path, alignment, max_residual_m)
+            cfg = ch.to_config()
+            traj = for_run(load_trajectory(name_or_path, alignment, cfg.run.max_fit_residual_m), cfg)
         except Exception as exc:
             # the active shape stays: the fields show it again, the error says what failed
             if not typed:
@@ -195,7 +224,8 @@ class TrajectoryScreen(FieldErrors, Screen):
         lines = [f"{traj.name}: {'closed' if traj.closed else 'open'}, length {traj.length_m:.2f} m",
                  f"min radius {traj.min_radius_m():.2f} m, box {bb[2] - bb[0]:.2f} x {bb[3] - bb[1]:.2f} m",
                  f"start E {e0:.2f} N {n0:.2f} m, {math.degrees(h0):.1f} deg",
-                 *design_lines(traj), "kappa0/1: curvature at start/end [1/m]"]
+                 *design_lines(traj), _floor_line(traj, Floor.of(cfg)),
+                 "kappa0/1: curvature at start/end [1/m]"]
         info.update("\n".join(lines))
         table = self.query_one("#segments", DataTable)
         table.clear()
@@ -223,6 +253,14 @@ class TrajectoryScreen(FieldErrors, Screen):
             self._load(str(event.value))
         else:
             self.action_file_field()
+
+    @on(Input.Submitted, "#stations")
+    @on(Input.Submitted, "#scale")
+    @on(Input.Submitted, "#place")
+    def _transform_submitted(self, event: Input.Submitted) -> None:
+        """Enter in a road-to-model field: the active trajectory again, with the new choices."""
+        if not self.locked and not self.field_errors_here():
+            self._load(self.app.options.trajectory)
 
     @on(Input.Submitted, "#path")
     @on(Input.Submitted, "#alignment")
@@ -253,10 +291,16 @@ class TrajectoryScreen(FieldErrors, Screen):
     def _settings(self, event: Input.Changed) -> None:
         if self.locked:
             return
-        if event.input.id not in ("laps", "speed") or not self.field_checked(event):
+        transform = event.input.id in ("stations", "scale", "place")
+        if event.input.id not in ("laps", "speed") and not transform or not self.field_checked(event):
             return  # a failing value is marked and said, never kept nor replaced
         ch = self.app.options
-        if event.input.id == "laps":
+        if transform:
+            setattr(ch, event.input.id, event.value.strip())
+            # the loaded path was brought to the floor with the old choices: a run loads it
+            # again (enter here shows it)
+            ch.trajectory_obj = None
+        elif event.input.id == "laps":
             ch.laps = int(event.value)
         else:
             ch.speed_mps = float(event.value)

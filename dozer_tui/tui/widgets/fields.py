@@ -14,6 +14,7 @@ from textual.validation import ValidationResult, Validator
 from textual.widgets import Input, Static
 
 from core.config import BOUNDS
+from core.interfaces import ConfigError
 
 
 def range_text(key: str, scale: float = 1.0, unit: str = "") -> str:
@@ -72,6 +73,22 @@ class AtMost(Validator):
         if number > limit:
             return self.failure(f"{self.what} {value.strip()} is above the most, "
                                 f"{limit:g} {self.unit}".rstrip())
+        return self.success()
+
+
+class ParsedBy(Validator):
+    """Text that `parse` accepts (a parser raising ConfigError with the message to show), e.g.
+    the transform's FROM:TO, 1:N and E,N,ROT_DEG; `what` names the field."""
+
+    def __init__(self, parse: Callable[[str], object], what: str) -> None:
+        super().__init__()
+        self.parse, self.what = parse, what
+
+    def validate(self, value: str) -> ValidationResult:
+        try:
+            self.parse(value)
+        except ConfigError as exc:
+            return self.failure(f"{self.what}: {exc}")
         return self.success()
 
 

@@ -8,7 +8,7 @@ import math
 
 from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
-from core.config import BOUNDS, CalibrationConfig, Config
+from core.config import BOUNDS, CalibrationConfig, Config, LabConfig
 from core.trajectory import builtin_names, load_trajectory
 from dozer_tui.options import RunOptions
 
@@ -104,9 +104,10 @@ def total_fraction(info: dict) -> float:
 
 
 def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = None,
-              kappa_range: tuple[float, float] | None = None) -> str:
+              kappa_range: tuple[float, float] | None = None, lab: LabConfig | None = None) -> str:
     """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
-    extension to the library's curvatures), drive length, floor."""
+    extension to the library's curvatures), drive length, floor (`lab`; None: the default)."""
+    lab = lab or LabConfig()
     speeds = ", ".join(f"{v * 100:g}" for v in cal_cfg.speeds_mps)
     if drives is None:
         planned = sorted(cal_cfg.p_values)
@@ -128,8 +129,8 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
                      f"{kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m)")
     lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
               f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
-              f" floor E {cal_cfg.floor_min_e_m:g}..{cal_cfg.floor_max_e_m:g} m, "
-              f"N {cal_cfg.floor_min_n_m:g}..{cal_cfg.floor_max_n_m:g} m"]
+              f" floor E {lab.floor_min_e_m:g}..{lab.floor_max_e_m:g} m, "
+              f"N {lab.floor_min_n_m:g}..{lab.floor_max_n_m:g} m ([lab])"]
     return "\n".join(lines)
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from core.calibration import Calibration, DriveResult
-from core.config import CalibrationConfig
+from core.config import LabConfig
 
 from ...widgets.plot import Series
 
@@ -32,17 +32,17 @@ def curve_series(cal: Calibration, samples: int = 120) -> list[Series]:
     return out
 
 
-def floor_series(cal_cfg: CalibrationConfig) -> Series:
-    e0, e1 = cal_cfg.floor_min_e_m, cal_cfg.floor_max_e_m
-    n0, n1 = cal_cfg.floor_min_n_m, cal_cfg.floor_max_n_m
+def floor_series(lab: LabConfig) -> Series:
+    e0, e1 = lab.floor_min_e_m, lab.floor_max_e_m
+    n0, n1 = lab.floor_min_n_m, lab.floor_max_n_m
     return Series([e0, e1, e1, e0, e0], [n0, n0, n1, n1, n0], "floor", "white", "line")
 
 
-def floor_extent(cal_cfg: CalibrationConfig, margin_m: float = 0.5) -> tuple[float, ...]:
-    """The floor rectangle plus a margin, (E min, E max, N min, N max) [m]: the drive plot's
+def floor_extent(lab: LabConfig, margin_m: float = 0.5) -> tuple[float, ...]:
+    """The lab floor plus a margin, (E min, E max, N min, N max) [m]: the drive plot's
     extent, so that the floor, not the data, sets its scale."""
-    return (cal_cfg.floor_min_e_m - margin_m, cal_cfg.floor_max_e_m + margin_m,
-            cal_cfg.floor_min_n_m - margin_m, cal_cfg.floor_max_n_m + margin_m)
+    return (lab.floor_min_e_m - margin_m, lab.floor_max_e_m + margin_m,
+            lab.floor_min_n_m - margin_m, lab.floor_max_n_m + margin_m)
 
 
 def fitted_circle(result: DriveResult, samples: int = 90) -> Series | None:

@@ -258,11 +258,11 @@ class CalibrationScreen(Screen):
         self._cfg, self._plan_kr = cfg, kr
         error.update("")
         error.remove_class("-shown")
-        plan.update(plan_text(cfg.calibration, drives, kr))
-        floor = floor_series(cfg.calibration)
+        plan.update(plan_text(cfg.calibration, drives, kr, cfg.lab))
+        floor = floor_series(cfg.lab)
         if not self.running and not self.live_xy:
             self.query_one("#live", PlotView).set_series([floor],
-                                                         extent=floor_extent(cfg.calibration))
+                                                         extent=floor_extent(cfg.lab))
 
     def _mark_plan_field(self, failing: str) -> None:
         """The plan field whose value fails marked as Textual marks a failed validation."""
@@ -392,7 +392,7 @@ class CalibrationScreen(Screen):
         if not self._live_dirty or self._cfg is None:
             return
         self._live_dirty = False
-        series = [floor_series(self._cfg.calibration)]
+        series = [floor_series(self._cfg.lab)]
         if self.live_xy:
             series.append(Series([pt[0] for pt in self.live_xy], [pt[1] for pt in self.live_xy],
                                  f"drive {self._live_drive}", "cyan", "scatter"))
@@ -400,7 +400,7 @@ class CalibrationScreen(Screen):
         if circle is not None:
             series.append(circle)
         self.query_one("#live", PlotView).set_series(
-            series, extent=floor_extent(self._cfg.calibration))
+            series, extent=floor_extent(self._cfg.lab))
 
     def on_calibration_finished(self, message: CalibrationFinished) -> None:
         if self._dialog is not None and self.app.screen is self._dialog:
