@@ -92,7 +92,7 @@ class Floor:
         long_side, short_side = max(e1 - e0, n1 - n0), min(e1 - e0, n1 - n0)
         if long_side > max(room_e, room_n) or short_side > min(room_e, room_n):
             times = max(long_side / max(room_e, room_n), short_side / min(room_e, room_n))
-            return (f"it is {size}, {times:.1f} times what the lab floor holds "
-                    f"({self.describe()}, {margin_m:g} m kept from its edge)")
+            return (f"it is {size}, {times:.1f} times too large for the lab floor "
+                    f"{self.describe()} ({margin_m:g} m kept from its edge)")
         return (f"it lies at E {e0:.3f} .. {e1:.3f} m, N {n0:.3f} .. {n1:.3f} m ({size}), off the "
                 f"lab floor {self.describe()} ({margin_m:g} m kept from its edge)")

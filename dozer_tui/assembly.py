@@ -17,7 +17,7 @@ from core.controllers import build_controller, law_record, resolve_law
 from core.interfaces import Clock, VirtualClock
 from core.session import SessionWriter, recover_crashed, software_version
 from core.trajectory import export_csv, load_for_run
-from core.trajectory.transform import transform_of
+from core.trajectory.transform import design_elements, transform_of
 from core.vehicle import ideal_kappa_of_p, ideal_p_of_kappa
 
 from .instruments import Instruments, open_instruments
@@ -51,7 +51,8 @@ def manifest_for(setup: Setup, calibration_desc: str) -> dict:
         "trajectory": {"name": traj.name, "source": traj.source, "length_m": traj.length_m,
                        "closed": traj.closed, "guided_point": traj.guided_point,
                        "digest": traj.digest(),
-                       **({"transform": transform.record()} if transform is not None else {})},
+                       **({"transform": {**transform.record(), "elements": design_elements(traj)}}
+                          if transform is not None else {})},
         "calibration": calibration_desc,
         "laps": c.run.laps,
         "speed_mps": c.run.speed_mps,

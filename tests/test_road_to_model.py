@@ -79,10 +79,10 @@ def test_the_whole_road_is_refused_with_its_size_against_the_floor(tmp_path):
         load_for_run(_cfg(road_file(tmp_path)))
     msg = str(info.value)
     assert "main-st.xml: does not fit on the lab floor: it is " in msg, msg
-    size = re.search(r"it is ([0-9.]+) x ([0-9.]+) m, ([0-9.]+) times what the lab floor holds", msg)
+    size = re.search(r"it is ([0-9.]+) x ([0-9.]+) m, ([0-9.]+) times too large for the lab floor", msg)
     assert size is not None, msg
     assert max(float(size.group(1)), float(size.group(2))) > 600.0 and float(size.group(3)) > 50.0
-    assert "(E -4.5 .. 7.5 m, N -2 .. 3 m (12 x 5 m)" in msg
+    assert "lab floor E -4.5 .. 7.5 m, N -2 .. 3 m (12 x 5 m)" in msg
     # and the ways to make it fit, each named as the option and key a lab would use
     for way in ("--scale 1:", "--stations FROM:TO", f"station {STA0_M:.3f} to {STA0_M + 852:.3f} m",
                 "--place", "[lab] floor_min_e_m"):
@@ -205,7 +205,9 @@ def test_the_section_runs_to_completion_and_the_session_maps_back_to_the_road(tm
     assert "## Trajectory: design stations" in md
     assert f"design stations {STA0_M + 270:.3f} .. {STA0_M + 330:.3f} m at 1:14" in md
     rows = [ln for ln in md.splitlines() if ln.startswith("| clothoid |") or ln.startswith("| circle |")]
-    assert rows and rows[0].split("|")[3].strip().startswith(f"{STA0_M + 270:.3f} .. ")
+    assert rows == [f"| clothoid | 0.000 .. 2.143 | {STA0_M + 270:.3f} .. {STA0_M + 300:.3f} | {re_:.3f} | {rn:.3f} |",
+                    rows[1]], rows
+    assert rows[1].startswith(f"| circle | 2.143 .. 4.286 | {STA0_M + 300:.3f} .. {STA0_M + 330:.3f} |"), rows
 
 
 def test_trajectory_show_gives_the_transform_and_design_stations(tmp_path, capsys):
@@ -219,3 +221,40 @@ def test_trajectory_show_gives_the_transform_and_design_stations(tmp_path, capsy
     assert f"from design   design stations {STA0_M + 270:.3f} .. {STA0_M + 330:.3f} m at 1:14" in out
     assert re.search(rf"clothoid\s+0\.0000\s+2\.1429\s+{STA0_M + 270:.3f}", out), out
 
+
+
+async def test_the_trajectory_screen_brings_the_road_onto_the_floor(tmp_path):
+    import functools
+
+    from textual.widgets import Input, Static
+    from waits import wait_until_ui
+
+    from dozer_tui.options import RunOptions, setup_for
+    from dozer_tui.tui.app import DozerApp
+
+    wait_until = functools.partial(wait_until_ui, timeout=10.0)
+    options = RunOptions(sessions_dir=tmp_path, trajectory=str(road_file(tmp_path)))
+    app = DozerApp(options, install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await pilot.press("f4")
+        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
+        info = app.screen.query_one("#info", Static)
+        text = lambda: str(info.render())  # noqa: E731
+        await wait_until(pilot, lambda: "elements" in text())
+        assert "does not fit the floor: it is " in text() and "times too large" in text(), text()
+        scale = app.screen.query_one("#scale", Input)
+        scale.value = "14"  # refused as typed, never kept
+        await wait_until(pilot, lambda: "expected 1:N" in str(app.screen.query_one("#field-error").render()))
+        assert options.scale == "1:1" and "Trajectory (F4): scale" in app.field_errors
+        scale.value = "1:14"
+        app.screen.query_one("#stations", Input).value = SECTION
+        app.screen.query_one("#stations").focus()
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: "design sta" in text())
+        assert (options.stations, options.scale, options.place) == (SECTION, "1:14", "")
+        assert not app.field_errors
+        assert f"design sta {STA0_M + 270:.3f}..{STA0_M + 330:.3f} m, 1:14" in text(), text()
+        assert "on the lab floor 12 x 5 m" in text()
+        assert options.trajectory_obj.length_m == pytest.approx(60.0 / 14.0, abs=1e-9)
+        # the run drives what the screen shows
+        assert setup_for(options).trajectory.digest() == options.trajectory_obj.digest()

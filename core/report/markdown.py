@@ -112,27 +112,28 @@ def _settings(rs: ReportSession) -> list[tuple[str, object]]:
 
 
 def design_table(rs: ReportSession) -> list[str]:
-    """A path brought from a road design onto the floor: the transform, and each segment's floor
-    stations beside its design stations and design coordinates, so a result maps back to the
-    road; [] for a path driven as its file has it."""
+    """A path brought from a road design onto the floor: the transform, and each element's floor
+    stations beside its design stations and design coordinates (as the manifest recorded them),
+    so a result maps back to the road; [] for a path driven as its file has it."""
     traj = rs.manifest.get("trajectory")
     rec = traj.get("transform") if isinstance(traj, dict) else None
-    if not rec or rs.trajectory is None:
+    if not rec:
         return []
     try:
         t = RoadTransform.from_record(rec)
     except TrajectoryError as exc:
         return [f"The design transform cannot be read: {exc}."]
     lines = [f"Brought from the road design: {t.describe()}.", "",
-             "| segment | floor stations [m] | design stations [m] | design E at start [m] | "
+             "| element | floor stations [m] | design stations [m] | design E at start [m] | "
              "design N at start [m] |", "|---|---:|---:|---:|---:|"]
-    for row in rs.trajectory.segment_table():
-        s0, s1 = row["start_m"], row["start_m"] + row["length_m"]
-        e, n, _ = rs.trajectory.pose_at(s0)
-        de, dn = t.to_design(e, n)
-        d0, d1 = t.design_station(s0), t.design_station(s1)
-        lines.append(f"| {row['kind']} | {s0:.3f} .. {s1:.3f} | {d0:.3f} .. {d1:.3f} | "
-                     f"{float(de):.3f} | {float(dn):.3f} |")
+    for el in rec.get("elements") or []:
+        try:
+            s0, s1 = float(el["start_m"]), float(el["start_m"]) + float(el["length_m"])
+            lines.append(f"| {el['kind']} | {s0:.3f} .. {s1:.3f} | {float(el['design_start_m']):.3f} .. "
+                         f"{float(el['design_end_m']):.3f} | {float(el['design_e_m']):.3f} | "
+                         f"{float(el['design_n_m']):.3f} |")
+        except (KeyError, TypeError, ValueError):
+            lines.append(f"| {_value(el)} | - | - | - | - |")
     return lines
 
 

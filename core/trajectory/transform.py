@@ -171,6 +171,24 @@ def transform_of(traj: Trajectory) -> RoadTransform | None:
     return traj.design.transform if traj.design is not None else None
 
 
+def design_elements(traj: Trajectory) -> list[dict]:
+    """Each element of a path brought from a design: kind, floor start station and length [m],
+    design stations at its start and end and design E, N at its start [m] (the manifest keeps
+    them, so a report maps each segment back to the road exactly); [] without a transform."""
+    t = transform_of(traj)
+    if t is None:
+        return []
+    out = []
+    for row in traj.segment_table():
+        s0, length = row["start_m"], row["length_m"]
+        de, dn = t.to_design(*traj.pose_at(s0)[:2])
+        out.append({"kind": row["kind"], "start_m": s0, "length_m": length,
+                    "design_start_m": float(t.design_station(s0)),
+                    "design_end_m": float(t.design_station(s0 + length)),
+                    "design_e_m": float(de), "design_n_m": float(dn)})
+    return out
+
+
 def _section(specs, length_m: float, u0: float, u1: float):
     """The specs between design-local stations u0 < u1 [m], the elements cut there."""
     out, a = [], 0.0
@@ -258,15 +276,20 @@ def to_model(traj: Trajectory, settings: Settings, floor: Floor) -> Trajectory:
                       guided_point=traj.guided_point, design=placed)
 
 
+def floor_misfit(traj: Trajectory, floor: Floor) -> str:
+    """"" when the path fits on the floor, else its size against the floor's or where it sticks
+    out. A path on the floor (local origin (0, 0), the lab's coordinates) must lie on it; one in
+    a survey's frame (projected coordinates) must be small enough to."""
+    return floor.misfit(traj.to_local().bounding_box(), anywhere=traj.local_origin != (0.0, 0.0))
+
+
 def fit_refusal(traj: Trajectory, floor: Floor) -> str:
-    """"" when the path fits on the floor, else the refusal: its size against the floor's and
-    the ways to make it fit. A path on the floor (local origin (0, 0), the lab's coordinates) must
-    lie on it; one in a survey's frame (projected coordinates) must be small enough to."""
-    local = traj.to_local()
-    why = floor.misfit(local.bounding_box(), anywhere=traj.local_origin != (0.0, 0.0))
+    """"" when the path fits on the floor (`floor_misfit`), else the refusal: its size against
+    the floor's and the ways to make it fit."""
+    why = floor_misfit(traj, floor)
     if not why:
         return ""
-    e0, n0, e1, n1 = local.bounding_box()
+    e0, n0, e1, n1 = traj.to_local().bounding_box()
     long_side, short_side = max(e1 - e0, n1 - n0), min(e1 - e0, n1 - n0)
     width, depth = floor.extent_m
     room_long = max(width, depth) - 2.0 * EDGE_MARGIN_M
@@ -278,7 +301,7 @@ def fit_refusal(traj: Trajectory, floor: Floor) -> str:
     sta0 = design.sta_start_m if design is not None else 0.0
     ways = []
     if scale > 1.0:
-        ways.append(f"--scale 1:{math.ceil(now * scale)} or smaller (the lab's model is 1:14)")
+        ways.append(f"--scale 1:N with N at least {math.ceil(now * scale)} (the lab's model is 1:14)")
         ways.append(f"--stations FROM:TO, a section of the design (it runs from station {sta0:.3f} to "
                     f"{sta0 + traj.length_m * now:.3f} m)")
     ways.append("--place (the section's centre on the floor's centre, along its long side; or E,N,ROT_DEG)")

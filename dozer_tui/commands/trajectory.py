@@ -12,7 +12,7 @@ from core.trajectory.design import element_size
 from core.trajectory.drivability import curvature_limit_1pm, describe_closure
 from core.trajectory.landxml import write_landxml
 from core.trajectory.pointfile import DEFAULT_MAX_RESIDUAL_M
-from core.trajectory.transform import fit_refusal, for_run, transform_of
+from core.trajectory.transform import floor_misfit, for_run, transform_of
 
 from ..options import add_transform_arguments, bounded
 
@@ -86,10 +86,8 @@ def _drivability(traj: Trajectory) -> str:
 
 def _on_floor(traj: Trajectory) -> str:
     floor = Floor.of(build_config())
-    why = fit_refusal(traj, floor)
-    if not why:
-        return f"fits ({floor.describe()}, default config)"
-    return "does not fit: " + why.split(": does not fit on the lab floor: ", 1)[-1]
+    why = floor_misfit(traj, floor)
+    return f"fits ({floor.describe()}, default config)" if not why else f"does not fit: {why}"
 
 
 def describe(traj: Trajectory) -> str:
@@ -119,12 +117,16 @@ def describe(traj: Trajectory) -> str:
     t = transform_of(traj)
     if t is not None:
         lines.append(f"from design   {t.describe()}")
-    design_head = f" {'design_sta_m':>13}" if t is not None else ""
+    # a road brought onto the floor: each element's design station and design E, N at its start
+    design_head = f" {'design_sta_m':>13} {'design_e_m':>13} {'design_n_m':>13}" if t is not None else ""
     lines += ["", f"{'kind':<9} {'start_m':>9} {'length_m':>9}{design_head} {'kappa_start':>12} "
                   f"{'kappa_end':>10}  size"]
     for row in traj.segment_table():
         size = element_size(row["kind"], row["length_m"], row["kappa_start"], row["kappa_end"])
-        design_sta = f" {float(t.design_station(row['start_m'])):13.3f}" if t is not None else ""
+        design_sta = ""
+        if t is not None:
+            de, dn = t.to_design(*traj.pose_at(row["start_m"])[:2])
+            design_sta = f" {float(t.design_station(row['start_m'])):13.3f} {float(de):13.3f} {float(dn):13.3f}"
         lines.append(f"{row['kind']:<9} {row['start_m']:9.4f} {row['length_m']:9.4f}{design_sta} "
                      f"{row['kappa_start']:12.4f} {row['kappa_end']:10.4f}  {size}".rstrip())
     return "\n".join(lines)

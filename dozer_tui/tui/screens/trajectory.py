@@ -21,7 +21,7 @@ from textual.widgets import Button, Checkbox, DataTable, Input, Label, Select, S
 from core.lab import Floor
 from core.palette import SEGMENT_COLOURS
 from core.trajectory import builtin_names, load_trajectory
-from core.trajectory.transform import fit_refusal, for_run, parse_place, parse_scale, parse_stations, transform_of
+from core.trajectory.transform import floor_misfit, for_run, parse_place, parse_scale, parse_stations, transform_of
 
 from ..widgets.fields import AtMost, FieldErrors, ParsedBy, bounded_input
 from ..widgets.footer import KeysFooter
@@ -72,10 +72,10 @@ TRANSFORM_FIELDS = (("stations", "Stations", "FROM:TO (all)", parse_stations),
 
 def _floor_line(traj, floor: Floor) -> str:
     """Whether the path fits on the lab floor, as the run's load checks it."""
-    why = fit_refusal(traj, floor)
+    why = floor_misfit(traj, floor)
     if not why:
         return f"on the lab floor {floor.extent_m[0]:g} x {floor.extent_m[1]:g} m"
-    return "does not fit the floor: " + why.split(": does not fit on the lab floor: ", 1)[-1]
+    return f"does not fit the floor: {why}; see Stations, Scale, Place"
 
 
 class TrajectoryScreen(FieldErrors, Screen):
