@@ -9,10 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from .config import Config, LabConfig
 
 # The dozer's body around its guided point (half its length, a little more): a path, a
 # calibration circle or a run must keep this far inside the floor's edge.
@@ -30,8 +26,9 @@ class Floor:
     max_n_m: float
 
     @classmethod
-    def of(cls, lab: LabConfig | Config) -> Floor:
-        """The floor of a `[lab]` table (or of the whole configuration holding it)."""
+    def of(cls, lab) -> Floor:
+        """The floor of a `[lab]` table (`core.config.LabConfig`), or of the whole configuration
+        holding it (untyped here: config imports this module for MIN_SIDE_M)."""
         lab = getattr(lab, "lab", lab)
         return cls(lab.floor_min_e_m, lab.floor_max_e_m, lab.floor_min_n_m, lab.floor_max_n_m)
 

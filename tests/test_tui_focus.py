@@ -53,7 +53,7 @@ async def test_focus_is_restored_per_screen(tmp_path):
         assert app.focused.id == "seed"
         await pilot.press("f4")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
-        await pilot.press("tab", "tab", "tab")
+        await pilot.press("tab", "tab", "tab", "tab", "tab", "tab")  # past the road-to-model fields
         assert app.focused.id == "load"
         await pilot.press("f2")
         await wait_until(pilot, lambda: type(app.screen).__name__ == "ConnectScreen")

@@ -13,15 +13,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..interfaces import ConfigError
 from .pieces import PieceGeometry, chain
-
-if TYPE_CHECKING:
-    from .transform import RoadTransform
 
 
 class AlignmentError(ConfigError):
@@ -120,12 +116,12 @@ class Design:
     worst_line: the file line of the point farthest from a fitted alignment (None for LandXML).
     units: how the file's lengths were converted ("" when metres).
     sta_start_m: the design's station at the alignment's start [m] (LandXML staStart).
-    transform: how the design was brought onto the floor (a `transform.RoadTransform`; None: as
-    the file has it)."""
+    transform: how the design was brought onto the floor (a `transform.RoadTransform`, untyped
+    here as transform builds on this module; None: as the file has it)."""
 
     alignment: Alignment
     how: str
     worst_line: int | None = None
     units: str = ""
     sta_start_m: float = 0.0
-    transform: RoadTransform | None = None
+    transform: object | None = None
