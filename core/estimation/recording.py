@@ -27,11 +27,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..calibration import apply_calibration, load_calibration
-from ..config import Config, apply_overrides, check_bounds, load_toml
+from ..config import MOVED_KEYS, Config, apply_overrides, check_bounds, load_toml
 from ..interfaces import DozerError, Measurement
 from ..session import load_session
 from ..trajectory import Projector, TrajectoryError, load_trajectory
 from ..trajectory.frame import LocalFrame
+from ..trajectory.transform import for_run
 from ..vehicle import ideal_kappa_of_p
 
 if TYPE_CHECKING:
@@ -164,6 +165,8 @@ def _known_only(obj, data: dict, prefix: str, notes: list[str]) -> dict:
     names = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
     out = {}
     for key, value in data.items():
+        if f"{prefix}{key}" in MOVED_KEYS:  # the old calibration floor: no part of a replay
+            continue
         if key not in names:
             notes.append(f"setting {prefix}{key} is not known to this version; left out")
         elif dataclasses.is_dataclass(names[key]) and isinstance(value, dict):
@@ -179,7 +182,8 @@ def _trajectory(manifest: dict, path: Path, cfg: Config, notes: list[str]) -> Tr
     in its last digits, so the replay is then close, not exact)."""
     digest = (manifest.get("trajectory") or {}).get("digest")
     try:
-        traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m)
+        traj = for_run(load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m),
+                       cfg)  # a road section as the run brought it onto the floor
         if digest is None or traj.digest() == digest:
             return traj
     except TrajectoryError:

@@ -20,6 +20,7 @@ from core.config import Config, TotalStationConfig, build_config
 from core.interfaces import ConfigError
 from core.plant import Plant
 from core.trajectory import load_trajectory
+from core.trajectory.transform import for_run
 from drivers.geocom_emulator import serve_on_pty as serve_geocom_on_pty
 from drivers.interface_box_emulator import InterfaceBoxEmulator
 from drivers.lab_emulator import EmulatedLab
@@ -216,7 +217,7 @@ def _geocom(args) -> int:
 def _lab(args) -> int:
     cfg = build_config(profile=args.sim_profile, config_file=args.config,
                        overrides={"run": {"seed": args.seed}} if args.seed is not None else None)
-    traj = load_trajectory(args.trajectory or cfg.run.trajectory)
+    traj = for_run(load_trajectory(args.trajectory or cfg.run.trajectory), cfg)  # as a run places it
     e, n, heading = traj.start_pose()
     start = Plant.start_pose_for_prism(e, n, heading, cfg.plant.prism_offset_m)
     lab = EmulatedLab(cfg, start, profile=args.profile, baud=args.baud,

@@ -9,6 +9,7 @@ from textual.widgets.option_list import Option
 
 from core.calibration import Calibration, CalibrationError, list_library, load_calibration, resolve_calibration
 from core.trajectory import load_trajectory
+from core.trajectory.transform import for_run
 from dozer_tui.options import RunOptions
 
 NONE_ID = "__none__"  # the library entry "no calibration: the ideal eq. (9)"
@@ -32,7 +33,7 @@ def coverage_warning(cal: Calibration | None, options: RunOptions) -> str:
         return ""
     try:
         traj = options.trajectory_obj if options.trajectory_obj is not None \
-            else load_trajectory(options.trajectory)
+            else for_run(load_trajectory(options.trajectory), options.to_config())
         k = traj.points(0.05)["curvature_1pm"]
         cal.check_covers(float(k.min()), float(k.max()), options.speed_mps,
                          needed_by=f"trajectory '{traj.name}'")

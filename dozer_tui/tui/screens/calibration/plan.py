@@ -10,6 +10,7 @@ from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
 from core.config import BOUNDS, CalibrationConfig, Config, LabConfig
 from core.trajectory import builtin_names, load_trajectory
+from core.trajectory.transform import for_run
 from dozer_tui.options import RunOptions
 
 from ...widgets.fields import range_text
@@ -71,7 +72,7 @@ def library_kappa_range(options: RunOptions) -> tuple[float, float]:
     trajs = [load_trajectory(n) for n in builtin_names()]
     try:
         trajs.append(options.trajectory_obj if options.trajectory_obj is not None
-                     else load_trajectory(options.trajectory))
+                     else for_run(load_trajectory(options.trajectory), options.to_config()))
     except Exception:
         pass  # a bad trajectory choice is reported on its own screen
     return trajectory_kappa_range(trajs)
