@@ -303,6 +303,8 @@ class RunOptions:
             where = f"{self.source} on {self.ts_port or '?'}, box on {self.box_port or '?'}"
         cal = Path(self.calibration_ref).stem if self.calibration_ref else "none (ideal eq. 9)"
         traj = Path(self.trajectory).name
+        if self.stations or self.scale.replace(" ", "") != "1:1" or self.place:
+            traj += f" ({', '.join(x for x in (self.stations, self.scale, self.place) if x)})"
         return (f"{where} | {traj}"
                 f", {self.laps} laps at {self.speed_mps:.2f} m/s | {self.controller}, pre-control "
                 f"{'on' if self.precontrol else 'off'}, filter {'on' if self.filter else 'off'} | "

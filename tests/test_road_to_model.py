@@ -84,7 +84,7 @@ def test_the_whole_road_is_refused_with_its_size_against_the_floor(tmp_path):
     assert max(float(size.group(1)), float(size.group(2))) > 600.0 and float(size.group(3)) > 50.0
     assert "lab floor E -4.5 .. 7.5 m, N -2 .. 3 m (12 x 5 m)" in msg
     # and the ways to make it fit, each named as the option and key a lab would use
-    for way in ("--scale 1:", "--stations FROM:TO", f"station {STA0_M:.3f} to {STA0_M + 852:.3f} m",
+    for way in ("--scale 1:", "--stations FROM:TO", f"runs from station {STA0_M:.3f} to {STA0_M + 852:.3f} m",
                 "--place", "[lab] floor_min_e_m"):
         assert way in msg, (way, msg)
     # the same at the command line: one line, exit 2, no traceback

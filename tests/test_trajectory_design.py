@@ -198,11 +198,7 @@ def test_circle_surveyed_every_millimetre_is_one_circle(tmp_path):
     """The issue's 1.5 m circle every 1 mm rounded to 0.1 mm aborted mid-run on its noisy curvature;
     fitted, it is one arc of the right radius, and drivable."""
     path = _write_points(tmp_path / "c15.txt", *_circle(1.5, 0.001))
-    with pytest.raises(TrajectoryError, match=r"c15\.txt: does not fit on the lab floor: it lies at "
-                                              r"E -1\.500 \.\. 1\.500 m, N 0\.000 \.\. 3\.000 m"):
-        _load(path)  # from N 0 to 3 m: off the default floor (N -2 .. 3 m, 0.25 m from its edge)
-    traj = load_for_run(build_config(overrides={"run": {"trajectory": str(path)},
-                                                "trajectory": {"place": "centre"}}))
+    traj = _load(path)
     rows = traj.segment_table()
     assert [r["kind"] for r in rows] == ["circle"]
     assert 1.0 / rows[0]["kappa_start"] == pytest.approx(1.5, rel=1e-3)

@@ -41,7 +41,7 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         # the planned length is the upper bound for 3 % track-speed noise; stop_at_target ends
         # each drive once its standard error is reached (here after its two circles, ~4 min)
         assert "2 drives, about 4 min of driving (at most 28 min)" in plan
-        assert "floor E -2..5 m" in plan
+        assert "floor E -4.5..7.5 m, N -2..3 m" in plan  # the lab floor
         t0 = time.monotonic()
         await pilot.press("r")
         await wait_until(pilot, lambda: not screen.running, timeout=20)

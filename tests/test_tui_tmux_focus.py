@@ -92,7 +92,8 @@ def test_tab_only_from_connect_to_live_types_into_the_intended_fields(tmp_path):
         tmux.keys("Enter")
         tmux.wait_for("Trajectory and run settings")
         focus_is(tmux, "oval")
-        for stop in ("points.csv", "of a LandXML file", "Load file", "4"):
+        for stop in ("points.csv", "of a LandXML file", "FROM:TO (all)", "1:1", "centre | E,N,ROT_DEG",
+                     "Load file", "4"):
             tmux.keys("Tab")
             focus_is(tmux, stop)
         retype(tmux, "laps", "2")

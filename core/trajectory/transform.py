@@ -299,11 +299,12 @@ def fit_refusal(traj: Trajectory, floor: Floor) -> str:
     now = t.scale if t is not None else 1.0
     design = traj.design
     sta0 = design.sta_start_m if design is not None else 0.0
+    lo, hi = (t.from_station_m, t.to_station_m) if t is not None else (sta0, sta0 + traj.length_m)
     ways = []
     if scale > 1.0:
         ways.append(f"--scale 1:N with N at least {math.ceil(now * scale)} (the lab's model is 1:14)")
-        ways.append(f"--stations FROM:TO, a section of the design (it runs from station {sta0:.3f} to "
-                    f"{sta0 + traj.length_m * now:.3f} m)")
+        ways.append(f"--stations FROM:TO, a shorter section (this one runs from station {lo:.3f} to "
+                    f"{hi:.3f} m)")
     ways.append("--place (the section's centre on the floor's centre, along its long side; or E,N,ROT_DEG)")
     ways.append("a floor of the lab's own size in [lab] floor_min_e_m .. floor_max_n_m")
     return (f"{traj.source}: does not fit on the lab floor: {why}. To make it fit: "

@@ -131,7 +131,7 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
     lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
               f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
               f" floor E {lab.floor_min_e_m:g}..{lab.floor_max_e_m:g} m, "
-              f"N {lab.floor_min_n_m:g}..{lab.floor_max_n_m:g} m ([lab])"]
+              f"N {lab.floor_min_n_m:g}..{lab.floor_max_n_m:g} m"]
     return "\n".join(lines)
 
 
