@@ -41,7 +41,7 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         # the planned length is the upper bound for 3 % track-speed noise; stop_at_target ends
         # each drive once its standard error is reached (here after its two circles, ~4 min)
         assert "2 drives, about 4 min of driving (at most 28 min)" in plan
-        assert "floor E -2..5 m" in plan
+        assert "floor E -4.5..7.5 m, N -2..3 m" in plan  # the lab floor
         t0 = time.monotonic()
         await pilot.press("r")
         await wait_until(pilot, lambda: not screen.running, timeout=20)
@@ -60,7 +60,7 @@ async def test_short_calibration_run_accept_and_use_for_laps(tmp_path):
         assert sum(widths[:radius + 1]) <= screen.query_one("#views").content_region.width
         # the drive plot spans the floor (and a margin), not the data
         assert screen.query_one("#live", PlotView)._extent == floor_extent(
-            screen._cfg.calibration)
+            screen._cfg.lab)
         # a message is seen by the hook at the screen and again where it bubbles to the app
         progress = list({id(m): m for m in messages
                          if isinstance(m, CalibrationProgress)}.values())

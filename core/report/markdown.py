@@ -8,6 +8,8 @@ from pathlib import Path
 
 from ..analysis import CELL_KEYS
 from ..session import describe_left_out, mixed_points_note
+from ..trajectory import TrajectoryError
+from ..trajectory.transform import RoadTransform
 from .data import ReportSession
 
 
@@ -109,6 +111,32 @@ def _settings(rs: ReportSession) -> list[tuple[str, object]]:
     ]
 
 
+def design_table(rs: ReportSession) -> list[str]:
+    """A path brought from a road design onto the floor: the transform, and each element's floor
+    stations beside its design stations and design coordinates (as the manifest recorded them),
+    so a result maps back to the road; [] for a path driven as its file has it."""
+    traj = rs.manifest.get("trajectory")
+    rec = traj.get("transform") if isinstance(traj, dict) else None
+    if not rec:
+        return []
+    try:
+        t = RoadTransform.from_record(rec)
+    except TrajectoryError as exc:
+        return [f"The design transform cannot be read: {exc}."]
+    lines = [f"Brought from the road design: {t.describe()}.", "",
+             "| element | floor stations [m] | design stations [m] | design E at start [m] | "
+             "design N at start [m] |", "|---|---:|---:|---:|---:|"]
+    for el in rec.get("elements") or []:
+        try:
+            s0, s1 = float(el["start_m"]), float(el["start_m"]) + float(el["length_m"])
+            lines.append(f"| {el['kind']} | {s0:.3f} .. {s1:.3f} | {float(el['design_start_m']):.3f} .. "
+                         f"{float(el['design_end_m']):.3f} | {float(el['design_e_m']):.3f} | "
+                         f"{float(el['design_n_m']):.3f} |")
+        except (KeyError, TypeError, ValueError):
+            lines.append(f"| {_value(el)} | - | - | - | - |")
+    return lines
+
+
 def _link(target: Path, out_dir: Path) -> str:
     return Path(os.path.relpath(target, out_dir)).as_posix()
 
@@ -137,6 +165,9 @@ def report_text(sessions: list[ReportSession], figures: dict[str, Path], out_dir
         if all(rs.summary.get("true_rms_mm") for rs in sessions):
             out += ["", "True (simulator truth):", ""] + table_3(sessions, "true_rms_mm")
         out.append("")
+    design = design_table(main)
+    if design:
+        out += ["## Trajectory: design stations", ""] + design + [""]
     out += ["## Figures", ""]
     for title, path in figures.items():
         out += [f"### {title}", "", f"![{title}]({_link(path, out_dir)})", ""]

@@ -128,14 +128,20 @@ class Design:
     worst_line: the file line of the point farthest from a fitted alignment (None for LandXML).
     units: how the file's lengths were converted ("" when metres).
     sta_start_m: the design's own station of the alignment's start (LandXML staStart), None when
-    the design has no stationing (a fitted point file)."""
+    the design has no stationing (a fitted point file).
+    transform: how the design was brought onto the floor (a `transform.RoadTransform`, untyped
+    here as transform builds on this module; None: as the file has it)."""
 
     alignment: Alignment
     how: str
     worst_line: int | None = None
     units: str = ""
     sta_start_m: float | None = None
+    transform: object | None = None
 
     def station_m(self, s_m: float) -> float | None:
-        """The design's own station [m] of the trajectory's station s_m (None without stationing)."""
+        """The design's own station [m] of the trajectory's station s_m (None without stationing):
+        through the transform for a section brought onto the floor (section start + N s)."""
+        if self.transform is not None:
+            return float(self.transform.design_station(s_m))
         return None if self.sta_start_m is None else self.sta_start_m + s_m

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from ..numeric import wrap_pi
 from .closure import DEFAULT_TOLERANCE, ClosureTolerance
 from .geometry import TrajectoryError
+from .transform import check_on_floor
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -89,7 +90,8 @@ def station_text(traj: Trajectory, s_m: float) -> str:
 
 def check_drivable(traj: Trajectory, cfg: Config) -> None:
     """Raise TrajectoryError naming the station, the reason and the remedy if the dozer cannot
-    drive traj."""
+    drive traj (or, first, with its size against the floor's if it does not fit on the lab floor)."""
+    check_on_floor(traj, cfg)
     s = np.arange(0.0, traj.length_m, _SAMPLE_M)
     k = np.asarray(traj.curvature_at(s))
     i = int(np.argmax(np.abs(k)))

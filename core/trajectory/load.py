@@ -15,6 +15,7 @@ from .landxml import read_landxml
 from .path import Trajectory
 from .pointfile import DEFAULT_MAX_RESIDUAL_M, load_point_file
 from .shapes import builtin, builtin_names
+from .transform import for_run
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -70,9 +71,11 @@ def _landxml(path: Path, alignment: str | None, closure_tol: ClosureTolerance) -
 
 def load_for_run(cfg: Config) -> Trajectory:
     """The trajectory of a lap session (cfg.run.trajectory, .alignment, .max_fit_residual_m,
-    .closure_tol_m, .closure_tol_rad), refused with the station and reason when the configured
-    dozer cannot drive it."""
+    .closure_tol_m, .closure_tol_rad), its section scaled and placed on the lab floor as
+    cfg.trajectory says (`transform`); refused with its size against the floor's when it does not
+    fit on it, and with the station, reason and remedy when the configured dozer cannot drive it."""
     traj = load_trajectory(cfg.run.trajectory, cfg.run.alignment, cfg.run.max_fit_residual_m,
                            closure_tolerance(cfg))
+    traj = for_run(traj, cfg)
     check_drivable(traj, cfg)
     return traj

@@ -8,8 +8,9 @@ import math
 
 from core.calibration import DriveResult
 from core.calibration.drives import SETTLE_S, PlannedDrive, trajectory_kappa_range
-from core.config import BOUNDS, CalibrationConfig, Config
+from core.config import BOUNDS, CalibrationConfig, Config, LabConfig
 from core.trajectory import builtin_names, load_trajectory
+from core.trajectory.transform import for_run
 from dozer_tui.options import RunOptions
 
 from ...widgets.fields import range_text
@@ -71,7 +72,7 @@ def library_kappa_range(options: RunOptions) -> tuple[float, float]:
     trajs = [load_trajectory(n) for n in builtin_names()]
     try:
         trajs.append(options.trajectory_obj if options.trajectory_obj is not None
-                     else load_trajectory(options.trajectory))
+                     else for_run(load_trajectory(options.trajectory), options.to_config()))
     except Exception:
         pass  # a bad trajectory choice is reported on its own screen
     return trajectory_kappa_range(trajs)
@@ -104,9 +105,10 @@ def total_fraction(info: dict) -> float:
 
 
 def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = None,
-              kappa_range: tuple[float, float] | None = None) -> str:
+              kappa_range: tuple[float, float] | None = None, lab: LabConfig | None = None) -> str:
     """The plan in a few short lines: drives and duration, speeds, repeats, p values (with the
-    extension to the library's curvatures), drive length, floor."""
+    extension to the library's curvatures), drive length, floor (`lab`; None: the default)."""
+    lab = lab or LabConfig()
     speeds = ", ".join(f"{v * 100:g}" for v in cal_cfg.speeds_mps)
     if drives is None:
         planned = sorted(cal_cfg.p_values)
@@ -128,8 +130,8 @@ def plan_text(cal_cfg: CalibrationConfig, drives: list[PlannedDrive] | None = No
                      f"{kappa_range[0]:+.2f}..{kappa_range[1]:+.2f} 1/m)")
     lines += [f" each >= {cal_cfg.min_heading_change_rad:.1f} rad and >= "
               f"{cal_cfg.min_path_length_m:.1f} m, plus moving the dozer",
-              f" floor E {cal_cfg.floor_min_e_m:g}..{cal_cfg.floor_max_e_m:g} m, "
-              f"N {cal_cfg.floor_min_n_m:g}..{cal_cfg.floor_max_n_m:g} m"]
+              f" floor E {lab.floor_min_e_m:g}..{lab.floor_max_e_m:g} m, "
+              f"N {lab.floor_min_n_m:g}..{lab.floor_max_n_m:g} m"]
     return "\n".join(lines)
 
 
