@@ -200,6 +200,14 @@ class FilterConfig:
     # mean track slip in the motion model: none assumed (the plant's own is hidden from the
     # software; the measurement update absorbs it: 0 and the plant's 0.02 gave the same RMS)
     slip_mean: float = 0.0
+    # the skid: the instantaneous centre of rotation this far ahead of the CG, v_y = -x_ICR omega
+    # (the plant's icr_shift_m); 0: none (docs/estimation.md: what it bought)
+    icr_shift_m: float = 0.0
+    # a coloured turn-rate disturbance (the tracks' correlated speed noise, a map's error): a
+    # fourth state b, omega = kappa v + b, an Ornstein-Uhlenbeck process of correlation time
+    # omega_bias_corr_s and stationary standard deviation sigma_omega_bias_radps; either 0: none
+    omega_bias_corr_s: float = 0.0
+    sigma_omega_bias_radps: float = 0.0
     gate_chi2: float = 13.8  # 99.9 % for 2 dof
     max_consecutive_rejects: int = 3
     init_sigma_pos_m: float = 0.005
@@ -455,6 +463,9 @@ BOUNDS: dict[str, Bound] = {
     "filter.sigma_omega_rel": _in(0.0, 10.0),
     "filter.model_lag_s": _in(0.0, 5.0),
     "filter.slip_mean": _in(-0.5, 0.5),
+    "filter.icr_shift_m": _in(-0.2, 0.2),
+    "filter.omega_bias_corr_s": _in(0.0, 100.0),
+    "filter.sigma_omega_bias_radps": _in(0.0, 1.0),
     "filter.gate_chi2": _above(0.0, 1000.0),
     "filter.max_consecutive_rejects": _in(0, 1000),
     "filter.init_sigma_pos_m": _above(0.0, 10.0),

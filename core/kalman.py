@@ -6,6 +6,12 @@ model or it does worse than no filter), turned into curvature through the steeri
 (or the ideal eq. (9) with an effective gauge) and into speed with the mean slip. Measurement:
 the prism, `prism_offset_m` ahead of the CG, at its measurement epoch.
 
+Optional terms, each off by default (docs/estimation.md says what each buys): the skid
+(`icr_shift_m`: the body slides sideways, v_y = -x_ICR omega, as the plant's does) and a coloured
+turn-rate disturbance (`omega_bias_corr_s`, `sigma_omega_bias_radps`: a fourth state b, an
+Ornstein-Uhlenbeck process added to the model's turn rate, for the tracks' correlated speed noise
+and the map's error). Off, they leave every operation of the three-state filter as it was.
+
 Latency: each measurement is fused at its own epoch (predict there with the command history,
 update), and the control law reads a copy predicted to "now". Gate: Mahalanobis distance
 against chi-square; after `max_consecutive_rejects` rejections in a row the next measurement is
@@ -101,15 +107,18 @@ class DozerFilter:
         self.cfg = cfg
         self.prism_offset_m = prism_offset_m
         self.kappa_of_p = kappa_of_p
-        self.ekf = _Ekf(dim_x=3, dim_z=2)
+        # the coloured turn-rate disturbance: a fourth state (both its settings positive)
+        self._bias = cfg.omega_bias_corr_s > 0 and cfg.sigma_omega_bias_radps > 0
+        dim = 4 if self._bias else 3
+        self.ekf = _Ekf(dim_x=dim, dim_z=2)
         self.ekf.R = np.eye(2) * cfg.sigma_meas_m ** 2
         self._station = station_en_m if cfg.sigma_cross_m > 0 else None
         # the motion Jacobian, process noise and measurement Jacobian are refilled in place
         # each step (cheaper than building them from nested lists); only their few varying
         # entries are written
-        self._F = np.eye(3)
-        self._Q = np.zeros((3, 3))
-        self._H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        self._F = np.eye(dim)
+        self._Q = np.zeros((dim, dim))
+        self._H = np.eye(2, dim)
         self.t_s: float | None = None  # filter epoch
         self._v_model = (0.0, 0.0)  # lagged track speeds at the filter epoch
         self._cmd_t: list[float] = []
@@ -130,9 +139,10 @@ class DozerFilter:
         """Start at the first measurement, with the heading taken from the path at the start."""
         c = self.cfg
         x, y = cg_from_prism(m.e_m, m.n_m, heading_rad, self.prism_offset_m)
-        self.ekf.x = np.array([x, y, heading_rad])
+        self.ekf.x = np.array([x, y, heading_rad, 0.0] if self._bias else [x, y, heading_rad])
         self.ekf.P = np.diag([c.init_sigma_pos_m ** 2, c.init_sigma_pos_m ** 2,
-                              c.init_sigma_heading_rad ** 2])
+                              c.init_sigma_heading_rad ** 2]
+                             + ([c.sigma_omega_bias_radps ** 2] if self._bias else []))
         self.t_s = m.t_meas_s
         self._v_model = self._command_at(m.t_meas_s)
 
@@ -158,17 +168,25 @@ class DozerFilter:
         sub-steps compose additively ([[1,0,-dy],[0,1,dx],[0,0,1]]), and the process noise of
         the interval is added at its mean heading. Intervals are one measurement period long.
 
-        x is (E, N, heading) as floats; returns the propagated state as a list of floats and
-        the lagged speeds.
+        x is (E, N, heading[, turn-rate disturbance]) as floats; returns the propagated state as
+        a list of floats and the lagged speeds. The skid turns each step's displacement by the
+        sideways speed v_y = -x_ICR omega; the disturbance b decays over each sub-step by
+        exp(-dt / T) and adds its sub-step mean to omega (its Jacobian column follows it).
         """
         c = self.cfg
         tau = c.model_lag_s
         grip = 1.0 - c.slip_mean
+        neg_icr = -c.icr_shift_m
+        bias = self._bias
+        b = x[3] if bias else 0.0
+        # d(heading) / d(b at t_a), d(E, N) / d(b at t_a), b now over b at t_a
+        g = sum_bx = sum_by = 0.0
+        b_rel = 1.0
         kappa_of_p = self.kappa_of_p
         i0 = bisect.bisect_right(self._cmd_t, t_a)
         i1 = bisect.bisect_left(self._cmd_t, t_b)
         edges = [t_a, *self._cmd_t[i0:i1], t_b]
-        px, py, th = x
+        px, py, th = x[0], x[1], x[2]
         vml, vmr = v_model
         sum_dx = sum_dy = sum_qv = sum_qw = 0.0
         for k in range(len(edges) - 1):
@@ -179,6 +197,9 @@ class DozerFilter:
             n = max(1, math.ceil((t1 - t0) / MAX_SUBSTEP_S - 1e-9))
             dt = (t1 - t0) / n
             decay = math.exp(-dt / tau) if tau > 0 else 0.0
+            if bias:
+                decay_b = math.exp(-dt / c.omega_bias_corr_s)
+                w_b = 0.5 * (1.0 + decay_b)  # the sub-step mean of b, in units of its start
             for _ in range(n):
                 nl = cl + (vml - cl) * decay
                 nr = cr + (vmr - cr) * decay
@@ -191,11 +212,30 @@ class DozerFilter:
                 kappa = kappa_of_p(100.0 * vr / vl, v_mean) if vl > 1e-6 else 0.0
                 v = v_mean * grip
                 omega = kappa * v
+                if bias:
+                    omega += b * w_b
                 h = omega * dt  # |h| < 0.05 rad per sub-step
                 mid = th + 0.5 * h
                 cv = dt * (1.0 - h * h / 24.0) * v
-                dx, dy = cv * _cos(mid), cv * _sin(mid)
+                if neg_icr:  # the skid, as the plant's step: the chord of (v_x, v_y)
+                    cy = dt * (1.0 - h * h / 24.0) * (neg_icr * omega)
+                    cm, sm = _cos(mid), _sin(mid)
+                    dx, dy = cv * cm - cy * sm, cv * sm + cy * cm
+                else:
+                    dx, dy = cv * _cos(mid), cv * _sin(mid)
                 px, py, th = px + dx, py + dy, th + h
+                if bias:
+                    if with_cov:  # the sensitivities to b at t_a along the sub-steps
+                        dh = dt * w_b * b_rel  # d(h) / d(b at t_a)
+                        gm = g + 0.5 * dh  # d(mid) / d(b at t_a)
+                        sum_bx -= dy * gm
+                        sum_by += dx * gm
+                        if neg_icr:  # the skid's sideways speed grows with omega
+                            sum_bx -= neg_icr * dh * sm
+                            sum_by += neg_icr * dh * cm
+                        g += dh
+                        b_rel *= decay_b
+                    b *= decay_b
                 if with_cov:
                     sum_dx += dx
                     sum_dy += dy
@@ -208,7 +248,12 @@ class DozerFilter:
             F[0, 2], F[1, 2] = -sum_dy, sum_dx
             Q[0, 0], Q[1, 1], Q[2, 2] = sum_qv * cm * cm, sum_qv * sm * sm, sum_qw
             Q[0, 1] = Q[1, 0] = sum_qv * cm * sm
+            if bias:
+                F[0, 3], F[1, 3], F[2, 3], F[3, 3] = sum_bx, sum_by, g, b_rel
+                Q[3, 3] = c.sigma_omega_bias_radps ** 2 * (1.0 - b_rel * b_rel)
             self.ekf.P = F @ self.ekf.P @ F.T + Q
+        if bias:
+            return [px, py, th, b], (vml, vmr)
         return [px, py, th], (vml, vmr)
 
     def update(self, m: Measurement) -> bool:
@@ -239,7 +284,8 @@ class DozerFilter:
                 self.rejected += 1
                 return False
             # lock-out guard: the model has drifted away from the data; trust the data again
-            ekf.P = ekf.P * 10.0 + np.diag([d2 * self.cfg.sigma_meas_m ** 2] * 2 + [0.0])
+            ekf.P = ekf.P * 10.0 + np.diag([d2 * self.cfg.sigma_meas_m ** 2] * 2
+                                           + [0.0] * (len(x) - 2))
             self.forced += 1
         self.rejects_in_row = 0
         ekf.update_prism(np.array([m.e_m, m.n_m]), H, np.array([nu_e, nu_n]))

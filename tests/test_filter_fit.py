@@ -29,7 +29,7 @@ def session(tmp_path_factory) -> Path:
 def test_the_fit_mends_a_measurement_noise_five_times_too_large(session):
     wrong = load_recording(session).with_filter(sigma_meas_m=0.0075, sigma_cross_m=0.0015)
     keys = ("sigma_meas_m", "sigma_cross_m", "sigma_omega_base_radps")
-    fit = fit_noise([wrong], keys, try_lag=False, max_iter=12)
+    fit = fit_noise([wrong], keys, terms=(), max_iter=12)
     before, after = fit.stats_before, fit.stats_after
     assert before["mean_nis"] < 1.0  # the filter expects far more noise than it sees
     assert abs(after["mean_nis"] - 2.0) < 0.25 * abs(before["mean_nis"] - 2.0)
@@ -64,7 +64,9 @@ def test_filter_fit_writes_a_filter_table_for_config(session, tmp_path, capsys):
 def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys):
     for args in ([str(tmp_path)], [str(session), "--keys", "enabled"],
                  [str(session), "--keys", "no_such_key"], [str(session), "--max-iter", "0"],
-                 [str(session), "--keys", "sigma_meas_m", "--write", "sigma_omega_rel"]):
+                 [str(session), "--keys", "sigma_meas_m", "--write", "sigma_omega_rel"],
+                 [str(session), "--terms", "lag,wobble"],
+                 [str(session), "--terms", "none", "--write", "model_lag_s"]):
         assert main(["filter", "fit", *args, "--out", str(tmp_path / "x.toml")]) == 2, args
         assert capsys.readouterr().err.count("\n") == 1, args
     assert not (tmp_path / "x.toml").exists()

@@ -214,3 +214,82 @@ def test_the_line_of_sight_model_matches_the_stations_noise_and_the_isotropic_on
     quiet = {"sigma_speed_rel": 1e-3, "sigma_omega_base_radps": 1e-3, "sigma_omega_rel": 0.0}
     assert 1.4 < _mean_nis(meas, vl, vr, 0.0005, **quiet) < 2.8
     assert _mean_nis(meas, vl, vr, 0.0, **quiet) < 1.4
+
+
+# ---- the optional model terms: the skid and the coloured turn-rate disturbance ----------------
+
+def test_the_skid_term_moves_the_model_as_the_plant_skids():
+    """With icr_shift_m the model's drive is the plant's kinematics (vehicle.arc_step with
+    v_y = -x_ICR omega); without it the prediction misses the sideways slide."""
+    vl, vr, _ = track_speeds_from_p(0.1, 130.0)
+    v, omega = (vl + vr) / 2, (vr - vl) / GAUGE
+    icr = 0.03
+    truth = arc_step(0.0, 0.0, 0.0, v, omega, 2.0, v_y=-icr * omega)
+    errors = {}
+    for shift in (icr, 0.0):
+        f = _filter(icr_shift_m=shift)
+        f.command(0.0, vl, vr)
+        f.initialise(Measurement(0.0, 0.0, D, 0.0), 0.0)
+        pose = f.predict_to(2.0)
+        errors[shift] = math.hypot(pose[0] - truth[0], pose[1] - truth[1])
+        assert pose[2] == pytest.approx(truth[2], abs=1e-9)
+    assert errors[icr] < 1e-7
+    assert errors[0.0] > 0.005  # 2 s of a 3 cm skid on a 0.6 m circle: about a centimetre
+
+
+def test_the_coloured_term_learns_a_turn_rate_the_map_does_not_know():
+    """A drive that turns 0.05 rad/s more than the model's map says: the fourth state finds the
+    difference and the innovations shrink against the three-state filter's."""
+    vl, vr, _ = track_speeds_from_p(0.1, 120.0)
+    v, extra = (vl + vr) / 2, 0.05
+    omega = (vr - vl) / GAUGE + extra
+    rms = {}
+    for corr in (0.0, 5.0):
+        f = _filter(omega_bias_corr_s=corr, sigma_omega_bias_radps=0.05,
+                    sigma_omega_base_radps=0.005, sigma_omega_rel=0.0)
+        f.command(0.0, vl, vr)
+        rng = np.random.default_rng(1)
+        inno = []
+        for k in range(300):
+            t = k / 10.0
+            x, y, th = arc_step(0.0, 0.0, 0.0, v, omega, t)
+            pe, pn = prism_position(x, y, th, D)
+            m = Measurement(t, t + 0.1, pe + rng.normal(0, 0.0005), pn + rng.normal(0, 0.0005))
+            if k == 0:
+                f.initialise(m, 0.0)
+                continue
+            f.update(m)
+            if k > 100:
+                inno.append(math.hypot(*f.innovation[:2]))
+        rms[corr] = float(np.sqrt(np.mean(np.square(inno))))
+        if corr:
+            assert len(f.ekf.x) == 4
+            assert f.ekf.x[3] == pytest.approx(extra, rel=0.2)
+    assert rms[5.0] < 0.8 * rms[0.0]
+
+
+def test_the_coloured_terms_jacobian_is_the_motions_derivative():
+    """The motion's covariance step uses d(E, N, heading, b) / d(b): central differences of the
+    mean motion agree with it."""
+    vl, vr, _ = track_speeds_from_p(0.1, 125.0)
+    f = _filter(omega_bias_corr_s=0.8, sigma_omega_bias_radps=0.02, icr_shift_m=0.02)
+    f.command(0.0, vl, vr)
+    f.command(0.04, vl * 1.02, vr * 0.97)  # a command change inside the interval
+    x0 = [0.1, 0.2, 0.3, 0.01]
+    f.ekf.P = np.zeros((4, 4))
+    f._motion(list(x0), (vl, vr), 0.0, 0.1, with_cov=True)
+    jac = f._F[:, 3].copy()
+    h = 1e-6
+    plus, _ = f._motion([*x0[:3], x0[3] + h], (vl, vr), 0.0, 0.1, with_cov=False)
+    minus, _ = f._motion([*x0[:3], x0[3] - h], (vl, vr), 0.0, 0.1, with_cov=False)
+    numeric = (np.array(plus) - np.array(minus)) / (2 * h)
+    assert jac == pytest.approx(numeric, rel=1e-3, abs=1e-9)
+    assert jac[2] > 0.09 and jac[3] == pytest.approx(math.exp(-0.1 / 0.8))
+
+
+def test_the_terms_off_are_the_three_state_filter():
+    """Zero skid and either coloured setting 0: the shipped filter, three states."""
+    for kw in ({}, {"omega_bias_corr_s": 1.0}, {"sigma_omega_bias_radps": 0.01}):
+        f = _filter(**kw)
+        f.initialise(Measurement(0.0, 0.0, D, 0.0), 0.0)
+        assert f.ekf.x.shape == (3,) and f.ekf.P.shape == (3, 3)

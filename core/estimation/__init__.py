@@ -7,12 +7,12 @@ in simulation, the error against the truth), `noise_fit` (the filter's noise fou
 likelihood of the innovations over replays). docs/estimation.md says what they measured.
 """
 
-from .noise_fit import FIT_KEYS, NoiseFit, fit_noise, negative_log_likelihood
+from .noise_fit import FIT_KEYS, TERMS, NoiseFit, fit_noise, negative_log_likelihood
 from .recording import Recording, ReplayError, load_recording
 from .replay import ReplayResult, innovation_stats, replay, truth_errors, write_replay
 
 __all__ = [
-    "FIT_KEYS", "NoiseFit", "Recording", "ReplayError", "ReplayResult", "fit_noise",
+    "FIT_KEYS", "TERMS", "NoiseFit", "Recording", "ReplayError", "ReplayResult", "fit_noise",
     "innovation_stats", "load_recording", "negative_log_likelihood", "replay", "truth_errors",
     "write_replay",
 ]

@@ -7,12 +7,15 @@ scored updates of every replay, 0.5 (log det S + min(d2, gate)) + log(2 pi): a p
 rejects counts as if at the gate (the outlier it is taken for), which keeps the objective
 continuous. It needs the positions and the commands only, never the simulator's truth.
 
-The search runs on the logarithms of the values (positive, and relative steps), bounded by
-core.config.BOUNDS; L-BFGS-B with forward differences. Uncertainty: the inverse Hessian of the
-negative log-likelihood in the log-values at the optimum (central differences), sigma of a value
-= value * sigma of its logarithm. `model_lag_s` joins the fit only if it earns its place: a
-likelihood-ratio test against the fit without it (2 dNLL above the chi-square 95 % point for one
-degree of freedom, 3.84).
+The search runs on the logarithms of the positive values (relative steps) and on the signed
+ones (`slip_mean`, `icr_shift_m`) in units of their SCALE, bounded by core.config.BOUNDS; L-BFGS-B
+with forward differences. Uncertainty: the inverse Hessian of the negative log-likelihood in
+those coordinates at the optimum (central differences), carried back to the value.
+
+The model's terms (TERMS: the lag, the mean slip, the skid, the coloured turn-rate disturbance)
+join the fit one at a time, in the order asked, each only if it earns its place: a
+likelihood-ratio test against the fit without it (2 dNLL above the chi-square 95 % point for its
+number of values).
 """
 
 from __future__ import annotations
@@ -37,10 +40,20 @@ if TYPE_CHECKING:
 # the motion model's on the speed and on the turn rate
 FIT_KEYS = ("sigma_meas_m", "sigma_cross_m", "sigma_speed_rel", "sigma_omega_base_radps",
             "sigma_omega_rel")
-LAG_KEY = "model_lag_s"
-LR_CHI2_1DOF_95 = 3.841
+# the model's terms a fit may add, each with the [filter] values it fits
+TERMS = {
+    "lag": ("model_lag_s",),
+    "slip": ("slip_mean",),
+    "skid": ("icr_shift_m",),
+    "coloured": ("omega_bias_corr_s", "sigma_omega_bias_radps"),
+}
+# where a term that is off starts (0 is no term: the search needs a value that is one)
+TERM_START = {"omega_bias_corr_s": 1.0, "sigma_omega_bias_radps": 0.01}
+# signed values, searched linearly in these units (a log needs a sign)
+SCALE = {"slip_mean": 0.01, "icr_shift_m": 0.01}
+LR_CHI2_95 = {1: 3.841, 2: 5.991}
 LOG_2PI = math.log(2.0 * math.pi)
-HESSIAN_STEP = 0.02  # in the logarithm: 2 % of each value
+HESSIAN_STEP = 0.02  # in the search's coordinates: 2 % of a value, 0.02 of a SCALE
 GRADIENT_STEP = 1e-4
 
 
@@ -61,11 +74,20 @@ def negative_log_likelihood(recordings: Sequence[Recording],
 
 
 def bounds_of(key: str) -> tuple[float, float]:
-    """Positive (lo, hi) of `filter.key` from core.config.BOUNDS; a lower end of 0 becomes a
-    millionth of the upper (a log needs a positive floor; that little noise is none)."""
+    """(lo, hi) of `filter.key` from core.config.BOUNDS; for a value searched in logs a lower end
+    of 0 becomes a millionth of the upper (a log needs a positive floor; that little is none)."""
     b = BOUNDS[f"filter.{key}"]
-    lo = b.lo if b.lo > 0 else b.hi * 1e-6
+    lo = b.lo if b.lo > 0 or key in SCALE else b.hi * 1e-6
     return float(lo), float(b.hi)
+
+
+def _to_x(key: str, value: float) -> float:
+    """A value in the search's coordinate: its logarithm, or a signed one in units of SCALE."""
+    return value / SCALE[key] if key in SCALE else math.log(value)
+
+
+def _from_x(key: str, x: float) -> float:
+    return x * SCALE[key] if key in SCALE else math.exp(x)
 
 
 @dataclass
@@ -73,8 +95,8 @@ class NoiseFit:
     """The fitted `[filter]` values. keys: fitted; start, values, sigma: per key (sigma NaN
     where undetermined: at a bound, or the curvature not positive); at_bound: the keys the
     optimum sits on a bound of; nll_start, nll over `updates` scored innovations; stats_before,
-    stats_after: innovation_stats with the start and the fitted values; lag: what the test of
-    model_lag_s found."""
+    stats_after: innovation_stats with the start and the fitted values; terms: what the test of
+    each model term found, one line each."""
 
     keys: tuple[str, ...]
     start: dict[str, float]
@@ -89,7 +111,7 @@ class NoiseFit:
     stats_after: dict
     evaluations: int
     message: str
-    lag: str = ""
+    terms: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
 
     def toml(self, keys: Sequence[str] | None = None) -> str:
@@ -108,8 +130,7 @@ class NoiseFit:
                  f"{a.get('mean_nis', math.nan):.3f} (expected 2), outside the 95 % band "
                  f"{100 * b.get('outside_95', math.nan):.1f} % -> "
                  f"{100 * a.get('outside_95', math.nan):.1f} % (expected 5 %)"]
-        if self.lag:
-            lines.append(f"# {self.lag}")
+        lines.extend(f"# {note}" for note in self.terms)
         lines.append("[filter]")
         for key in keys:
             v, s = self.values[key], self.sigma[key]
@@ -120,19 +141,25 @@ class NoiseFit:
 
 
 def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *,
-              try_lag: bool = True, max_iter: int = 60, uncertainty: bool = True,
+              terms: Sequence[str] = ("lag",), max_iter: int = 60, uncertainty: bool = True,
               progress: Callable[[str], None] | None = None) -> NoiseFit:
     """Fit `keys` of `[filter]` (shared by all recordings; every other value stays each
-    recording's own) from the start values of the first recording. `try_lag`: also test
-    model_lag_s (kept if it earns it). `max_iter`: L-BFGS-B iterations per fit."""
+    recording's own) from the start values of the first recording. `terms`: the model terms
+    (TERMS) to test, in order, each kept if it earns its place. `max_iter`: L-BFGS-B iterations
+    per fit."""
     if not recordings:
         raise ConfigError("filter fit needs at least one session")
+    unknown = [t for t in terms if t not in TERMS]
+    if unknown:
+        raise ConfigError(f"filter fit: unknown term {', '.join(unknown)} (known: "
+                          f"{', '.join(TERMS)})")
     for key in keys:
         if f"filter.{key}" not in BOUNDS or not isinstance(
                 getattr(recordings[0].cfg.filter, key, None), float):
             raise ConfigError(f"filter fit: {key} is not a [filter] number")
     say = progress or (lambda msg: None)
-    start = _start_values(recordings[0].cfg.filter, keys)
+    fcfg0 = recordings[0].cfg.filter
+    start = _start_values(fcfg0, keys)
     counter = {"n": 0}
     nll0, updates = negative_log_likelihood(recordings, start)
     counter["n"] += 1
@@ -140,47 +167,55 @@ def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *
         raise ConfigError("filter fit: the sessions hold no scored innovations (too short?)")
     say(f"start: NLL {nll0:.1f} over {updates} updates")
     values, nll, message = _optimise(recordings, start, max_iter, counter, say)
-    lag_note = ""
-    if try_lag and LAG_KEY not in keys:
-        with_lag = {**values, LAG_KEY: _start_values(recordings[0].cfg.filter, (LAG_KEY,))[LAG_KEY]}
-        values_l, nll_l, message_l = _optimise(recordings, with_lag, max_iter, counter, say)
-        gain = 2.0 * (nll - nll_l)
-        if gain > LR_CHI2_1DOF_95:
-            lag_note = (f"model_lag_s fitted: 2 dNLL = {gain:.1f} > {LR_CHI2_1DOF_95} "
-                        f"(it earns its place)")
-            values, nll, message = values_l, nll_l, message_l
+    notes = []
+    for term in terms:
+        added = tuple(k for k in TERMS[term] if k not in values)
+        if not added:
+            continue
+        trial = {**values, **_start_values(fcfg0, added, off_start=True)}
+        values_t, nll_t, message_t = _optimise(recordings, trial, max_iter, counter, say)
+        gain = 2.0 * (nll - nll_t)
+        limit = LR_CHI2_95[len(added)]
+        found = ", ".join(f"{k} {values_t[k]:.4g}" for k in added)
+        if gain > limit:
+            note = f"{term} fitted ({found}): 2 dNLL = {gain:.1f} > {limit} (it earns its place)"
+            values, nll, message = values_t, nll_t, message_t
         else:
-            lag_note = (f"model_lag_s not fitted: 2 dNLL = {gain:.1f} <= {LR_CHI2_1DOF_95} "
-                        f"(fitted {values_l[LAG_KEY]:.3f} s would not earn its place); each "
-                        f"session's own kept")
-        say(lag_note)
+            note = (f"{term} not fitted: 2 dNLL = {gain:.1f} <= {limit} ({found} would not "
+                    f"earn its place); each session's own kept")
+        notes.append(note)
+        say(note)
     fitted = tuple(values)
     at_bound = tuple(k for k in fitted if _on_bound(k, values[k]))
     sigma = {k: math.nan for k in fitted}
     if uncertainty:
         free = [k for k in fitted if k not in at_bound]
-        sigma.update(_log_sigmas(recordings, values, free, counter))
-        sigma = {k: values[k] * s if math.isfinite(s) else math.nan for k, s in sigma.items()}
+        sigma.update(_x_sigmas(recordings, values, free, counter))
+        sigma = {k: (s * (SCALE[k] if k in SCALE else values[k])) if math.isfinite(s)
+                 else math.nan for k, s in sigma.items()}
+    start_all = {**start, **_start_values(fcfg0, fitted)}
     before = innovation_stats([replay(r, dataclasses.replace(r.cfg.filter, **start), False)
                                for r in recordings])
     after = innovation_stats([replay(r, dataclasses.replace(r.cfg.filter, **values), False)
                               for r in recordings])
-    return NoiseFit(keys=fitted, start={**start, **_start_values(recordings[0].cfg.filter,
-                                                                 fitted)},
-                    values=values, sigma=sigma, at_bound=at_bound, nll_start=nll0, nll=nll,
-                    updates=updates, sessions=tuple(r.name for r in recordings),
-                    stats_before=before, stats_after=after, evaluations=counter["n"],
-                    message=message, lag=lag_note)
+    return NoiseFit(keys=fitted, start=start_all, values=values, sigma=sigma, at_bound=at_bound,
+                    nll_start=nll0, nll=nll, updates=updates,
+                    sessions=tuple(r.name for r in recordings), stats_before=before,
+                    stats_after=after, evaluations=counter["n"], message=message,
+                    terms=tuple(notes))
 
 
-def _start_values(fcfg: FilterConfig, keys: Sequence[str]) -> dict[str, float]:
+def _start_values(fcfg: FilterConfig, keys: Sequence[str], off_start: bool = False
+                  ) -> dict[str, float]:
     """The start of the search: the configured values, inside the bounds (a sigma_cross_m of 0,
-    isotropic noise, starts as sigma_meas_m)."""
+    isotropic noise, starts as sigma_meas_m; with `off_start` a term that is off as TERM_START)."""
     out = {}
     for key in keys:
         v = float(getattr(fcfg, key))
         if key == "sigma_cross_m" and v <= 0.0:
             v = fcfg.sigma_meas_m
+        if off_start and v <= 0.0 and key in TERM_START:
+            v = TERM_START[key]
         lo, hi = bounds_of(key)
         out[key] = min(max(v, lo), hi)
     return out
@@ -188,7 +223,8 @@ def _start_values(fcfg: FilterConfig, keys: Sequence[str]) -> dict[str, float]:
 
 def _on_bound(key: str, value: float) -> bool:
     lo, hi = bounds_of(key)
-    return abs(math.log(value) - math.log(lo)) < 1e-3 or abs(math.log(value) - math.log(hi)) < 1e-3
+    x = _to_x(key, value)
+    return abs(x - _to_x(key, lo)) < 1e-3 or abs(x - _to_x(key, hi)) < 1e-3
 
 
 def _optimise(recordings, start: dict[str, float], max_iter: int, counter: dict,
@@ -201,35 +237,37 @@ def _optimise(recordings, start: dict[str, float], max_iter: int, counter: dict,
 
     def f(x: np.ndarray) -> float:
         counter["n"] += 1
-        nll, _ = negative_log_likelihood(recordings, dict(zip(keys, np.exp(x).tolist(),
-                                                              strict=True)))
+        nll, _ = negative_log_likelihood(recordings, _values(keys, x))
         return nll / updates if math.isfinite(nll) else 1e6
 
-    x0 = np.log([start[k] for k in keys])
-    bounds = [tuple(math.log(b) for b in bounds_of(k)) for k in keys]
+    x0 = np.array([_to_x(k, start[k]) for k in keys])
+    bounds = [tuple(_to_x(k, b) for b in bounds_of(k)) for k in keys]
     res = minimize(f, x0, method="L-BFGS-B", bounds=bounds,
                    options={"maxiter": max_iter, "eps": GRADIENT_STEP,
                             "ftol": 1e-12, "gtol": 1e-7})
-    values = dict(zip(keys, np.exp(res.x).tolist(), strict=True))
+    values = _values(keys, res.x)
     nll = float(res.fun) * updates
     say(f"fit of {', '.join(keys)}: NLL {nll:.1f} after {res.nit} iterations ({res.message})")
     return values, nll, str(res.message)
 
 
-def _log_sigmas(recordings, values: dict[str, float], free: list[str], counter: dict
-                ) -> dict[str, float]:
-    """Standard deviations of the logarithms of the `free` values: the square roots of the
-    inverse Hessian's diagonal (central differences of step HESSIAN_STEP)."""
+def _values(keys: Sequence[str], x: np.ndarray) -> dict[str, float]:
+    return {k: _from_x(k, float(v)) for k, v in zip(keys, x, strict=True)}
+
+
+def _x_sigmas(recordings, values: dict[str, float], free: list[str], counter: dict
+              ) -> dict[str, float]:
+    """Standard deviations of the `free` values in the search's coordinates (_to_x): the square
+    roots of the inverse Hessian's diagonal (central differences of step HESSIAN_STEP)."""
     n = len(free)
     if n == 0:
         return {}
-    x0 = np.log([values[k] for k in free])
+    x0 = np.array([_to_x(k, values[k]) for k in free])
     h = HESSIAN_STEP
 
     def nll(x: np.ndarray) -> float:
         counter["n"] += 1
-        return negative_log_likelihood(recordings, {**values, **dict(
-            zip(free, np.exp(x).tolist(), strict=True))})[0]
+        return negative_log_likelihood(recordings, {**values, **_values(free, x)})[0]
 
     f0 = nll(x0)
     hess = np.zeros((n, n))

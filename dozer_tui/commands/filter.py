@@ -10,6 +10,8 @@ from pathlib import Path
 
 from core.interfaces import ConfigError
 
+DEFAULT_TERMS = ("lag",)
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -39,15 +41,21 @@ def register(subparsers) -> None:
                      help="the fitted values written to the table (default: all fitted); e.g. "
                           "sigma_meas_m,sigma_cross_m,model_lag_s keeps the configured process "
                           "noise, which the shipped laws were tuned with (docs/estimation.md)")
+    fit.add_argument("--terms", metavar="TERM,TERM", default=",".join(DEFAULT_TERMS),
+                     help="the model's terms tested one at a time, each kept if it earns its "
+                          "place (likelihood-ratio test): lag (model_lag_s), slip (slip_mean), "
+                          "skid (icr_shift_m), coloured (omega_bias_corr_s, "
+                          "sigma_omega_bias_radps); 'none' for none (default: "
+                          f"{','.join(DEFAULT_TERMS)})")
     fit.add_argument("--no-lag", action="store_true",
-                     help="do not test whether fitting model_lag_s earns its place")
+                     help="leave the lag out of --terms (a calibration identifies it already)")
     fit.add_argument("--max-iter", type=int, default=60, metavar="N",
                      help="optimizer iterations per fit (default 60)")
     fit.set_defaults(func=handler)
 
 
 def handler(args) -> int:
-    from core.estimation import FIT_KEYS, fit_noise
+    from core.estimation import FIT_KEYS, TERMS, fit_noise
     from core.files import atomic_write_text
 
     from ..recordings import load_recordings
@@ -56,13 +64,19 @@ def handler(args) -> int:
         raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")
     keys = tuple(k.strip() for k in args.keys.split(",") if k.strip()) if args.keys else FIT_KEYS
     write = tuple(k.strip() for k in args.write.split(",") if k.strip()) if args.write else None
-    fittable = set(keys) | (set() if args.no_lag else {"model_lag_s"})
+    terms = tuple(t.strip() for t in args.terms.split(",") if t.strip() and t.strip() != "none")
+    unknown = [t for t in terms if t not in TERMS]
+    if unknown:
+        raise ConfigError(f"--terms {', '.join(unknown)}: unknown (known: {', '.join(TERMS)})")
+    if args.no_lag:
+        terms = tuple(t for t in terms if t != "lag")
+    fittable = set(keys).union(*(TERMS[t] for t in terms))
     if write is not None and not set(write) <= fittable:
         raise ConfigError(f"--write {', '.join(sorted(set(write) - fittable))}: not fitted "
                           f"(fitted: {', '.join(sorted(fittable))})")
     recordings = load_recordings(args, args.paths, require_filter=False)
     print(f"filter fit: {', '.join(keys)} over {len(recordings)} session(s)", flush=True)
-    fit = fit_noise(recordings, keys, try_lag=not args.no_lag, max_iter=args.max_iter,
+    fit = fit_noise(recordings, keys, terms=terms, max_iter=args.max_iter,
                     progress=lambda msg: print(f"  {msg}", flush=True))
     print()
     width = max(len(k) for k in fit.keys)
