@@ -39,11 +39,16 @@ def _steep_calibration(path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def sessions(tmp_path_factory):
-    """Two short sessions: with the ideal map, and through a calibration."""
+    """Three short sessions: with the ideal map, through a calibration, and with the filter's
+    optional model terms on (the skid and the coloured turn-rate disturbance's fourth state)."""
     root = tmp_path_factory.mktemp("replay")
     cal = _steep_calibration(root / "steep.json")
+    terms = root / "terms.toml"
+    terms.write_text("[filter]\nicr_shift_m = 0.01\nomega_bias_corr_s = 1.0\n"
+                     "sigma_omega_bias_radps = 0.01\nslip_mean = 0.02\n")
     return {"plain": _batch(root / "s"),
-            "calibrated": _batch(root / "s", "--calibration", str(cal))}
+            "calibrated": _batch(root / "s", "--calibration", str(cal)),
+            "terms": _batch(root / "s", "--config", str(terms))}
 
 
 def _batch(sessions_dir: Path, *args: str) -> Path:
@@ -61,13 +66,15 @@ def _csv_cells(path: Path) -> dict[str, list[str]]:
     return {name: [row[i] for row in rows[1:]] for i, name in enumerate(rows[0])}
 
 
-@pytest.mark.parametrize("kind", ["plain", "calibrated"])
+@pytest.mark.parametrize("kind", ["plain", "calibrated", "terms"])
 def test_a_replay_reproduces_the_runs_filtered_states_to_the_last_bit(sessions, kind):
     path = sessions[kind]
     rec = load_recording(path)
     assert rec.exact and rec.own_settings and not rec.notes
     if kind == "calibrated":
         assert rec.cfg.filter.model_lag_s == 0.27  # the calibration's lag reached the model
+    if kind == "terms":
+        assert rec.cfg.filter.icr_shift_m == 0.01 and rec.cfg.filter.omega_bias_corr_s == 1.0
     result = replay(rec)
     cells = _csv_cells(path / "samples.csv")
     assert len(cells["t_s"]) > 500
