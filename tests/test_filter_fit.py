@@ -75,3 +75,18 @@ def test_bad_input_is_one_line_and_exit_2(session, tmp_path, capsys):
 def test_the_bounds_are_the_configs():
     assert bounds_of("sigma_meas_m") == (1e-6, 1.0)  # (0, 1] in BOUNDS: a positive floor
     assert bounds_of("model_lag_s") == pytest.approx((5e-6, 5.0))
+
+
+def test_the_fit_finds_the_plants_mean_slip_and_keeps_it_only_as_it_earns_its_place(session):
+    """The simulator's tracks slip 2 % on average (nominal); the filter's model assumes none.
+    The slip term earns its place by the likelihood-ratio test and comes out near the plant's;
+    the coloured turn-rate term, beside the shipped white turn-rate noise, does not."""
+    rec = load_recording(session)
+    assert rec.cfg.filter.slip_mean == 0.0
+    fit = fit_noise([rec], ("sigma_meas_m",), terms=("slip", "coloured"), max_iter=3)
+    assert "slip_mean" in fit.keys and "omega_bias_corr_s" not in fit.keys
+    slip, sigma = fit.values["slip_mean"], fit.sigma["slip_mean"]
+    assert 0.01 < slip < 0.04, slip
+    assert math.isfinite(sigma) and 0.0 < sigma < 0.3 * slip
+    assert fit.terms[0].startswith("slip fitted") and fit.terms[1].startswith("coloured not")
+    assert fit.nll < negative_log_likelihood([rec], {"sigma_meas_m": fit.values["sigma_meas_m"]})[0]

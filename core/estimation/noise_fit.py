@@ -15,7 +15,9 @@ those coordinates at the optimum (central differences), carried back to the valu
 The model's terms (TERMS: the lag, the mean slip, the skid, the coloured turn-rate disturbance)
 join the fit one at a time, in the order asked, each only if it earns its place: a
 likelihood-ratio test against the fit without it (2 dNLL above the chi-square 95 % point for its
-number of values).
+number of values). Each test fits the term's own values with the others held (a re-fit of all
+could only gain more: the test is on the safe side, and a replay costs a second); the terms
+kept are then fitted together with the rest.
 """
 
 from __future__ import annotations
@@ -172,8 +174,9 @@ def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *
         added = tuple(k for k in TERMS[term] if k not in values)
         if not added:
             continue
-        trial = {**values, **_start_values(fcfg0, added, off_start=True)}
-        values_t, nll_t, message_t = _optimise(recordings, trial, max_iter, counter, say)
+        trial = _start_values(fcfg0, added, off_start=True)
+        values_t, nll_t, message_t = _optimise(recordings, trial, max_iter, counter, say,
+                                               held=values)
         gain = 2.0 * (nll - nll_t)
         limit = LR_CHI2_95[len(added)]
         found = ", ".join(f"{k} {values_t[k]:.4g}" for k in added)
@@ -185,6 +188,8 @@ def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *
                     f"earn its place); each session's own kept")
         notes.append(note)
         say(note)
+    if len(values) > len(start):  # the terms kept, fitted together with the rest
+        values, nll, message = _optimise(recordings, values, max_iter, counter, say)
     fitted = tuple(values)
     at_bound = tuple(k for k in fitted if _on_bound(k, values[k]))
     sigma = {k: math.nan for k in fitted}
@@ -228,16 +233,20 @@ def _on_bound(key: str, value: float) -> bool:
 
 
 def _optimise(recordings, start: dict[str, float], max_iter: int, counter: dict,
-              say: Callable[[str], None]) -> tuple[dict[str, float], float, str]:
+              say: Callable[[str], None], held: dict[str, float] | None = None
+              ) -> tuple[dict[str, float], float, str]:
+    """Fit the values `start` names from there, with `held` values fixed; returns all the
+    values (held ones too), the NLL and the optimizer's message."""
     from scipy.optimize import minimize
 
     keys = list(start)
-    _, updates = negative_log_likelihood(recordings, start)
+    held = held or {}
+    _, updates = negative_log_likelihood(recordings, {**held, **start})
     counter["n"] += 1
 
     def f(x: np.ndarray) -> float:
         counter["n"] += 1
-        nll, _ = negative_log_likelihood(recordings, _values(keys, x))
+        nll, _ = negative_log_likelihood(recordings, {**held, **_values(keys, x)})
         return nll / updates if math.isfinite(nll) else 1e6
 
     x0 = np.array([_to_x(k, start[k]) for k in keys])
@@ -245,7 +254,7 @@ def _optimise(recordings, start: dict[str, float], max_iter: int, counter: dict,
     res = minimize(f, x0, method="L-BFGS-B", bounds=bounds,
                    options={"maxiter": max_iter, "eps": GRADIENT_STEP,
                             "ftol": 1e-12, "gtol": 1e-7})
-    values = _values(keys, res.x)
+    values = {**held, **_values(keys, res.x)}
     nll = float(res.fun) * updates
     say(f"fit of {', '.join(keys)}: NLL {nll:.1f} after {res.nit} iterations ({res.message})")
     return values, nll, str(res.message)
