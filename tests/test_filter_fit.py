@@ -8,6 +8,7 @@ import io
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from core.config import build_config
@@ -90,3 +91,43 @@ def test_the_fit_finds_the_plants_mean_slip_and_keeps_it_only_as_it_earns_its_pl
     assert math.isfinite(sigma) and 0.0 < sigma < 0.3 * slip
     assert fit.terms[0].startswith("slip fitted") and fit.terms[1].startswith("coloured not")
     assert fit.nll < negative_log_likelihood([rec], {"sigma_meas_m": fit.values["sigma_meas_m"]})[0]
+
+
+@pytest.fixture(scope="module")
+def calibration_session(tmp_path_factory) -> Path:
+    """A short simulated calibration: two circles at 0.10 m/s (nominal: the tracks slip 2 %)."""
+    root = tmp_path_factory.mktemp("cal")
+    small = root / "small.toml"
+    small.write_text("[calibration]\nspeeds_mps = [0.1]\nrepeats = 1\np_values = [70, 130]\n")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["calibration", "run", "--name", "small", "--seed", "4", "--config",
+                     str(small), "--sessions-dir", str(root)]) == 0
+    return Path(out.getvalue().strip().splitlines()[-1].removeprefix("session: "))
+
+
+def test_a_calibration_session_is_replayed_drive_by_drive_and_fitted(calibration_session):
+    """Each drive starts the filter afresh at its start heading (the dozer was carried there);
+    the positions before the first drive are left out; the fit finds the slip from the
+    circles."""
+    from core.estimation import innovation_stats, replay
+
+    rec = load_recording(calibration_session, require_filter=False)
+    events = (calibration_session / "events.jsonl").read_text().splitlines()
+    drives = sum('"drive_start"' in line for line in events)
+    assert drives >= 2 and len(rec.segment_heading_rad) == drives
+    assert set(np.unique(rec.segment).tolist()) <= set(range(-1, drives))
+    assert (rec.segment == drives - 1).any()
+    result = replay(rec, track=False)
+    stats = innovation_stats([result])
+    assert stats["updates"] > 500 and 0.5 < stats["mean_nis"] < 3.0, stats
+    # the station's outliers (0.2 %) rejected; a drive's start from standing into a tight circle
+    # may trip the gate's lock-out guard once, not every drive
+    assert stats["rejected"] < 0.01 * stats["updates"] and result.forced < drives
+    # each drive's first updates are its start's, not scored
+    scored = result.scored()
+    for drive in range(drives):
+        first = np.flatnonzero((rec.segment == drive) & np.isfinite(result.nis))[:10]
+        assert not np.isin(first, scored).any()
+    fit = fit_noise([rec], ("sigma_meas_m",), terms=("slip",), max_iter=3)
+    assert "slip_mean" in fit.keys and 0.01 < fit.values["slip_mean"] < 0.04, fit.values

@@ -10,6 +10,12 @@ What the run gave the filter, and when (core/runner.py):
   the path's heading at the start, else `update`; then `predict_to(t_s)`, the `pred_cg_*` columns.
 The cycle that ends the last lap writes no samples.csv row; its positions are still fused.
 
+A calibration session (its drives: circles and lines at a constant command) is a run without a
+filter in which the dozer is carried to each drive's start: each drive is a segment of its own
+(`segment`), the filter started afresh at its first position measured after the `drive_start`
+event, with that event's start heading, up to its `drive_end`; the positions before the first
+drive and in each halt are left out.
+
 Frames: the filter runs in the trajectory's local frame, the files are in the file's frame (see
 core/trajectory/frame.py); a real instrument's position moves between them exactly, so does the
 simulator's on the lab floor (the local frame is the file's), not in projected coordinates.
@@ -30,6 +36,7 @@ from ..calibration import apply_calibration, load_calibration
 from ..config import Config, apply_overrides, check_bounds, load_toml
 from ..interfaces import DozerError, Measurement
 from ..session import load_session
+from ..session.schema import KIND_CALIBRATION, session_kind
 from ..trajectory import Projector, TrajectoryError, load_trajectory
 from ..trajectory.frame import LocalFrame
 from ..vehicle import ideal_kappa_of_p
@@ -57,7 +64,10 @@ class Recording:
     steering map of the filter's motion model; station_en_m: the total station in the local frame;
     measurements: the positions in the local frame, in arrival order; ops: the filter's calls in
     order (COMMAND and CYCLE tuples, see above); samples, measured: the recorded columns; exact:
-    whether everything the filter had was recorded (else `notes` say what is missing)."""
+    whether everything the filter had was recorded (else `notes` say what is missing);
+    segment: per measurement, the stretch of driving it belongs to (a lap session is one, a
+    calibration session one per drive; -1: left out), segment_heading_rad: each one's start
+    heading."""
 
     path: Path
     cfg: Config
@@ -76,6 +86,8 @@ class Recording:
     excluded_laps: tuple[int, ...]
     exact: bool = True
     notes: list[str] = field(default_factory=list)
+    segment: np.ndarray | None = None
+    segment_heading_rad: tuple[float, ...] = ()
 
     @property
     def name(self) -> str:
@@ -142,12 +154,35 @@ def load_recording(path: str | Path, config_file: str | Path | None = None,
     measurements = _measurements(session, frame)
     ops, exact_cycles = _ops(session, notes)
     exact = exact_cycles and not notes
+    if session_kind(m) == KIND_CALIBRATION:
+        segment, headings = _drives(session)
+        exact = False  # no filter ran: there is nothing to reproduce
+    else:
+        segment, headings = np.zeros(len(measurements), dtype=int), (heading,)
     return Recording(path=path, cfg=cfg, kappa_of_p=kappa_of_p, station_en_m=station, frame=frame,
                      start_heading_rad=heading, trajectory=local, measurements=measurements,
                      ops=ops, samples=session.samples, measured=session.measurements,
                      simulated=simulated, own_settings=calibration is None and config_file is None,
                      had_filter=had_filter, excluded_laps=tuple(m.get("excluded_laps") or (1,)),
-                     exact=exact, notes=notes)
+                     exact=exact, notes=notes, segment=segment, segment_heading_rad=headings)
+
+
+def _drives(session: Session) -> tuple[np.ndarray, tuple[float, ...]]:
+    """A calibration session's drives: per measurement the drive it was measured in (from its
+    `drive_start` event on; before the first one -1), and each drive's start heading."""
+    starts = [(float(ev["t_s"]), float(ev["start_pose"][2])) for ev in session.events
+              if ev.get("type") == "drive_start" and ev.get("start_pose")]
+    if not starts:
+        raise ReplayError(f"session {session.path.name}: a calibration session without "
+                          f"drive_start events: its drives cannot be told apart")
+    ends = [float(ev["t_s"]) for ev in session.events if ev.get("type") == "drive_end"]
+    t_meas = session.measurements["t_meas_s"]
+    segment = np.searchsorted(np.array([t for t, _ in starts]), t_meas, side="right") - 1
+    # the halt after a drive's end is left out: standing still it holds nothing to learn, and
+    # the move to the next start may come before its last positions were taken
+    for k, t_end in enumerate(ends[:len(starts)]):
+        segment[(segment == k) & (t_meas > t_end)] = -1
+    return segment.astype(int), tuple(h for _, h in starts)
 
 
 def _session_config(manifest: dict, path: Path, notes: list[str]) -> Config:

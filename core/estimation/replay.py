@@ -62,9 +62,16 @@ class ReplayResult:
 
     def scored(self) -> np.ndarray:
         """Indices of the innovations the statistics and the likelihood use: every update after
-        the first WARMUP_UPDATES."""
+        the first WARMUP_UPDATES of each segment (a lap session has one, a calibration session
+        one per drive)."""
         idx = np.flatnonzero(np.isfinite(self.nis))
-        return idx[WARMUP_UPDATES:]
+        seg = self.recording.segment
+        if seg is None or not idx.size or seg[idx[0]] == seg[idx[-1]]:
+            return idx[WARMUP_UPDATES:]
+        s = seg[idx]
+        first = np.flatnonzero(np.concatenate([[True], s[1:] != s[:-1]]))
+        rank = np.arange(idx.size) - np.repeat(first, np.diff(np.append(first, idx.size)))
+        return idx[rank >= WARMUP_UPDATES]
 
     def los_components(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """The innovations `idx` and their predicted variances along the line of sight from the
@@ -91,19 +98,34 @@ def replay(rec: Recording, filter_cfg: FilterConfig | None = None, track: bool =
     # as Runner.__init__ builds it
     flt = DozerFilter(fcfg, cfg.vehicle.prism_offset_m, rec.kappa_of_p, rec.station_en_m)
     meas = rec.measurements
+    segment = rec.segment if rec.segment is not None else np.zeros(len(meas), dtype=int)
+    current = 0 if len(meas) else -1  # the segment the filter is in
+    last_command = None
+    forced = 0
     n_meas, n_rows = len(meas), len(rec.samples["t_s"])
     inno = np.full((n_meas, 6), np.nan)
     accepted = np.zeros(n_meas, dtype=int)
     filt = np.full((n_meas, 2), np.nan)
     pred = np.full((n_rows, 3), np.nan)
-    heading = rec.start_heading_rad
+    heading = rec.segment_heading_rad[0] if rec.segment_heading_rad else rec.start_heading_rad
     for op in rec.ops:
         if op[0] == COMMAND:
             flt.command(op[1], op[2], op[3])
+            last_command = op
             continue
         _, t_s, i0, i1, k = op
         for i in range(i0, i1):
             m = meas[i]
+            if segment[i] < 0:
+                continue
+            if segment[i] != current:  # a calibration drive: the filter starts afresh
+                forced += flt.forced
+                flt = DozerFilter(fcfg, cfg.vehicle.prism_offset_m, rec.kappa_of_p,
+                                  rec.station_en_m)
+                if last_command is not None:
+                    flt.command(*last_command[1:])
+                current = segment[i]
+                heading = rec.segment_heading_rad[current]
             if not flt.initialised:
                 flt.initialise(m, heading)
                 accepted[i] = 1
@@ -116,7 +138,7 @@ def replay(rec: Recording, filter_cfg: FilterConfig | None = None, track: bool =
             pred[k] = flt.predict_to(t_s)
     return ReplayResult(rec, inno[:, 0], inno[:, 1], inno[:, 2], inno[:, 3], inno[:, 4],
                         inno[:, 5], accepted, filt[:, 0], filt[:, 1], pred[:, 0], pred[:, 1],
-                        pred[:, 2], float(fcfg.gate_chi2), flt.forced)
+                        pred[:, 2], float(fcfg.gate_chi2), forced + flt.forced)
 
 
 def innovation_stats(results: list[ReplayResult]) -> dict:
