@@ -197,8 +197,9 @@ class FilterConfig:
     # calibration this documented default, a hobby drive's typical response, not the plant's;
     # a loaded calibration replaces it with the lag identified from its drives' starts
     model_lag_s: float = 0.2
-    # mean track slip in the motion model: none assumed (the plant's own is hidden from the
-    # software; the measurement update absorbs it: 0 and the plant's 0.02 gave the same RMS)
+    # mean track slip in the motion model (its speed is the lagged mean times 1 - slip_mean):
+    # none assumed, the dozer's own is unknown to the software; `filter fit` finds it from lap
+    # or calibration sessions (the simulator's: -0.7 % / -2.1 % true RMS, docs/estimation.md)
     slip_mean: float = 0.0
     # the skid: the instantaneous centre of rotation this far ahead of the CG, v_y = -x_ICR omega
     # (the plant's icr_shift_m); 0: none (docs/estimation.md: what it bought)

@@ -10,7 +10,9 @@ from pathlib import Path
 
 from core.interfaces import ConfigError
 
-DEFAULT_TERMS = ("lag",)
+# the terms that earned their place on the simulator (docs/estimation.md); skid and coloured
+# only on request
+DEFAULT_TERMS = ("lag", "slip")
 
 
 def register(subparsers) -> None:
