@@ -3,8 +3,8 @@
 Rooms: `recording` (a session folder read back as the filter saw it: its settings, steering
 map, measurements and every command, in the order the run gave them to the filter), `replay`
 (the filter run again over a recording: filtered track, innovations, NIS, their statistics and,
-in simulation, the error against the truth), `noise_fit` (the filter's noise found by maximum
-likelihood of the innovations over replays). docs/estimation.md says what they measured.
+in simulation, the error against the truth), `noise_fit` (the filter's noise and the model's terms
+found by maximum likelihood of the innovations over replays). docs/estimation.md says what they measured.
 """
 
 from .noise_fit import FIT_KEYS, TERMS, NoiseFit, fit_noise, negative_log_likelihood
