@@ -41,8 +41,9 @@ def register(subparsers) -> None:
                           "sigma_speed_rel, sigma_omega_base_radps, sigma_omega_rel)")
     fit.add_argument("--write", metavar="KEY,KEY",
                      help="the fitted values written to the table (default: all fitted); e.g. "
-                          "sigma_meas_m,sigma_cross_m,model_lag_s keeps the configured process "
-                          "noise, which the shipped laws were tuned with (docs/estimation.md)")
+                          "sigma_meas_m,sigma_cross_m,model_lag_s,slip_mean keeps the configured "
+                          "process noise, which the shipped laws were tuned with "
+                          "(docs/estimation.md)")
     fit.add_argument("--terms", metavar="TERM,TERM", default=",".join(DEFAULT_TERMS),
                      help="the model's terms tested one at a time, each kept if it earns its "
                           "place (likelihood-ratio test): lag (model_lag_s), slip (slip_mean), "
