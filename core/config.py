@@ -286,6 +286,9 @@ class CalibrationConfig:
     stop_at_target: bool = True  # end each drive once its share of that target is reached
     planning_noise_rel: float = 0.03  # track-speed noise the full circles' length is planned for
     max_drive_s: float = 3600.0  # no planned drive is longer
+    # the steering map of a calibrated run: "auto" = the calibration's cross-validated choice
+    # (docs/calibration.md), "pchip" = its table, "eq9" = eq. (9) with its fitted gauge
+    map: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -309,9 +312,6 @@ class LabConfig:
     floor_max_e_m: float = 7.5
     floor_min_n_m: float = -2.0
     floor_max_n_m: float = 3.0
-    # the steering map of a calibrated run: "auto" = the calibration's cross-validated choice
-    # (docs/calibration.md), "pchip" = its table, "eq9" = eq. (9) with its fitted gauge
-    map: str = "auto"
 
 
 @dataclass(frozen=True)
