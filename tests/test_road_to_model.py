@@ -189,7 +189,7 @@ def test_the_section_runs_to_completion_and_the_session_maps_back_to_the_road(tm
     assert {"rotation_deg", "design_pivot_e_m", "design_pivot_n_m", "floor_pivot_e_m", "floor_pivot_n_m"} <= set(rec)
     assert manifest["config"]["trajectory"] == {"stations": SECTION, "scale": "1:14", "place": ""}
     # trajectory.csv: the floor's columns, then the design station and coordinates of each point
-    lines = (session / "trajectory.csv").read_text().splitlines()
+    lines = [ln for ln in (session / "trajectory.csv").read_text().splitlines() if not ln.startswith("#")]
     assert lines[0] == "s_m,e_m,n_m,heading_rad,curvature_1pm,segment,design_s_m,design_e_m,design_n_m"
     first, last = lines[1].split(","), lines[-1].split(",")
     assert float(first[6]) == pytest.approx(STA0_M + 270.0, abs=1e-6)
