@@ -352,11 +352,15 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        # the joint tuning found nothing better under stress (docs/controllers.md)
-        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08,
-                   "sigma_omega_rel": 0.05},
+        # tuned jointly with the PID's gains through the seed-99 calibration (issue 23,
+        # docs/controllers.md): the model's terms on (mean slip as `filter fit` finds it, a
+        # coloured turn-rate state), white turn-rate noise low, the skid well below the plant's
+        # 0.03 m (the calibrated map holds no skid); true 1.280 -> 1.167 mm on held-out seeds
+        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.0106,
+                   "sigma_omega_rel": 0.0, "slip_mean": 0.036, "icr_shift_m": 0.0072,
+                   "omega_bias_corr_s": 1.0, "sigma_omega_bias_radps": 0.02},
         "controller": {
-            "gains_precontrol": {"kp": 9160.0, "ki": 743.0, "kd": 5580.0},  # tuned the same way
+            "gains_precontrol": {"kp": 15500.0, "ki": 850.0, "kd": 13100.0},  # tuned with it
             "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
             # tools/tune_controllers.py on seeds 1-3 (docs/controllers.md)
             "stanley": {"k_heading_1pm": 30.0, "k_dev_1ps": 4.0},
