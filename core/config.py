@@ -353,11 +353,11 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_tangential_m": 0.001,
         },
         # tuned jointly with the PID's gains through the seed-99 calibration (issue 23,
-        # docs/controllers.md): the model's terms on (mean slip as `filter fit` finds it, a
-        # coloured turn-rate state), white turn-rate noise low, the skid well below the plant's
-        # 0.03 m (the calibrated map holds no skid); true 1.280 -> 1.167 mm on held-out seeds
+        # docs/controllers.md): the mean slip as `filter fit` finds it and a coloured turn-rate
+        # state let the white turn-rate noise drop; no skid term (the calibrated map holds none;
+        # it did not lower the held-out error); true 1.280 -> 1.160 mm on held-out seeds
         "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.0106,
-                   "sigma_omega_rel": 0.0, "slip_mean": 0.036, "icr_shift_m": 0.0072,
+                   "sigma_omega_rel": 0.0, "slip_mean": 0.036,
                    "omega_bias_corr_s": 1.0, "sigma_omega_bias_radps": 0.02},
         "controller": {
             "gains_precontrol": {"kp": 15500.0, "ki": 850.0, "kd": 13100.0},  # tuned with it
