@@ -123,11 +123,11 @@ class LqrWeights:
     """`lqr` and `preview`: state weights on (integral of the deviation [m s], deviation [m],
     heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
     `horizon_s` is the preview horizon (`preview` only). Defaults tuned on the nominal profile
-    with the filter's process noise (`dozer-tui tune`, seeds 1-3, through a calibration; were
-    1e5 and 1e6); the stress profile has its own."""
+    (tools/tune_controllers.py, seeds 1-3); the stress profile has its own. Tuned together with
+    the filter for calibrated runs: docs/examples/tuned-calibrated-nominal.toml."""
 
-    q_integral: float = 4.0e6
-    q_dev: float = 1.0e8
+    q_integral: float = 1.0e5
+    q_dev: float = 1.0e6
     q_heading: float = 1.0e3
     q_lag: float = 0.0
     r_kappa: float = 1.0
@@ -165,9 +165,8 @@ class ControllerConfig:
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
     # `dozer-tui tune --controller pid` through a simulator calibration, training seeds 1-3,
-    # true RMS (docs/controllers.md); were 8000 / 400 / 800, then kd 2230 before the filter's
-    # smoother process noise (0.01 rad/s), which wants more derivative
-    gains_precontrol: PidGains = PidGains(kp=8260.0, ki=466.0, kd=3677.0)
+    # true RMS (docs/controllers.md); were 8000 / 400 / 800
+    gains_precontrol: PidGains = PidGains(kp=8260.0, ki=466.0, kd=2230.0)
     # without pre-control the CG is guided: no prism offset to damp the loop, so the damping is
     # kd's (tools/tune_controllers.py on seeds 1-3, see docs/precontrol.md)
     gains_feedback_only: PidGains = PidGains(kp=6000.0, ki=8000.0, kd=8000.0)
@@ -195,11 +194,12 @@ class FilterConfig:
     sigma_meas_m: float = 0.0015
     sigma_cross_m: float = 0.0005
     sigma_speed_rel: float = 0.03  # process noise on the mean speed, fraction of v
-    # the turn rate's process noise: a floor plus a fraction of |omega|. Tuned with the laws'
-    # gains (`dozer-tui tune`, docs/controllers.md): were 0.05 and 0.05; a smoother estimate
-    # lets the LQR take its stiffer weights (the innovations' likelihood is higher too)
-    sigma_omega_base_radps: float = 0.01
-    sigma_omega_rel: float = 0.0
+    # the turn rate's process noise: a floor plus a fraction of |omega|, tuned on the simulator
+    # (floor and slip variability). Lower values, tuned with the laws' gains, track better through
+    # a calibration but much worse through the ideal map without one (docs/controllers.md,
+    # docs/examples/tuned-calibrated-*.toml)
+    sigma_omega_base_radps: float = 0.05
+    sigma_omega_rel: float = 0.05
     # first-order lag of the commanded speeds in the model (and the LQR forms'). Without a
     # calibration this documented default, a hobby drive's typical response, not the plant's;
     # a loaded calibration replaces it with the lag identified from its drives' starts
@@ -352,15 +352,11 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        # tuned jointly with the PID's gains through the seed-99 calibration (issue 23,
-        # docs/controllers.md): the mean slip as `filter fit` finds it and a coloured turn-rate
-        # state let the white turn-rate noise drop; no skid term (the calibrated map holds none;
-        # it did not lower the held-out error); true 1.280 -> 1.160 mm on held-out seeds
-        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.0106,
-                   "sigma_omega_rel": 0.0, "slip_mean": 0.036,
-                   "omega_bias_corr_s": 1.0, "sigma_omega_bias_radps": 0.02},
+        # for calibrated runs the filter's model terms and the PID tuned with them track better
+        # (docs/examples/tuned-calibrated-stress.toml, docs/controllers.md)
+        "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08},
         "controller": {
-            "gains_precontrol": {"kp": 15500.0, "ki": 850.0, "kd": 13100.0},  # tuned with it
+            "gains_precontrol": {"kp": 9160.0, "ki": 743.0, "kd": 5580.0},  # tuned the same way
             "gains_feedback_only": {"kp": 3000.0, "ki": 2400.0, "kd": 8000.0},
             # tools/tune_controllers.py on seeds 1-3 (docs/controllers.md)
             "stanley": {"k_heading_1pm": 30.0, "k_dev_1ps": 4.0},

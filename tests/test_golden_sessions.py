@@ -59,7 +59,7 @@ def test_calibration_matches_golden(name, tmp_path):
 GAIN_UP = """[controller.gains_precontrol]  # kp 0.1 % up (8260)
 kp = 8268.26
 ki = 466.0
-kd = 3677.0
+kd = 2230.0
 """
 PRISM_AHEAD = "[vehicle]\nprism_offset_m = 0.0701  # 0.1 mm further ahead than 0.07\n"
 
