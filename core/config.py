@@ -4,7 +4,8 @@ A TOML file mirrors the dataclass tree: top-level tables `[vehicle]`, `[plant]`,
 `[total_station]`, `[controller]`, `[controller.gains_precontrol]`, `[filter]`, `[voltage]`,
 `[run]`, `[trajectory]`, `[lab]`, `[calibration]`, `[sps930]`. Unknown tables or keys and values
 of the wrong type are errors that name the file and the key. Precedence: CLI > config file >
-simulator profile > defaults.
+the profile's settings for calibrated runs (when a calibration is loaded) > simulator profile >
+defaults.
 `overrides_at` and `value_at` are the one way between a dotted key (`run.laps`) and the tree.
 
 Longer than 600 lines: the dataclasses and BOUNDS, the range of every key, belong together.
@@ -124,7 +125,7 @@ class LqrWeights:
     heading error [rad], lag state [1/m]) and the input weight on the curvature command [1/m].
     `horizon_s` is the preview horizon (`preview` only). Defaults tuned on the nominal profile
     (tools/tune_controllers.py, seeds 1-3); the stress profile has its own. Tuned together with
-    the filter for calibrated runs: docs/examples/tuned-calibrated-nominal.toml."""
+    the filter for calibrated runs: CALIBRATED."""
 
     q_integral: float = 1.0e5
     q_dev: float = 1.0e6
@@ -160,7 +161,9 @@ class LawParams(tuple):
 class ControllerConfig:
     # a built-in law (core.controllers.CONTROLLERS) or a plug-in `package.module:Class` or
     # `path/to/file.py:Class`; `--controller NAME`
-    name: str = "pid"
+    # `preview`: the lowest held-out RMS in both profiles (with `lqr`, which it ties), with and
+    # without a calibration (docs/controllers.md); `pid` is the paper's law
+    name: str = "preview"
     precontrol: bool = True  # False: no feed-forward and the CG guided (`--no-precontrol`)
     feedforward: bool = True  # the curvature feed-forward (`--no-feedforward`)
     guided_point: str = ""  # "cg" or "prism"; "" = as the trajectory declares it
@@ -196,8 +199,8 @@ class FilterConfig:
     sigma_speed_rel: float = 0.03  # process noise on the mean speed, fraction of v
     # the turn rate's process noise: a floor plus a fraction of |omega|, tuned on the simulator
     # (floor and slip variability). Lower values, tuned with the laws' gains, track better through
-    # a calibration but much worse through the ideal map without one (docs/controllers.md,
-    # docs/examples/tuned-calibrated-*.toml)
+    # a calibration but much worse through the ideal map without one: CALIBRATED holds them
+    # (docs/controllers.md)
     sigma_omega_base_radps: float = 0.05
     sigma_omega_rel: float = 0.05
     # first-order lag of the commanded speeds in the model (and the LQR forms'). Without a
@@ -352,8 +355,7 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "sigma_radial_m": 0.003,
             "sigma_tangential_m": 0.001,
         },
-        # for calibrated runs the filter's model terms and the PID tuned with them track better
-        # (docs/examples/tuned-calibrated-stress.toml, docs/controllers.md)
+        # for calibrated runs the filter's model terms and stiffer laws track better: CALIBRATED
         "filter": {"sigma_meas_m": 0.003, "sigma_cross_m": 0.001, "sigma_omega_base_radps": 0.08},
         "controller": {
             "gains_precontrol": {"kp": 9160.0, "ki": 743.0, "kd": 5580.0},  # tuned the same way
@@ -363,6 +365,33 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             # retuned through a fitted calibration (docs/controllers.md, --calibrated)
             "lqr": {"q_integral": 1.0e5, "q_dev": 1.0e6, "q_heading": 300.0},
             "preview": {"q_integral": 1.0e5, "q_dev": 1.0e6, "q_heading": 300.0},
+        },
+    },
+}
+
+
+# Settings for runs through a loaded calibration, per profile: a layer over the profile's own
+# (under the config file and the command line). A calibrated map is right to about 1 % in
+# curvature, so the filter can trust its motion model (a low turn-rate process noise) and the
+# law can be stiffer; through the ideal map without a calibration (the plant's gauge, lag and
+# slip unknown) the same settings track much worse (docs/controllers.md, "Calibrated runs").
+# Found by `dozer-tui tune` / tools/tune_controllers.py through a seed-99 simulator calibration on
+# the training seeds 1-3; held out on 11-13, 21, 22.
+CALIBRATED: dict[str, dict[str, dict[str, Any]]] = {
+    "nominal": {
+        "filter": {"sigma_omega_base_radps": 0.01, "sigma_omega_rel": 0.0, "slip_mean": 0.025},
+        "controller": {"lqr": {"q_integral": 4.0e6, "q_dev": 1.0e8},
+                       "preview": {"q_integral": 4.0e6, "q_dev": 1.0e8}},
+    },
+    "stress": {
+        # the model's terms: the mean slip `filter fit` finds, a short-correlated turn-rate
+        # disturbance (the tracks' speed noise through the expanded gauge)
+        "filter": {"sigma_omega_base_radps": 0.0106, "sigma_omega_rel": 0.0, "slip_mean": 0.036,
+                   "omega_bias_corr_s": 0.1, "sigma_omega_bias_radps": 0.08},
+        "controller": {
+            "gains_precontrol": {"kp": 15500.0, "ki": 850.0, "kd": 13100.0},
+            "lqr": {"q_integral": 1.0e6, "q_dev": 2.0e7, "q_heading": 1.0e3},
+            "preview": {"q_integral": 1.0e6, "q_dev": 2.0e7, "q_heading": 1.0e3},
         },
     },
 }
@@ -718,8 +747,10 @@ def load_toml(path: str | Path) -> dict:
 
 
 def build_config(profile: str | None = None, config_file: str | Path | None = None,
-                 overrides: dict | None = None) -> Config:
-    """Defaults, then the simulator profile, then the TOML file, then CLI overrides; validated."""
+                 overrides: dict | None = None, calibrated: bool = False) -> Config:
+    """Defaults, then the simulator profile, then (`calibrated`: the run goes through a loaded
+    calibration) the profile's CALIBRATED settings, then the TOML file, then CLI overrides;
+    validated."""
     cfg = Config()
     check_bounds(cfg, "defaults")
     file_data = load_toml(config_file) if config_file else {}
@@ -730,6 +761,9 @@ def build_config(profile: str | None = None, config_file: str | Path | None = No
         raise ConfigError(f"unknown simulator profile '{profile}' (known: {', '.join(SIM_PROFILES)})")
     cfg = apply_overrides(cfg, SIM_PROFILES[profile], f"profile {profile}")
     check_bounds(cfg, f"profile {profile}")
+    if calibrated:
+        cfg = apply_overrides(cfg, CALIBRATED[profile], f"profile {profile}, calibrated")
+        check_bounds(cfg, f"profile {profile}, calibrated")
     if file_data:
         cfg = apply_overrides(cfg, file_data, f"{config_file}")
         check_bounds(cfg, f"{config_file}")

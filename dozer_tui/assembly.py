@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import Calibration, save_calibration
-from core.config import Config, to_dict
+from core.config import Config, ControllerConfig, to_dict
 from core.controllers import build_controller, law_record, resolve_law
 from core.interfaces import Clock, VirtualClock
 from core.session import SessionWriter, recover_crashed, software_version
@@ -84,7 +84,9 @@ def session_label(setup: Setup) -> str:
     c = setup.cfg
     parts = [setup.trajectory.name,
              "sim-" + c.run.sim_profile if setup.simulated else "hw",
-             *([resolve_law(c.controller.name).name] if c.controller.name != "pid" else []),
+             # the law's name unless it is the default
+             *([resolve_law(c.controller.name).name]
+               if c.controller.name != ControllerConfig.name else []),
              "ff" if c.controller.precontrol else "noff",
              "kf" if c.filter.enabled else "nokf",
              f"s{c.run.seed}"]

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from core.calibration import CalibrationError, load_calibration, resolve_calibration
-from core.config import BOUNDS, Bound, Config, build_config, overrides_at, value_at
+from core.config import BOUNDS, Bound, Config, ControllerConfig, build_config, overrides_at, value_at
 from core.controllers import CONTROLLERS
 from core.interfaces import ConfigError
 from core.session import resolve_sessions_dir
@@ -222,7 +222,7 @@ class RunOptions:
     precontrol: bool = True
     feedforward: bool = True
     guided_point: str = ""  # "" = the trajectory's
-    controller: str = "pid"
+    controller: str = ControllerConfig.name
     filter: bool = True
     config_file: str | None = None
     sessions_dir: Path = Path("sessions")
@@ -247,19 +247,22 @@ class RunOptions:
             raise ConfigError(f"--speed-factor {args.speed_factor:g} paces the simulator only: "
                               f"with real instruments (--total-station {args.total_station}) "
                               f"the run goes in real time; leave --speed-factor out")
+        sessions_dir = resolve_sessions_dir(args.sessions_dir)
+        calibration, calibration_ref = calibration_of(args.calibration, sessions_dir)
         cfg = build_config(profile=args.sim_profile, config_file=args.config,
-                           overrides=config_overrides(args))
+                           overrides=config_overrides(args),
+                           calibrated=calibration is not None or bool(args.calibrate))
         opts = cls(config_file=args.config, label=args.label or "", baud=args.baud,
                    box_port=args.box or "", sim_profile=cfg.run.sim_profile,
                    speed_factor=1.0 if args.speed_factor is None else float(args.speed_factor),
                    paced_batch=args.speed_factor is not None,
                    ascii=bool(args.ascii), mouse=not args.no_mouse, calibrate=bool(args.calibrate),
-                   sessions_dir=resolve_sessions_dir(args.sessions_dir), config=cfg,
+                   sessions_dir=sessions_dir, config=cfg, calibration=calibration,
+                   calibration_ref=calibration_ref,
                    **{name: value_at(cfg, key) for name, key in CHOICE_KEYS.items()})
         opts.config_choices = opts._choices()
         if args.total_station != "sim":
             opts.source, _, opts.ts_port = args.total_station.partition(":")
-        opts.calibration, opts.calibration_ref = calibration_of(args.calibration, opts.sessions_dir)
         return opts
 
     def to_config(self) -> Config:
@@ -270,13 +273,20 @@ class RunOptions:
         if self.config is None or choices != self.config_choices:
             self.config = build_config(profile=self.sim_profile, config_file=self.config_file,
                                        overrides=overrides_at(dict(zip(CHOICE_KEYS.values(),
-                                                                       choices[1:]))))
+                                                                       choices[2:]))),
+                                       calibrated=choices[1])
             self.config_choices = choices
         return self.config
 
+    @property
+    def calibrated(self) -> bool:
+        """The laps go through a calibration (a loaded one, or --calibrate's): the profile's
+        settings for calibrated runs apply (core.config.CALIBRATED)."""
+        return self.calibration is not None or self.calibrate
+
     def _choices(self) -> tuple:
-        """The profile and the config choices, in CHOICE_KEYS order."""
-        return (self.sim_profile, *(getattr(self, name) for name in CHOICE_KEYS))
+        """The profile, whether calibrated, and the config choices, in CHOICE_KEYS order."""
+        return (self.sim_profile, self.calibrated, *(getattr(self, name) for name in CHOICE_KEYS))
 
     @property
     def simulated(self) -> bool:

@@ -70,7 +70,8 @@ def test_the_controller_beats_no_control(tmp_path):
         "run": {"laps": 1, "excluded_laps": [], "max_duration_factor": 0.5,
                 "max_lateral_deviation_m": 10.0, "max_heading_error_rad": 4.0,
                 "floor_margin_m": 100.0},
-        "controller": {"precontrol": False, "gains_feedback_only": {"kp": 0.0, "ki": 0.0, "kd": 0.0}}})
+        "controller": {"name": "pid", "precontrol": False,
+                       "gains_feedback_only": {"kp": 0.0, "ki": 0.0, "kd": 0.0}}})
     res_off, summ_off, _ = run_simulated(off, tmp_path)
     assert res_off.status == "aborted"  # drove off the oval and never finished the lap
     assert summ["rms_mm"]["all"]["total"] < 3.0

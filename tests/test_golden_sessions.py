@@ -56,10 +56,8 @@ def test_calibration_matches_golden(name, tmp_path):
 
 # ---- the comparison catches a change of behaviour, and forgives rounding ---------------------
 
-GAIN_UP = """[controller.gains_precontrol]  # kp 0.1 % up (8260)
-kp = 8268.26
-ki = 466.0
-kd = 2230.0
+GAIN_UP = """[controller.preview]  # the default law's q_dev 0.1 % up (1e6)
+q_dev = 1.001e6
 """
 PRISM_AHEAD = "[vehicle]\nprism_offset_m = 0.0701  # 0.1 mm further ahead than 0.07\n"
 

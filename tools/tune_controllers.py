@@ -55,7 +55,8 @@ def evaluate(controller: str, profile: str, point: dict, seeds, laps: int, extra
     trues, meas = [], []
     for seed in seeds:
         cfg = build_config(profile, config_file=config_file,
-                           overrides=run_overrides(controller, point, seed, laps, extra, override))
+                           overrides=run_overrides(controller, point, seed, laps, extra, override),
+                           calibrated=calibration is not None)
         result, summary, path = run_simulated(cfg, tmp, calibration=calibration,
                                               per_cycle_files=False)
         if result.status != "completed":

@@ -22,11 +22,13 @@ def _scenario(tmp: Path, profile: str, precontrol: bool, seeds, calibration=None
               filter_on: bool = True) -> dict:
     totals, tables, trues = [], [], []
     for seed in seeds:
-        over = {"run": {"seed": seed, "laps": 4}, "controller": {"precontrol": precontrol},
+        # the paper's law: its PID with and without pre-control
+        over = {"run": {"seed": seed, "laps": 4},
+                "controller": {"name": "pid", "precontrol": precontrol},
                 "filter": {"enabled": filter_on}}
         if gauge is not None:
             over["controller"]["effective_gauge_m"] = gauge
-        cfg = build_config(profile, overrides=over)
+        cfg = build_config(profile, overrides=over, calibrated=calibration is not None)
         result, summary, _ = run_simulated(cfg, tmp / "rms", calibration=calibration)
         if result.status != "completed":
             return {"status": result.status, "reason": result.reason}
@@ -201,7 +203,7 @@ def bench_controllers(tmp: Path, seeds=CONTROLLER_SEEDS, laps: int = 4) -> dict:
             measured, true, compute, per_seed, estimate = [], [], [], [], []
             for seed in seeds:
                 cfg = build_config(profile, overrides={"run": {"seed": seed, "laps": laps},
-                                                       "controller": ctl})
+                                                       "controller": ctl}, calibrated=True)
                 result, summary, path = run_simulated(cfg, tmp / "controllers", calibration=cal)
                 if result.status != "completed":
                     rows[label] = {"status": result.status, "reason": result.reason}

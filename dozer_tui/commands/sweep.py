@@ -55,12 +55,12 @@ def handler(args) -> int:
     names = [p.name for p in params]
     if len(set(names)) != len(names):
         raise ConfigError(f"sweep: a parameter is given twice ({', '.join(names)})")
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     plan = SweepPlan(params, tuple(parse_seeds(args.seeds)), tuple(parse_profiles(args.sim_profile)),
-                     args.config, config_overrides(args))
+                     args.config, config_overrides(args), calibrated=calibration is not None)
     plan.check_size()  # counted before anything is built
     check_pool_arguments(args.jobs, args.scheduler)
     plan.combo_configs  # noqa: B018 - every key and value checked before the pool starts
-    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out)
     with sweep_folder(out, sweep_fingerprint(plan, calibration_ref)):
         pool = open_pool(args.jobs, args.scheduler)

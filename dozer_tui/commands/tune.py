@@ -82,8 +82,9 @@ def handler(args) -> int:
         raise ConfigError(f"--likelihood-weight must be 0 or more, got {args.likelihood_weight}")
     keys = [k.strip() for k in args.keys.split(",") if k.strip()] if args.keys else None
     tunables = search_space(args.controller, keys, with_filter=not args.law_only)
+    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     base = build_config(profile=args.sim_profile, config_file=args.config,
-                        overrides=config_overrides(args))
+                        overrides=config_overrides(args), calibrated=calibration is not None)
     scored = [lap for lap in range(1, base.run.laps + 1) if lap not in base.run.excluded_laps]
     if not scored:
         raise ConfigError(f"tune: with {base.run.laps} lap(s) every lap is left out of the RMS "
@@ -92,7 +93,6 @@ def handler(args) -> int:
     if not base.controller.precontrol and args.controller == "pid":
         raise ConfigError("--controller pid tunes [controller.gains_precontrol]: pre-control "
                           "is off in this configuration")
-    calibration, calibration_ref = calibration_of(args.calibration, args.sessions_dir)
     out = Path(args.out or f"tuned-{args.controller}-{args.sim_profile}.toml")
     pool = open_pool(args.jobs, args.scheduler)
     bar = ProgressBar(args.budget + 3, f"tune {args.controller}")

@@ -205,6 +205,7 @@ class SweepPlan:
     profiles: tuple[str, ...] = ("nominal",)
     config_file: str | None = None
     base: dict = dataclasses.field(default_factory=dict)  # overrides, e.g. {"run": {"laps": 2}}
+    calibrated: bool = False  # the runs go through a calibration: its settings layer applies
 
     def count(self) -> int:
         """The number of runs (counted, nothing built)."""
@@ -243,7 +244,7 @@ class SweepPlan:
                 try:
                     built[values, profile] = build_config(
                         profile=profile, config_file=self.config_file,
-                        overrides=self.overrides(values))
+                        overrides=self.overrides(values), calibrated=self.calibrated)
                 except ConfigError as exc:
                     where = ", ".join(f"{n}={cell_text(v)}" for n, v in values)
                     raise ConfigError(f"{where or 'the base settings'} (profile {profile}): "
@@ -262,6 +263,7 @@ class SweepPlan:
         file the runs read."""
         trajectories = sorted({cfg.run.trajectory for cfg in self.combo_configs.values()})
         return {"base": self.base, "config_file": self.config_file,
+                **({"calibrated": True} if self.calibrated else {}),
                 "config_sha256": file_digest(self.config_file),
                 "params": [p.name for p in self.params],
                 "keys": {p.name: list(p.keys) for p in self.params},
