@@ -379,7 +379,9 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 # the training seeds 1-3; held out on 11-13, 21, 22.
 CALIBRATED: dict[str, dict[str, dict[str, Any]]] = {
     "nominal": {
-        "filter": {"sigma_omega_base_radps": 0.01, "sigma_omega_rel": 0.0, "slip_mean": 0.025},
+        # what `filter fit` finds in three calibrated lap sessions (seeds 1-3), rounded
+        "filter": {"sigma_speed_rel": 0.006, "sigma_omega_base_radps": 0.007,
+                   "sigma_omega_rel": 0.0, "slip_mean": 0.022},
         "controller": {"lqr": {"q_integral": 4.0e6, "q_dev": 1.0e8},
                        "preview": {"q_integral": 4.0e6, "q_dev": 1.0e8}},
     },

@@ -136,3 +136,32 @@ def test_a_calibration_session_is_replayed_drive_by_drive_and_fitted(calibration
         assert not np.isin(first, scored).any()
     fit = fit_noise([rec], ("sigma_meas_m",), terms=("slip",), max_iter=3)
     assert "slip_mean" in fit.keys and 0.01 < fit.values["slip_mean"] < 0.04, fit.values
+
+
+def test_an_indefinite_hessian_gives_each_values_own_uncertainty_and_says_so(monkeypatch):
+    """A saddle (the gate's kink, a value the data hardly identify) has no joint uncertainty:
+    each value with a positive curvature of its own gets 1 / sqrt(H_ii), the others held."""
+    import core.estimation.noise_fit as nf
+
+    curv = {"sigma_meas_m": 400.0, "sigma_speed_rel": -25.0}  # d2 NLL / dx2 in log coordinates
+    at = {"sigma_meas_m": 0.0015, "sigma_speed_rel": 0.03}
+
+    def nll(recordings, values):
+        x = {k: math.log(values[k] / at[k]) for k in curv}
+        return 0.5 * sum(curv[k] * x[k] ** 2 for k in curv) + 3.0 * x["sigma_meas_m"] * \
+            x["sigma_speed_rel"], 1
+
+    monkeypatch.setattr(nf, "negative_log_likelihood", nll)
+    sigma, conditional = nf._x_sigmas([], dict(at), list(curv), {"n": 0})
+    assert conditional
+    assert sigma["sigma_meas_m"] == pytest.approx(1 / math.sqrt(400.0), rel=1e-3)
+    assert math.isnan(sigma["sigma_speed_rel"])
+    # a true minimum: the joint figures, not the conditional ones
+    curv["sigma_speed_rel"] = 25.0
+    sigma, conditional = nf._x_sigmas([], dict(at), list(curv), {"n": 0})
+    hess = np.array([[400.0, 3.0], [3.0, 25.0]])
+    joint = np.sqrt(np.diag(np.linalg.inv(hess)))
+    assert not conditional
+    assert sigma["sigma_meas_m"] == pytest.approx(joint[0], rel=1e-3)
+    assert sigma["sigma_speed_rel"] == pytest.approx(joint[1], rel=1e-3)
+    assert sigma["sigma_speed_rel"] > 1 / math.sqrt(25.0)  # the coupling widens it

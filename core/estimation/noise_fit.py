@@ -10,7 +10,10 @@ continuous. It needs the positions and the commands only, never the simulator's 
 The search runs on the logarithms of the positive values (relative steps) and on the signed
 ones (`slip_mean`, `icr_shift_m`) in units of their SCALE, bounded by core.config.BOUNDS; L-BFGS-B
 with forward differences. Uncertainty: the inverse Hessian of the negative log-likelihood in
-those coordinates at the optimum (central differences), carried back to the value.
+those coordinates at the optimum (central differences), carried back to the value. Where the
+Hessian is not positive definite (a flat or a saddle direction: the gate's kink, a value the
+data hardly identify), each value whose own curvature is positive gets its conditional
+uncertainty, 1 / sqrt(H_ii), the one it has with the others held, and says so.
 
 The model's terms (TERMS: the lag, the mean slip, the skid, the coloured turn-rate disturbance)
 join the fit one at a time, in the order asked, each only if it earns its place: a
@@ -115,6 +118,7 @@ class NoiseFit:
     message: str
     terms: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
+    conditional: bool = False  # sigma with the other values held (the Hessian not definite)
 
     def toml(self, keys: Sequence[str] | None = None) -> str:
         """A `[filter]` table for --config: the fitted values `keys` (default all) with their
@@ -137,7 +141,8 @@ class NoiseFit:
         for key in keys:
             v, s = self.values[key], self.sigma[key]
             note = "at its bound" if key in self.at_bound else (
-                f"+- {s:.2g}" if math.isfinite(s) else "uncertainty not determined")
+                f"+- {s:.2g}{' (others held)' if self.conditional else ''}"
+                if math.isfinite(s) else "uncertainty not determined")
             lines.append(f"{key} = {float(f'{v:.4g}')!r}  # {note}")
         return "\n".join(lines) + "\n"
 
@@ -193,9 +198,11 @@ def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *
     fitted = tuple(values)
     at_bound = tuple(k for k in fitted if _on_bound(k, values[k]))
     sigma = {k: math.nan for k in fitted}
+    conditional = False
     if uncertainty:
         free = [k for k in fitted if k not in at_bound]
-        sigma.update(_x_sigmas(recordings, values, free, counter))
+        x_sigma, conditional = _x_sigmas(recordings, values, free, counter)
+        sigma.update(x_sigma)
         sigma = {k: (s * (SCALE[k] if k in SCALE else values[k])) if math.isfinite(s)
                  else math.nan for k, s in sigma.items()}
     start_all = {**start, **_start_values(fcfg0, fitted)}
@@ -207,7 +214,7 @@ def fit_noise(recordings: Sequence[Recording], keys: Sequence[str] = FIT_KEYS, *
                     nll_start=nll0, nll=nll, updates=updates,
                     sessions=tuple(r.name for r in recordings), stats_before=before,
                     stats_after=after, evaluations=counter["n"], message=message,
-                    terms=tuple(notes))
+                    terms=tuple(notes), conditional=conditional)
 
 
 def _start_values(fcfg: FilterConfig, keys: Sequence[str], off_start: bool = False
@@ -265,12 +272,14 @@ def _values(keys: Sequence[str], x: np.ndarray) -> dict[str, float]:
 
 
 def _x_sigmas(recordings, values: dict[str, float], free: list[str], counter: dict
-              ) -> dict[str, float]:
+              ) -> tuple[dict[str, float], bool]:
     """Standard deviations of the `free` values in the search's coordinates (_to_x): the square
-    roots of the inverse Hessian's diagonal (central differences of step HESSIAN_STEP)."""
+    roots of the inverse Hessian's diagonal (central differences of step HESSIAN_STEP), and
+    False; where the Hessian is not positive definite the conditional ones, 1 / sqrt(H_ii)
+    (NaN where H_ii is not positive), and True."""
     n = len(free)
     if n == 0:
-        return {}
+        return {}, False
     x0 = np.array([_to_x(k, values[k]) for k in free])
     h = HESSIAN_STEP
 
@@ -292,11 +301,10 @@ def _x_sigmas(recordings, values: dict[str, float], free: list[str], counter: di
             # f(x+hi+hj) + f(x-hi-hj) = 2 f0 + h^2 (Hii + Hjj + 2 Hij) + O(h^4)
             hess[i, j] = hess[j, i] = ((fpp + fmm - 2.0 * f0) / h ** 2
                                        - hess[i, i] - hess[j, j]) / 2.0
-    try:
+    eig = np.linalg.eigvalsh(hess) if np.isfinite(hess).all() else np.array([-1.0])
+    if eig.min() > 0:
         cov = np.linalg.inv(hess)
-        eig = np.linalg.eigvalsh(hess)
-    except np.linalg.LinAlgError:
-        return {k: math.nan for k in free}
-    if eig.min() <= 0:  # not a minimum in every direction: no honest figure
-        return {k: math.nan for k in free}
-    return {k: math.sqrt(cov[i, i]) for i, k in enumerate(free)}
+        return {k: math.sqrt(cov[i, i]) for i, k in enumerate(free)}, False
+    # not a minimum in every direction: no joint figure; each value's own, the others held
+    return {k: 1.0 / math.sqrt(hess[i, i]) if hess[i, i] > 0 else math.nan
+            for i, k in enumerate(free)}, True

@@ -88,6 +88,9 @@ def handler(args) -> int:
         s = fit.sigma[key]
         err = "bound" if key in fit.at_bound else (f"{s:9.2g}" if math.isfinite(s) else "-")
         print(f"{key:<{width}}  {fit.start[key]:10.4g}  {fit.values[key]:10.4g}  {err:>9}")
+    if fit.conditional:
+        print("(+- with the other values held: the likelihood is flat or curved the other way in "
+              "some combination of them, so no joint uncertainty)")
     print()
     for label, st in (("before", fit.stats_before), ("after", fit.stats_after)):
         print(f"{label:<6} mean NIS {st['mean_nis']:.3f} (expected 2), outside the 95 % band "
