@@ -183,3 +183,24 @@ def test_the_estimation_modules_do_not_import_textual(module):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_replay_and_filter_fit_take_the_sessions_their_settings_the_same_way(capsys):
+    """--sessions-dir, --config and --calibration are declared once (dozer_tui.recordings) for
+    `sessions replay` and `filter fit`: the same names and metavars, a --sessions-dir given
+    before the command kept by both, after it taken by both."""
+    from dozer_tui.cli import build_parser
+
+    parser = build_parser()
+    for command in (["sessions", "replay", "S"], ["filter", "fit", "S"]):
+        args = parser.parse_args(["--sessions-dir", "before", *command])
+        assert (args.sessions_dir, args.config, args.calibration) == ("before", None, None)
+        args = parser.parse_args([*command, "--sessions-dir", "after", "--config", "c.toml",
+                                  "--calibration", "cal"])
+        assert (args.sessions_dir, args.config, args.calibration) == ("after", "c.toml", "cal")
+        with pytest.raises(SystemExit):
+            parser.parse_args([*command, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        for option in ("--sessions-dir DIR sessions folder (default: $DOZER_TUI_SESSIONS, else "
+                       "./sessions)", "--config FILE.toml settings", "--calibration NAME|FILE"):
+            assert option in text, (command, text)

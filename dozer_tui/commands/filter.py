@@ -10,6 +10,8 @@ from pathlib import Path
 
 from core.interfaces import ConfigError
 
+from ..recordings import add_recording_arguments, load_recordings
+
 # the terms that earned their place on the simulator (docs/estimation.md); skid and coloured
 # only on request
 DEFAULT_TERMS = ("lag", "slip")
@@ -25,17 +27,14 @@ def register(subparsers) -> None:
     fit = sub.add_parser("fit", help=text, description=text + ". Uses the positions and the "
                          "commands only (never a simulator's truth); sessions without the "
                          "filter are replayed with it.")
-    fit.add_argument("--sessions-dir", default=None, metavar="DIR",
-                     help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+    add_recording_arguments(
+        fit, config_help="settings over the sessions' own before the fit (its [filter] values "
+                         "are the start)",
+        calibration_help="steering calibration for the filter's motion model instead of the "
+                         "sessions' own")
     fit.add_argument("paths", nargs="+", metavar="SESSION", help="session folders or names")
     fit.add_argument("--out", metavar="FILE.toml", default="filter-fit.toml",
                      help="where the [filter] table goes (default filter-fit.toml)")
-    fit.add_argument("--config", metavar="FILE.toml",
-                     help="settings over the sessions' own before the fit (its [filter] "
-                          "values are the start)")
-    fit.add_argument("--calibration", metavar="NAME|FILE",
-                     help="steering calibration for the filter's motion model instead of the "
-                          "sessions' own")
     fit.add_argument("--keys", metavar="KEY,KEY",
                      help="the [filter] values to fit (default: sigma_meas_m, sigma_cross_m, "
                           "sigma_speed_rel, sigma_omega_base_radps, sigma_omega_rel)")
@@ -60,8 +59,6 @@ def register(subparsers) -> None:
 def handler(args) -> int:
     from core.estimation import FIT_KEYS, TERMS, fit_noise
     from core.files import atomic_write_text
-
-    from ..recordings import load_recordings
 
     if args.max_iter < 1:
         raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")

@@ -10,6 +10,8 @@ import math
 
 from core.interfaces import ConfigError
 
+from ..recordings import add_recording_arguments, load_recordings
+
 
 def register(subparsers) -> None:
     """Add `replay` to the actions of the `sessions` command (registered before this one)."""
@@ -21,15 +23,13 @@ def register(subparsers) -> None:
     parser = actions.add_parser("replay", help=text, description=text + ". With the run's own "
                                 "settings the replay reproduces the run's filtered states "
                                 "exactly; --config and --calibration replay it with others.")
-    parser.add_argument("--sessions-dir", default=argparse.SUPPRESS, metavar="DIR",
-                        help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+    add_recording_arguments(
+        parser,
+        config_help="settings applied over the session's own (e.g. the [filter] table "
+                    "`dozer-tui filter fit` wrote)",
+        calibration_help="steering calibration for the filter's motion model instead of the "
+                         "session's (its map and lag)")
     parser.add_argument("path", metavar="SESSION", help="session folder or its name")
-    parser.add_argument("--config", metavar="FILE.toml",
-                        help="settings applied over the session's own (e.g. the [filter] "
-                             "table `dozer-tui filter fit` wrote)")
-    parser.add_argument("--calibration", metavar="NAME|FILE",
-                        help="steering calibration for the filter's motion model instead of "
-                             "the session's (its map and lag)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for innovations.csv, track.csv, summary.json "
                              "(default SESSION/replay/)")
@@ -41,8 +41,6 @@ def handler(args) -> int:
 
     from core.estimation import innovation_stats, replay, truth_errors, write_replay
     from core.estimation.replay import NIS_BAND, WARMUP_UPDATES, reproduction
-
-    from ..recordings import load_recordings
 
     (rec,) = load_recordings(args, [args.path], require_filter=True)
     result = replay(rec)

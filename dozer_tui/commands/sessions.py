@@ -25,6 +25,8 @@ from core.session import (
 from core.session.reader import samples_cut_short
 from core.session.schema import KIND_CALIBRATION, session_kind
 
+from ..recordings import add_sessions_dir_argument
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("sessions",
@@ -34,9 +36,7 @@ def register(subparsers) -> None:
 
     def add(name: str, help_text: str, handler) -> argparse.ArgumentParser:
         action = sub.add_parser(name, help=help_text, description=help_text)
-        # SUPPRESS: a --sessions-dir given before the subcommand is not overwritten by a default.
-        action.add_argument("--sessions-dir", default=argparse.SUPPRESS, metavar="DIR",
-                            help="sessions folder (default: $DOZER_TUI_SESSIONS, else ./sessions)")
+        add_sessions_dir_argument(action)
         action.set_defaults(func=handler)
         return action
 
