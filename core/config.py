@@ -21,7 +21,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .files import read_bounded
+from .files import read_bounded, reading
 from .interfaces import ConfigError
 from .lab import MIN_SIDE_M
 
@@ -723,14 +723,8 @@ def load_toml(path: str | Path) -> dict:
     """The TOML file as a dict; ConfigError naming the file (and the line) if it cannot be read,
     is not UTF-8 or is not TOML."""
     file = Path(path)
-    try:
+    with reading(file, "config file", ConfigError):
         data = read_bounded(file, MAX_CONFIG_BYTES, "a config file")
-    except FileNotFoundError:
-        raise ConfigError(f"config file {file} does not exist") from None
-    except IsADirectoryError:
-        raise ConfigError(f"config file {file} is a folder") from None
-    except OSError as exc:
-        raise ConfigError(f"config file {file}: {exc.strerror or exc}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

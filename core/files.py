@@ -1,6 +1,7 @@
 """What every file this program writes shares: atomic replacement (fsync of the file and its
 folder), plain JSON from numpy values, and the UTC time stamps put in files and file names; and
-what every file it reads shares: a byte limit that holds for devices and pipes too."""
+what every file it reads shares: a byte limit that holds for devices and pipes too, and one
+wording for a file that cannot be read."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import math
 import os
 import stat
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, is_dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -193,3 +195,20 @@ def read_bounded(path: str | os.PathLike, limit_bytes: int, what: str) -> bytes:
     """The bytes of `path`, read as `open_bounded` reads them (at most `limit_bytes` + 1)."""
     with open_bounded(path, limit_bytes, what) as fh:
         return fh.read()
+
+
+@contextmanager
+def reading(path: str | os.PathLike, kind: str, error: type[Exception] = ConfigError,
+            missing: str = "") -> Iterator[None]:
+    """Around the reading of `path`: an OSError raised in the block becomes `error` (a
+    ConfigError, TrajectoryError, ...) in one line naming `kind` (e.g. "config file") and the
+    path: "KIND PATH does not exist" (then `missing`, e.g. what would do instead), "KIND PATH
+    is a folder, not a file", or "cannot read KIND PATH: reason"."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise error(f"{kind} {path} does not exist{missing}") from None
+    except IsADirectoryError:
+        raise error(f"{kind} {path} is a folder, not a file") from None
+    except OSError as exc:
+        raise error(f"cannot read {kind} {path}: {exc.strerror or exc}") from None

@@ -10,7 +10,7 @@ from dataclasses import MISSING
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text, dumps_json, first_non_finite, plain_json, read_bounded, utc_stamp
+from ..files import atomic_write_text, dumps_json, first_non_finite, plain_json, read_bounded, reading, utc_stamp
 from ..interfaces import ConfigError
 from .model import Calibration, CalibrationError, CurvePoint, DriveResult, MapChoice, SpeedCurve
 
@@ -173,12 +173,13 @@ def save_calibration(cal: Calibration, path: str | Path) -> Path:
 def load_calibration(path: str | Path) -> Calibration:
     """Read a calibration file; any problem is a CalibrationError naming the file."""
     path = Path(path)
+    with reading(path, "calibration file", CalibrationError):
+        data = read_bounded(path, 16 * 2**20, "a calibration file")
     try:
-        text = read_bounded(path, 16 * 2**20, "a calibration file").decode("utf-8")
-    except FileNotFoundError:
-        raise CalibrationError(f"calibration file {path} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"calibration file {path} cannot be read: {exc}") from None
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f"calibration file {path}: not UTF-8 text (byte {exc.start}); "
+                               f"re-run the calibration or restore the file") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..config import ControllerConfig, _coerce, to_dict
+from ..files import reading
 from ..interfaces import ConfigError
 from .base import ControlLawError, ControlOutput, LawSetup
 
@@ -259,10 +260,8 @@ def _load_file(where: str, spec: str):
 
 
 def _sha256(path: Path) -> str:
-    try:
+    with reading(path, "control law file", ConfigError):
         return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as exc:
-        raise ConfigError(f"the control law file {path}: {exc.strerror or exc}") from None
 
 
 def _check_interface(cls: type, spec: str) -> None:

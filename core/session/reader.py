@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis import summary_from_columns
+from ..files import reading
 from .schema import (
     EVENTS,
     KIND_CALIBRATION,
@@ -88,10 +89,8 @@ def read_csv_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], list
     path = Path(path)
     if not path.exists():
         return {}, []
-    try:
+    with reading(path, "session file", SessionError):
         text = _complete_text(path)
-    except OSError as exc:
-        raise SessionError(f"cannot read {path}: {exc.strerror or exc}") from None
     try:
         rows = list(csv.reader(io.StringIO(text)))
     except csv.Error as exc:
@@ -160,10 +159,8 @@ def read_events(path: str | os.PathLike, skipped: list[int] | None = None) -> li
     path = Path(path)
     if not path.exists():
         return []
-    try:
+    with reading(path, "session file", SessionError):
         text = _complete_text(path)
-    except OSError as exc:
-        raise SessionError(f"cannot read {path}: {exc.strerror or exc}") from None
     events = []
     for i, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -183,14 +180,14 @@ def read_events(path: str | os.PathLike, skipped: list[int] | None = None) -> li
 
 def read_json(path: Path) -> Any:
     """A JSON file; SessionError naming the file and line if it is missing or not JSON."""
+    with reading(path, "session file", SessionError):
+        data = path.read_bytes()
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SessionError(f"{path} does not exist") from None
+        return json.loads(data.decode("utf-8"))
     except json.JSONDecodeError as exc:
         raise SessionError(f"{path}, line {exc.lineno}: not valid JSON ({exc.msg})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SessionError(f"cannot read {path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SessionError(f"{path}: not UTF-8 text at byte {exc.start}") from None
 
 
 def read_summary(path: Path) -> dict:

@@ -32,7 +32,7 @@ from xml.parsers import expat
 
 import numpy as np
 
-from ..files import atomic_write_text, open_bounded
+from ..files import atomic_write_text, open_bounded, reading
 from ..interfaces import ConfigError
 from ..numeric import wrap_pi
 from .alignment import Alignment
@@ -238,16 +238,11 @@ def _parse(path: Path, wanted: str | None = None) -> _TreeBuilder:
     parser.EntityDeclHandler = refuse("an ENTITY")
     parser.ExternalEntityRefHandler = refuse("an external entity")
     try:
-        with open_bounded(path, MAX_FILE_BYTES, "a LandXML file") as fh:
+        with reading(path, "LandXML file", LandXMLError), \
+                open_bounded(path, MAX_FILE_BYTES, "a LandXML file") as fh:
             while chunk := fh.read(_CHUNK_BYTES):
                 parser.Parse(chunk, False)
             parser.Parse(b"", True)
-    except FileNotFoundError:
-        raise LandXMLError(f"LandXML file {path} not found") from None
-    except IsADirectoryError:
-        raise LandXMLError(f"LandXML file {path} is a directory") from None
-    except OSError as exc:
-        raise LandXMLError(f"cannot read LandXML file {path}: {exc.strerror}") from None
     except expat.ExpatError as exc:
         raise LandXMLError(f"{path}:{exc.lineno}: not well-formed XML ({expat.ErrorString(exc.code)})") from None
     return tree  # expat refuses a file without an element: the root is there

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ..files import open_bounded
+from ..files import open_bounded, reading
 from ..numeric import wrap_pi
 from .alignment import AlignmentError, Design
 from .closure import DEFAULT_TOLERANCE, Closure, ClosureTolerance, repeated_point
@@ -74,18 +74,12 @@ def _is_number(tok: str) -> bool:
 
 def _open_text(path: Path):
     """The file opened for reading text; TrajectoryError naming it if that fails."""
-    try:
+    with reading(path, "trajectory file", TrajectoryError,
+                 missing=f" (built-ins: {', '.join(builtin_names())})"):
         size = path.stat().st_size
         # a byte-order mark (Excel's "CSV UTF-8") is dropped
         fh = open_bounded(path, MAX_FILE_BYTES, "a point file", text=True, max_line_bytes=2**16,
                           encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise TrajectoryError(f"trajectory file {path} not found "
-                              f"(built-ins: {', '.join(builtin_names())})") from None
-    except IsADirectoryError:
-        raise TrajectoryError(f"trajectory file {path} is a directory") from None
-    except OSError as exc:
-        raise TrajectoryError(f"cannot read trajectory file {path}: {exc.strerror}") from None
     if size > MAX_FILE_BYTES:
         fh.close()
         raise TrajectoryError(f"{path}: {size / 2**20:.0f} MiB is more than a point file may hold "
@@ -125,7 +119,7 @@ def _read_point_file(path: Path) -> dict:
     ended = True  # the last row's line had its line end
     declared: tuple[int, int] | None = None  # (points, line) of a point_count comment
     isfinite = math.isfinite
-    with _open_text(path) as fh:
+    with _open_text(path) as fh, reading(path, "trajectory file", TrajectoryError):
         try:
             for lineno, raw in enumerate(fh, start=1):
                 ended = raw.endswith("\n")
@@ -174,8 +168,6 @@ def _read_point_file(path: Path) -> dict:
                 last_row = (lineno, line)
         except UnicodeDecodeError as exc:
             raise TrajectoryError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from None
-        except OSError as exc:
-            raise TrajectoryError(f"cannot read trajectory file {path}: {exc.strerror}") from None
 
     if lines and not ended and last_row[0] == lineno:
         raise TrajectoryError(f"{path}:{lineno}: the last line has no line end: was the file cut "

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from core.config import Config, build_config, overrides_at, value_at
+from core.files import reading
 from core.interfaces import ConfigError
 
 # Names that stand for several config keys set to one value. The anticipation distance is the
@@ -278,10 +279,7 @@ def file_digest(path: str | None) -> str | None:
     if not path:
         return None
     digest = hashlib.sha256()
-    try:
-        with open(path, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                digest.update(block)
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    with reading(path, "file", ConfigError), open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
     return digest.hexdigest()
