@@ -8,13 +8,12 @@ of the direction of travel. Stations s are arc lengths in metres from the start 
 
 from __future__ import annotations
 
-import math
-import os
 from typing import Protocol
 
 import numpy as np
 
 from ..interfaces import ConfigError
+from ..limits import env_limit
 
 SEGMENT_TYPES = ("straight", "clothoid", "circle")
 KAPPA_ZERO_1PM = 1e-12  # a curvature below this is a straight line (no division by it)
@@ -40,15 +39,7 @@ class TrajectoryError(ConfigError):
 def max_path_length_m() -> float:
     """The longest path [m]: MAX_PATH_ENV [km] when set to a positive number, else
     MAX_PATH_LENGTH_M."""
-    text = os.environ.get(MAX_PATH_ENV, "").strip()
-    if not text:
-        return MAX_PATH_LENGTH_M
-    try:
-        km = float(text)
-    except ValueError:
-        km = math.nan
-    if not (0.0 < km < math.inf):
-        raise TrajectoryError(f"{MAX_PATH_ENV}={text!r}: expected a positive number of km")
+    km = env_limit(MAX_PATH_ENV, MAX_PATH_LENGTH_M / 1e3, float, TrajectoryError, unit="km")
     return km * 1e3
 
 

@@ -9,7 +9,6 @@ import functools
 import hashlib
 import itertools
 import math
-import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 from core.config import Config, build_config, overrides_at, value_at
 from core.files import reading
 from core.interfaces import ConfigError
+from core.limits import env_limit
 
 # Names that stand for several config keys set to one value. The anticipation distance is the
 # prism offset the software assumes (vehicle) and the one the simulated dozer carries (plant).
@@ -41,16 +41,7 @@ def limit(what: str) -> int:
     """The bound on `what` (runs in a grid, values per parameter, seeds): its environment
     variable if set to a whole number >= 1, else the default."""
     env, default = LIMITS[what]
-    text = os.environ.get(env, "").strip()
-    if not text:
-        return default
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise ConfigError(f"{env}={text!r}: expected a whole number of at least 1")
-    return value
+    return env_limit(env, default, int)
 
 
 def _over_limit(what: str, count: int, where: str) -> ConfigError:

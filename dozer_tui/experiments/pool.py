@@ -20,6 +20,7 @@ from typing import Any
 
 from core.config import Config
 from core.interfaces import ConfigError
+from core.limits import env_limit
 
 from .run import RunJob, run_job
 
@@ -173,15 +174,7 @@ JOBS_PER_CORE = 4  # --jobs at most this many times the cores (DOZER_TUI_MAX_JOB
 
 
 def max_jobs() -> int:
-    text = os.environ.get("DOZER_TUI_MAX_JOBS", "").strip()
-    if text:
-        try:
-            if int(text) >= 1:
-                return int(text)
-        except ValueError:
-            pass
-        raise ConfigError(f"DOZER_TUI_MAX_JOBS={text!r}: expected a whole number of at least 1")
-    return JOBS_PER_CORE * (os.cpu_count() or 1)
+    return env_limit("DOZER_TUI_MAX_JOBS", JOBS_PER_CORE * (os.cpu_count() or 1), int)
 
 
 SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
