@@ -144,6 +144,24 @@ async def test_help_is_a_two_column_table_that_fits_80x24(tmp_path):
         await wait_until(pilot, lambda: not isinstance(app.screen, HelpScreen))
 
 
+async def test_the_help_and_the_log_are_one_frame_closed_by_escape_q_or_their_key(tmp_path):
+    """Both are a TextModal (one bordered scroll box): the same keys close them."""
+    from dozer_tui.tui.screens.message_log import MessageLogScreen
+    from dozer_tui.tui.screens.text_modal import TextModal
+
+    app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
+    async with app.run_test(size=(80, 24)) as pilot:
+        for key, screen in (("f1", HelpScreen), ("f8", MessageLogScreen)):
+            assert issubclass(screen, TextModal)
+            for close in ("escape", "q", key):
+                await pilot.press(key)
+                await wait_until(pilot, lambda: isinstance(app.screen, screen))  # noqa: B023
+                box = app.screen.box
+                assert box.styles.border_top[0] == "round" and box.region.bottom <= 24
+                await pilot.press(close)
+                await wait_until(pilot, lambda: not isinstance(app.screen, TextModal))
+
+
 async def test_status_messages_go_to_the_status_bar_and_errors_also_toast(tmp_path):
     app = DozerApp(RunOptions(sessions_dir=tmp_path), install_signals=False)
     async with app.run_test(size=(80, 24)) as pilot:

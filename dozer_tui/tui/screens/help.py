@@ -5,11 +5,9 @@ from __future__ import annotations
 import textwrap
 
 from rich.text import Text
-from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import VerticalScroll
-from textual.screen import ModalScreen
-from textual.widgets import Static
+
+from .text_modal import TextModal
 
 # (key, what it does) per screen; a heading row has an empty key. Two columns of these fit 80x24.
 HELP_LEFT = [
@@ -85,22 +83,16 @@ def help_text(columns: int = 2) -> Text:
     return out
 
 
-class HelpScreen(ModalScreen):
-    BINDINGS = [Binding("escape", "dismiss", "Close"), Binding("q", "dismiss", "Close", show=False),
-                Binding("f1", "dismiss", "Close", show=False)]
+class HelpScreen(TextModal):
+    BINDINGS = [Binding("f1", "dismiss", "Close", show=False)]
+    TEXT_ID = "help-table"
 
     DEFAULT_CSS = """
-    HelpScreen { align: center middle; }
-    HelpScreen VerticalScroll { width: 80; max-width: 100%; height: auto; max-height: 100%;
-                                border: round $primary; background: $surface; padding: 0 1; }
+    HelpScreen VerticalScroll { width: 80; max-width: 100%; height: auto; max-height: 100%; }
     """
 
-    def compose(self) -> ComposeResult:
-        with VerticalScroll():
-            yield Static(help_text(self._columns()), id="help-table")
-
-    def _columns(self) -> int:
-        return 2 if self.app.size.width >= TWO_COLUMNS_MIN_WIDTH else 1
+    def text(self) -> Text:
+        return help_text(2 if self.app.size.width >= TWO_COLUMNS_MIN_WIDTH else 1)
 
     def on_resize(self) -> None:
-        self.query_one("#help-table", Static).update(help_text(self._columns()))
+        self.show_text()

@@ -4,11 +4,9 @@ newest in one line), newest last, with its time and severity. F8 opens and close
 from __future__ import annotations
 
 from rich.text import Text
-from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import VerticalScroll
-from textual.screen import ModalScreen
-from textual.widgets import Static
+
+from .text_modal import TextModal
 
 SEVERITY_STYLE = {"information": "", "warning": "yellow", "error": "bold red"}
 
@@ -29,28 +27,25 @@ def log_text(entries) -> Text:
     return out
 
 
-class MessageLogScreen(ModalScreen):
-    BINDINGS = [Binding("escape", "dismiss", "Close"), Binding("q", "dismiss", "Close", show=False),
-                Binding("f8", "dismiss", "Close", show=False)]
+class MessageLogScreen(TextModal):
+    BINDINGS = [Binding("f8", "dismiss", "Close", show=False)]
+    BOX_ID, TEXT_ID = "log-box", "log"
 
     DEFAULT_CSS = """
-    MessageLogScreen { align: center middle; }
-    MessageLogScreen VerticalScroll { width: 100%; height: 100%; border: round $primary;
-                                      background: $surface; padding: 0 1; }
+    MessageLogScreen VerticalScroll { width: 100%; height: 100%; }
     """
 
-    def compose(self) -> ComposeResult:
-        with VerticalScroll(id="log-box"):
-            yield Static(log_text(self.app.message_log), id="log")
+    def text(self) -> Text:
+        return log_text(self.app.message_log)
 
     def on_mount(self) -> None:
         self._shown = self.app.status_serial
-        self.query_one("#log-box", VerticalScroll).scroll_end(animate=False)
+        self.box.scroll_end(animate=False)
         self.set_interval(0.5, self._sync)
 
     def _sync(self) -> None:
         """Messages that come while the log is open are added (newest last)."""
         if self.app.status_serial != self._shown:
             self._shown = self.app.status_serial
-            self.query_one("#log", Static).update(log_text(self.app.message_log))
-            self.query_one("#log-box", VerticalScroll).scroll_end(animate=False)
+            self.show_text()
+            self.box.scroll_end(animate=False)
