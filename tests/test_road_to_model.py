@@ -226,21 +226,15 @@ def test_trajectory_show_gives_the_transform_and_design_stations(tmp_path, capsy
 async def test_the_trajectory_screen_brings_the_road_onto_the_floor(tmp_path):
     import functools
 
-    from textual.widgets import Input, Static
+    from textual.widgets import Input
+    from tuihelp import on_trajectory_screen
     from waits import wait_until_ui
 
     from dozer_tui.options import RunOptions, setup_for
-    from dozer_tui.tui.app import DozerApp
 
     wait_until = functools.partial(wait_until_ui, timeout=10.0)
     options = RunOptions(sessions_dir=tmp_path, trajectory=str(road_file(tmp_path)))
-    app = DozerApp(options, install_signals=False)
-    async with app.run_test(size=(80, 24)) as pilot:
-        await pilot.press("f4")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
-        info = app.screen.query_one("#info", Static)
-        text = lambda: str(info.render())  # noqa: E731
-        await wait_until(pilot, lambda: "elements" in text())
+    async with on_trajectory_screen(options) as (app, pilot, text):
         assert "does not fit the floor: it is " in text() and "times too large" in text(), text()
         scale = app.screen.query_one("#scale", Input)
         scale.value = "14"  # refused as typed, never kept

@@ -6,66 +6,21 @@ from __future__ import annotations
 import json
 import os
 import re
-import shlex
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
-from waits import DEADLINE_FACTOR
+from tuihelp import Tmux, footer, wait_footer
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
-
-
-class Tmux:
-    """One tmux server on a private socket, so the user's own tmux is never touched."""
-
-    def __init__(self, name: str) -> None:
-        self.socket = name
-        self.session = name
-
-    def run(self, *args: str, check: bool = True) -> str:
-        out = subprocess.run(["tmux", "-L", self.socket, *args], capture_output=True, text=True,
-                             timeout=10)
-        if check and out.returncode != 0:
-            raise AssertionError(f"tmux {' '.join(args)}: {out.stderr.strip()}")
-        return out.stdout
-
-    def start(self, command: str, width: int, height: int) -> None:
-        self.run("new-session", "-d", "-s", self.session, "-x", str(width), "-y", str(height),
-                 command)
-
-    def keys(self, *keys: str) -> None:
-        self.run("send-keys", "-t", self.session, *keys)
-
-    def screen(self) -> str:
-        return self.run("capture-pane", "-p", "-t", self.session, check=False)
-
-    def wait_for(self, text: str, timeout: float = 20.0) -> str:
-        deadline = time.monotonic() + timeout * DEADLINE_FACTOR
-        while True:
-            screen = self.screen()
-            if text in screen:
-                return screen
-            if time.monotonic() > deadline:
-                raise AssertionError(f"{text!r} did not appear within {timeout * DEADLINE_FACTOR:g} s; "
-                                     f"screen:\n{screen}")
-            time.sleep(0.1)
-
-    def kill(self) -> None:
-        self.run("kill-server", check=False)
 
 
 def test_a_lap_started_and_quit_in_a_real_terminal(tmp_path):
     sessions = tmp_path / "sessions"
     tmux = Tmux(f"dozer-tui-test-{os.getpid()}")
-    cmd = " ".join(shlex.quote(a) for a in (
-        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(sessions), "--speed-factor", "10",
-        "--laps", "1", "--speed", "0.2"))
-    env = f"cd {shlex.quote(str(Path(__file__).resolve().parent.parent))} && "
-    tmux.start(f"{env}{cmd}; echo EXIT=$?; sleep 60", 100, 30)
+    tmux.start_dozer(["--sessions-dir", str(sessions), "--speed-factor", "10", "--laps", "1",
+                      "--speed", "0.2"], 100, 30)
     try:
         tmux.wait_for("Connect: where positions come from")
         screen = tmux.wait_for("Simulator")  # the rest of the screen draws a moment later
@@ -95,10 +50,8 @@ def test_closing_the_terminal_mid_run_stops_safely(tmp_path):
     """tmux kill-session sends SIGHUP, as a dropped SSH connection does without tmux."""
     sessions = tmp_path / "sessions"
     tmux = Tmux(f"dozer-tui-hup-{os.getpid()}")
-    cmd = " ".join(shlex.quote(a) for a in (
-        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(sessions), "--speed-factor", "5",
-        "--laps", "1", "--speed", "0.2"))
-    tmux.start(f"cd {shlex.quote(str(Path(__file__).resolve().parent.parent))} && {cmd}", 100, 30)
+    tmux.start_dozer(["--sessions-dir", str(sessions), "--speed-factor", "5", "--laps", "1",
+                      "--speed", "0.2"], 100, 30, then="")
     try:
         tmux.wait_for("Connect: where positions come from")
         tmux.keys("F5")
@@ -135,40 +88,20 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _footer(screen: str) -> str:
-    lines = [line for line in screen.splitlines() if line.strip()]
-    return lines[-1] if lines else ""
-
-
-def _wait_footer(tmux: Tmux, text: str = "q Quit", timeout: float = 20.0) -> str:
-    """The screen once its last line (the footer, drawn after the body) holds `text`."""
-    deadline = time.monotonic() + timeout
-    while True:
-        screen = tmux.screen()
-        if text in _footer(screen):
-            return screen
-        if time.monotonic() > deadline:
-            raise AssertionError(f"footer without {text!r}:\n{screen}")
-        time.sleep(0.1)
-
-
 def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
     """Issue 14's truncations, read off a real 80x24 terminal: each label whole, `q Quit` in
     every footer, help from the top, a completed run's Live numbers, the Sessions columns."""
     sessions = tmp_path / "sessions"
     tmux = Tmux(f"dozer-tui-80x24-{os.getpid()}")
-    cmd = " ".join(shlex.quote(a) for a in (
-        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(sessions), "--speed-factor", "20",
-        "--laps", "1", "--speed", "0.2"))
-    tmux.start(f"cd {shlex.quote(str(Path(__file__).resolve().parent.parent))} && {cmd}; "
-               "echo EXIT=$?; sleep 60", 80, 24)
+    tmux.start_dozer(["--sessions-dir", str(sessions), "--speed-factor", "20", "--laps", "1",
+                      "--speed", "0.2"], 80, 24)
     try:
         screen = tmux.wait_for("Connect: where positions come from")
-        assert "F2-F7 screens" in _footer(_wait_footer(tmux))
+        assert "F2-F7 screens" in footer(wait_footer(tmux))
         tmux.keys("F3")
         tmux.wait_for("[ ] ask before each drive")
-        screen = _wait_footer(tmux, "l Library")
-        assert "q Quit" in _footer(screen)
+        screen = wait_footer(tmux, "l Library")
+        assert "q Quit" in footer(screen)
         assert "[x] extend p to the library" in screen
         assert "p values %, comma-separated" in screen
         assert " 60,70,80,90,95,105,110,120,130,140\n" in screen + "\n"  # the field, whole
@@ -176,8 +109,8 @@ def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
         tmux.wait_for("none: ideal eq. (9)")
         tmux.keys("F4")
         tmux.wait_for("[x] Pre-control (feed-forward) ")
-        screen = _wait_footer(tmux, "l File")
-        assert "[x] Kalman filter" in screen and "q Quit" in _footer(screen)
+        screen = wait_footer(tmux, "l File")
+        assert "[x] Kalman filter" in screen and "q Quit" in footer(screen)
         screen = tmux.wait_for("kappa1")  # the segment table's last column, whole
         assert "at m   len m  kappa0  kappa1" in screen
         assert "kappa0/1: curvature at start/end [1/m]" in screen
@@ -192,8 +125,8 @@ def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
         tmux.wait_for("press s to start")
         tmux.keys("s")
         screen = tmux.wait_for("left out: lap 1 (e)", timeout=40)  # the Summary, after the run
-        screen = _wait_footer(tmux, "e Lap 1")
-        assert "deviations [mm]" in screen and "q Quit" in _footer(screen)
+        screen = wait_footer(tmux, "e Lap 1")
+        assert "deviations [mm]" in screen and "q Quit" in footer(screen)
         assert "run completed: 1 laps driven" in screen  # the status bar
         tmux.keys("F5")
         screen = tmux.wait_for("phase       completed")
@@ -205,12 +138,12 @@ def test_labels_are_whole_at_80x24_on_every_screen(tmp_path):
         assert "total     " in screen  # the last of the numbers, not pushed below the fold
         tmux.keys("F7")
         tmux.wait_for(" calib. ")
-        screen = _wait_footer(tmux, "o Open")
+        screen = wait_footer(tmux, "o Open")
         header = next(line for line in screen.splitlines() if " calib. " in line)
         for label in ("date", "session", "outcome", "laps", "RMS", "true"):
             assert f" {label} " in header + " ", (label, header)
         assert re.search(r" oval_nominal_ff_kf_s1 +ideal +done +1 ", screen), screen
-        assert "q Quit" in _footer(screen)
+        assert "q Quit" in footer(screen)
         tmux.keys("q")
         tmux.wait_for("EXIT=0", timeout=10)
     finally:

@@ -1,20 +1,17 @@
 """Keyboard only, in a real 80x24 terminal (issue 20, item 6): Connect -> Trajectory -> Live with
 Tab, ctrl+u and typing; each value lands in the field it was typed for, every Tab stop is drawn
 as focused (underlined: it reads without colour), and a failing value is marked and refused.
-Skipped where tmux is not installed (the harness of test_tui_tmux)."""
+Skipped where tmux is not installed (the harness of tests/tuihelp.py)."""
 
 from __future__ import annotations
 
 import os
 import re
-import shlex
 import shutil
-import sys
 import time
-from pathlib import Path
 
 import pytest
-from test_tui_tmux import Tmux, _footer
+from tuihelp import Tmux, footer
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 
@@ -69,10 +66,7 @@ def retype(tmux: Tmux, field: str, text: str) -> None:
 
 def test_tab_only_from_connect_to_live_types_into_the_intended_fields(tmp_path):
     tmux = Tmux(f"dozer-tui-focus-{os.getpid()}")
-    cmd = " ".join(shlex.quote(a) for a in (
-        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(tmp_path / "sessions")))
-    root = shlex.quote(str(Path(__file__).resolve().parent.parent))
-    tmux.start(f"cd {root} && {cmd}; sleep 30", 80, 24)
+    tmux.start_dozer(["--sessions-dir", str(tmp_path / "sessions")], 80, 24, then="sleep 30")
     try:
         tmux.wait_for("Connect: where positions come from")
         focus_is(tmux, "Simulator")  # the first field has the focus, drawn
@@ -105,7 +99,7 @@ def test_tab_only_from_connect_to_live_types_into_the_intended_fields(tmp_path):
             focus_is(tmux, stop)  # the checkboxes keep label and state when focused
         screen = tmux.screen()
         assert re.search(r"Laps\s+2\s", screen) and re.search(r"Speed m/s\s+0\.12\s", screen)
-        assert "q Quit" in _footer(screen) and _footer(screen).rstrip().endswith("q Quit")
+        assert "q Quit" in footer(screen) and footer(screen).rstrip().endswith("q Quit")
         tmux.keys("Enter")
         screen = tmux.wait_for("press s to start")
         settings = " ".join(screen.split())

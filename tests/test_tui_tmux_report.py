@@ -3,7 +3,8 @@ tmux on the simulator (paced at 1000x, so that a 2-lap run takes seconds) drives
 Summary; `e` takes lap 1 in and `p` writes the report, whose tables equal the numbers read off
 the screen; another session opened from the Sessions list shows its own lap choice (its
 manifest's); an open LandXML path run to completion has numbers, not `-`, in the Summary, in its
-report.md and in `--batch`. Skipped where tmux is not installed (the harness of test_tui_tmux)."""
+report.md and in `--batch`. Skipped where tmux is not installed (the harness of
+tests/tuihelp.py)."""
 
 from __future__ import annotations
 
@@ -12,15 +13,13 @@ import io
 import json
 import os
 import re
-import shlex
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
 from test_numbers_agree import open_landxml, report_table
-from test_tui_tmux import Tmux, _wait_footer
 from test_tui_tmux_focus import focus_is
+from tuihelp import Tmux, wait_footer
 
 from core.analysis import CELL_KEYS
 from dozer_tui.cli import main
@@ -66,11 +65,8 @@ def test_report_equals_the_screen_lap_choices_stay_own_and_an_open_path_has_numb
     _, other = batch(sessions, "--laps", "2", "--seed", "2")  # a session of its own choice
     xml = open_landxml(tmp_path)
     tmux = Tmux(f"dozer-tui-report-{os.getpid()}")
-    cmd = " ".join(shlex.quote(a) for a in (
-        sys.executable, "-m", "dozer_tui", "--sessions-dir", str(sessions), "--laps", "2",
-        "--seed", "1", "--speed-factor", "1000"))
-    root = shlex.quote(str(Path(__file__).resolve().parent.parent))
-    tmux.start(f"cd {root} && {cmd}; echo EXIT=$?; sleep 60", 80, 24)
+    tmux.start_dozer(["--sessions-dir", str(sessions), "--laps", "2", "--seed", "1",
+                      "--speed-factor", "1000"], 80, 24)
     try:
         tmux.wait_for("Connect: where positions come from")
         tmux.keys("F5")
@@ -103,7 +99,7 @@ def test_report_equals_the_screen_lap_choices_stay_own_and_an_open_path_has_numb
         # an open LandXML path, loaded on Trajectory, driven to completion
         tmux.keys("F4")
         tmux.wait_for("Trajectory and run settings")
-        _wait_footer(tmux, "l File")
+        wait_footer(tmux, "l File")
         tmux.keys("l")
         focus_is(tmux, "points.csv")  # typed before the focus moved, `n` would be Next
         tmux.run("send-keys", "-t", tmux.session, "-l", str(xml))

@@ -6,11 +6,11 @@ from __future__ import annotations
 import functools
 
 from test_trajectory_design import _surveyed, two_alignments
-from textual.widgets import DataTable, Input, Static
+from textual.widgets import DataTable, Input
+from tuihelp import on_trajectory_screen
 from waits import wait_until_ui
 
 from dozer_tui.options import RunOptions
-from dozer_tui.tui.app import DozerApp
 
 wait_until = functools.partial(wait_until_ui, timeout=10.0)
 
@@ -20,13 +20,7 @@ async def test_landxml_by_name_then_a_fitted_file_with_its_residuals(tmp_path):
     strict = tmp_path / "strict.toml"
     strict.write_text("[run]\nmax_fit_residual_m = 0.0001\n")
     options = RunOptions(sessions_dir=tmp_path, trajectory=str(two), alignment="B")
-    app = DozerApp(options, install_signals=False)
-    async with app.run_test(size=(80, 24)) as pilot:
-        await pilot.press("f4")
-        await wait_until(pilot, lambda: type(app.screen).__name__ == "TrajectoryScreen")
-        info = app.screen.query_one("#info", Static)
-        text = lambda: str(info.render())  # noqa: E731
-        await wait_until(pilot, lambda: "elements" in text())
+    async with on_trajectory_screen(options) as (app, pilot, text):
         assert "8 elements, LandXML alignment 'B'" in text()
         assert app.screen.query_one("#alignment", Input).value == "B"
         app.screen.query_one("#path", Input).value = str(survey)
@@ -39,7 +33,8 @@ async def test_landxml_by_name_then_a_fitted_file_with_its_residuals(tmp_path):
         table = app.screen.query_one("#segments", DataTable)
         rows = len(options.trajectory_obj.segment_table())  # 9: the start splits an arc
         assert table.row_count == rows and table.region.bottom <= 22  # all above the footer
-        assert all(len(line) <= info.content_region.width for line in text().splitlines()), text()
+        width = app.screen.query_one("#info").content_region.width
+        assert all(len(line) <= width for line in text().splitlines()), text()
         # the residual limit of the config file refuses the same file, as `--batch` would
         options.config_file = str(strict)
         await pilot.press("enter")
