@@ -165,3 +165,22 @@ def test_an_indefinite_hessian_gives_each_values_own_uncertainty_and_says_so(mon
     assert sigma["sigma_meas_m"] == pytest.approx(joint[0], rel=1e-3)
     assert sigma["sigma_speed_rel"] == pytest.approx(joint[1], rel=1e-3)
     assert sigma["sigma_speed_rel"] > 1 / math.sqrt(25.0)  # the coupling widens it
+
+
+def test_a_lag_the_calibration_identified_is_kept_unless_asked_for(tmp_path, capsys):
+    """Sessions through a calibration: its drive starts measured the lag, so the default fit
+    does not test it again (fitted, it takes up what the model misses); --terms lag does."""
+    cal = Path(__file__).resolve().parent / "fixtures" / "golden" / "oval-stress-calibrated-s2" \
+        / "calibration.json"
+    with contextlib.redirect_stderr(io.StringIO()):
+        assert main(["--batch", "--laps", "1", "--seed", "4", "--sim-profile", "stress",
+                     "--calibration", str(cal), "--sessions-dir", str(tmp_path)]) == 0
+    capsys.readouterr()
+    (session,) = [p for p in tmp_path.iterdir() if (p / "manifest.json").is_file()]
+    common = ["filter", "fit", str(session), "--keys", "sigma_meas_m", "--max-iter", "1"]
+    assert main([*common, "--out", str(tmp_path / "a.toml")]) == 0
+    text = capsys.readouterr().out
+    assert "calibration identified it" in text and "model_lag_s" not in text
+    assert main([*common, "--terms", "lag", "--out", str(tmp_path / "b.toml")]) == 0
+    text = capsys.readouterr().out
+    assert "calibration identified it" not in text and "fit of model_lag_s" in text

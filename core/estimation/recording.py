@@ -90,6 +90,8 @@ class Recording:
     notes: list[str] = field(default_factory=list)
     segment: np.ndarray | None = None
     segment_heading_rad: tuple[float, ...] = ()
+    # a lap session through a calibration whose drives identified the lag (its model's lag)
+    lag_identified: bool = False
 
     @property
     def name(self) -> str:
@@ -160,12 +162,15 @@ def load_recording(path: str | Path, config_file: str | Path | None = None,
         exact = False  # no filter ran: there is nothing to reproduce
     else:
         segment, headings = np.zeros(len(measurements), dtype=int), (heading,)
+    lag_identified = (session_kind(m) != KIND_CALIBRATION and cal is not None
+                      and cal.actuator_lag_s is not None and math.isfinite(cal.actuator_lag_s))
     return Recording(path=path, cfg=cfg, kappa_of_p=kappa_of_p, station_en_m=station, frame=frame,
                      start_heading_rad=heading, trajectory=local, measurements=measurements,
                      ops=ops, samples=session.samples, measured=session.measurements,
                      simulated=simulated, own_settings=calibration is None and config_file is None,
                      had_filter=had_filter, excluded_laps=tuple(m.get("excluded_laps") or (1,)),
-                     exact=exact, notes=notes, segment=segment, segment_heading_rad=headings)
+                     exact=exact, notes=notes, segment=segment, segment_heading_rad=headings,
+                     lag_identified=lag_identified)
 
 
 def _drives(session: Session) -> tuple[np.ndarray, tuple[float, ...]]:

@@ -43,12 +43,13 @@ def register(subparsers) -> None:
                           "sigma_meas_m,sigma_cross_m,model_lag_s,slip_mean keeps the configured "
                           "process noise, which the shipped laws were tuned with "
                           "(docs/estimation.md)")
-    fit.add_argument("--terms", metavar="TERM,TERM", default=",".join(DEFAULT_TERMS),
+    fit.add_argument("--terms", metavar="TERM,TERM",
                      help="the model's terms tested one at a time, each kept if it earns its "
                           "place (likelihood-ratio test): lag (model_lag_s), slip (slip_mean), "
                           "skid (icr_shift_m), coloured (omega_bias_corr_s, "
                           "sigma_omega_bias_radps); 'none' for none (default: "
-                          f"{','.join(DEFAULT_TERMS)})")
+                          f"{','.join(DEFAULT_TERMS)}, without the lag when every session ran "
+                          "through a calibration that identified it)")
     fit.add_argument("--no-lag", action="store_true",
                      help="leave the lag out of --terms (a calibration identifies it already)")
     fit.add_argument("--max-iter", type=int, default=60, metavar="N",
@@ -64,7 +65,9 @@ def handler(args) -> int:
         raise ConfigError(f"--max-iter must be at least 1, got {args.max_iter}")
     keys = tuple(k.strip() for k in args.keys.split(",") if k.strip()) if args.keys else FIT_KEYS
     write = tuple(k.strip() for k in args.write.split(",") if k.strip()) if args.write else None
-    terms = tuple(t.strip() for t in args.terms.split(",") if t.strip() and t.strip() != "none")
+    given = args.terms is not None
+    terms = tuple(t.strip() for t in (args.terms if given else ",".join(DEFAULT_TERMS)).split(",")
+                  if t.strip() and t.strip() != "none")
     unknown = [t for t in terms if t not in TERMS]
     if unknown:
         raise ConfigError(f"--terms {', '.join(unknown)}: unknown (known: {', '.join(TERMS)})")
@@ -76,6 +79,12 @@ def handler(args) -> int:
                           f"(fitted: {', '.join(sorted(fittable))})")
     recordings = load_recordings(args, args.paths, require_filter=False)
     print(f"filter fit: {', '.join(keys)} over {len(recordings)} session(s)", flush=True)
+    if not given and "lag" in terms and all(r.lag_identified for r in recordings):
+        # the calibration's drive starts measured it; fitted here it takes up what the model
+        # misses, and the laws, whose model it is too, track worse (docs/estimation.md)
+        terms = tuple(t for t in terms if t != "lag")
+        print("  lag: each session's calibration identified it, so it is kept (--terms lag "
+              "tests it anyway)", flush=True)
     fit = fit_noise(recordings, keys, terms=terms, max_iter=args.max_iter,
                     progress=lambda msg: print(f"  {msg}", flush=True))
     print()
