@@ -374,7 +374,8 @@ SIM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 # (under the config file and the command line). A calibrated map is right to about 1 % in
 # curvature, so the filter can trust its motion model (a low turn-rate process noise) and the
 # law can be stiffer; through the ideal map without a calibration (the plant's gauge, lag and
-# slip unknown) the same settings track much worse (docs/controllers.md, "Calibrated runs").
+# slip unknown) the same settings track much worse (docs/controllers.md, "The default law, and
+# the settings for calibrated runs").
 # Found by `dozer-tui tune` / tools/tune_controllers.py through a seed-99 simulator calibration on
 # the training seeds 1-3; held out on 11-13, 21, 22.
 CALIBRATED: dict[str, dict[str, dict[str, Any]]] = {

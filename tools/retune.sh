@@ -7,7 +7,7 @@
 #
 # Each tune is about BUDGET x 3 runs of 2.5 s on an idle core. The snippets (OUT/LAW-PROFILE.toml)
 # hold the tuned [controller.*] and [filter] values and the command that made them; copy the
-# chosen ones into core/config.py (nominal: the dataclass defaults; stress: SIM_PROFILES).
+# chosen ones into core/config.py: CALIBRATED (the settings for calibrated runs, per profile).
 set -e
 OUT=${1:-/tmp/retune}
 BUDGET=${2:-30}
