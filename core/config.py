@@ -384,7 +384,8 @@ CALIBRATED: dict[str, dict[str, dict[str, Any]]] = {
         "filter": {"sigma_speed_rel": 0.006, "sigma_omega_base_radps": 0.007,
                    "sigma_omega_rel": 0.0, "slip_mean": 0.022},
         "controller": {"lqr": {"q_integral": 4.0e6, "q_dev": 1.0e8},
-                       "preview": {"q_integral": 4.0e6, "q_dev": 1.0e8}},
+                       "preview": {"q_integral": 4.0e6, "q_dev": 1.0e8},
+                       "pure_pursuit": {"lookahead_m": 0.015}},
     },
     "stress": {
         # the model's terms: the mean slip `filter fit` finds, a short-correlated turn-rate
@@ -395,6 +396,7 @@ CALIBRATED: dict[str, dict[str, dict[str, Any]]] = {
             "gains_precontrol": {"kp": 15500.0, "ki": 850.0, "kd": 13100.0},
             "lqr": {"q_integral": 1.0e6, "q_dev": 2.0e7, "q_heading": 1.0e3},
             "preview": {"q_integral": 1.0e6, "q_dev": 2.0e7, "q_heading": 1.0e3},
+            "pure_pursuit": {"lookahead_m": 0.01},
         },
     },
 }
