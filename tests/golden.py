@@ -20,7 +20,8 @@ What is compared (`compare_session`, `compare_calibration`):
   numbers, return codes): exactly;
 - every number within the tolerance of its column's unit (`TOLERANCE_BY_UNIT`): positions within
   1 um, heading within 1 urad, track speeds within 1 um/s, voltages within 0.01 mV (a hundredth
-  of the box's DAC step), times within 1 us, p within 0.001 (what the PID makes of about 0.1 um);
+  of the box's DAC step), times within 1 us, p within 0.001 (what the PID makes of about 0.1 um),
+  a law's curvature terms within 1e-6 1/m and its integral within 1e-6 m s;
 - the RMS of the measured and the true lateral deviation per lap and segment within 0.01 mm;
 - a calibration: the same speeds, nodes, drives and dead zones; each node's curvature, each
   drive's curvature and lag, the actuator lag and the effective gauges within one standard error
@@ -62,7 +63,7 @@ VERSIONS = FIXTURES / "versions.json"
 # allowed absolute difference per column unit (core.session.schema.column_unit); a unit not
 # named here ("1" for lap and rc, "-" for text and flags) must match exactly
 TOLERANCE_BY_UNIT = {"m": 1e-6, "mm": 1e-3, "rad": 1e-6, "m/s": 1e-6, "V": 1e-5, "s": 1e-6,
-                     "ms": 1e-3}
+                     "ms": 1e-3, "1/m": 1e-6, "m s": 1e-6}
 # the steering ratio in percent and its parts: kp ~ 9000 per metre, 1e-3 ~ 0.1 um of deviation
 TOLERANCE_BY_COLUMN = {"p": 1e-3, "p_ff": 1e-3, "p_fb": 1e-3}
 RMS_TOLERANCE_MM = 0.01

@@ -124,3 +124,21 @@ def test_calibration_comparison_allows_a_node_its_standard_error():
     fewer = copy.deepcopy(golden)
     fewer["drives"].pop()
     assert "drives" in "".join(compare_calibration(golden, fewer))
+
+
+def test_every_golden_column_is_compared_by_its_unit_or_declared_exact():
+    """A number compared as text fails on another BLAS kernel (its last digits differ): each
+    column of the goldens has a tolerance, or a unit that says it is whole ("1") or text ("-").
+    A law's new term without a unit suffix fails here, not on another machine."""
+    import lzma
+
+    from core.session.schema import column_unit
+    from tests.golden import FILES, FIXTURES, column_tolerance
+
+    for folder in sorted(p for p in FIXTURES.iterdir() if p.is_dir()):
+        for file in FILES:
+            with lzma.open(folder / f"{file}.xz") as fh:
+                header = fh.readline().decode().strip().split(",")
+            loose = [c for c in header if column_tolerance(c) is None and column_unit(c) not in ("1", "-")]
+            assert not loose, f"{folder.name}/{file}: no tolerance for {loose}"
+    assert column_unit("lqr_kappa_act_1pm") == "1/m" and column_unit("lqr_integral_m_s") == "m s"

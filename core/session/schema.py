@@ -125,7 +125,8 @@ _KNOWN_UNITS = {name: unit for name, unit, _ in CALIBRATION_SAMPLE_COLUMN_INFO
 _KNOWN_DESCRIPTIONS = {name: d for name, _, d in CALIBRATION_SAMPLE_COLUMN_INFO
                        + SAMPLE_COLUMN_INFO + MEASUREMENT_COLUMN_INFO}
 _SUFFIX_UNITS = (("_mps", "m/s"), ("_radps", "rad/s"), ("_mm", "mm"), ("_ms", "ms"), ("_m", "m"),
-                 ("_s", "s"), ("_rad", "rad"), ("_deg", "deg"), ("_v", "V"), ("_hz", "Hz"))
+                 ("_1pm", "1/m"), ("_m_s", "m s"), ("_s", "s"), ("_rad", "rad"), ("_deg", "deg"),
+                 ("_v", "V"), ("_hz", "Hz"))
 
 
 class SessionError(DozerError):
